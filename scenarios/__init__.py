@@ -1,0 +1,1 @@
+"""Runnable experiments: the pickup scenario (proactive vs reactive tele-operation)."""

@@ -1,0 +1,1 @@
+"""Robot-side and user-side simulation for teleop-intent (PyBullet, headless)."""
