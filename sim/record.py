@@ -1,0 +1,424 @@
+"""Record simulated reach trials (one ``.npz`` per trial, see docs/recording-format.md).
+
+Generator mode::
+
+    python -m sim.record --trials N --seed S --out DIR [--cups 2-3] [--user NAME|--user-seed K] [--workers K]
+
+Trial i is a pure function of (S, i) and the flags: scene layout, target, user (drawn from the
+training users unless --user/--user-seed fixes one), reach and rendering. Existing complete
+files are skipped (resumable), files are written atomically, and ``DIR/index.json`` lists all
+trials.
+
+Balance: the cup count, the target's left/middle/right rank in the robot image and the grasp
+type (handle/wrap) follow a low-discrepancy sequence over i, and scenes are searched (up to 30
+seeds) until the cup at that rank presents that grasp; 30 % of 3-cup trials are also searched
+for a "close" layout (another cup within 8 deg of bearing of the target). Every cup of an
+accepted scene is equally likely to be the target, so the scene alone does not reveal it.
+
+Kinematics mode (replay a recorded wrist path instead of the generator)::
+
+    python -m sim.record --kinematics FILE.csv --seed S --target K --out FILE.npz
+
+The CSV has columns ``t_s, x_m, y_m, z_m, aperture_m`` and optionally ``wrist_roll_rad``; the
+path starts at its own origin and is mapped onto the reach from the user's rest position to
+the perceived target (``sim.user.kinematics_reach``). The scene is trial 0 of seed S.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from sim.hand import UserRoom, render_reach
+from sim.hand_camera import HandCameraConfig
+from sim.recording import FORMAT_VERSION, RecordingError, load_trial, save_trial
+from sim.user import (
+    TRAIN_USERS,
+    ReachGoal,
+    UserStyle,
+    generate_reach,
+    grasp_part_size_m,
+    grasp_point_world,
+    grasp_type_for,
+    handle_angle_to_user_rad,
+    kinematics_reach,
+    perceived_target_m,
+    room_T_hand_camera,
+    sample_user_style,
+    user_style,
+)
+
+CLOSE_BEARING_DEG = 8.0  # two cups this close in bearing (seen from the robot camera) = "close" layout
+CLOSE_LAYOUT_FRACTION = 0.3  # share of 3-cup trials whose layout is searched to have such a pair
+# (with two cups on this table a pair within 8 deg is rare, ~2 % of scenes, so 2-cup trials are not searched)
+MAX_LAYOUT_TRIES = 30
+
+
+@dataclass
+class RecordConfig:
+    """Flags of ``python -m sim.record`` (one dataclass, parsed into argparse)."""
+
+    out: Path
+    seed: int = 0
+    trials: int = 0
+    cups: str = "2-3"
+    user: str | None = None
+    user_seed: int | None = None
+    workers: int = 1
+    kinematics: Path | None = None
+    target: int | None = None
+    frames: int = 60
+    fps: float = 30.0
+    hand_size: str = "80x60"
+
+    def cup_range(self) -> tuple[int, int]:
+        parts = self.cups.split("-")
+        try:
+            lo, hi = (int(parts[0]), int(parts[-1]))
+        except ValueError:
+            raise ValueError(f"--cups must be 2, 3 or 2-3, got {self.cups!r}") from None
+        if len(parts) > 2 or not (2 <= lo <= hi <= 3):
+            raise ValueError(f"--cups must be 2, 3 or 2-3, got {self.cups!r}")
+        return lo, hi
+
+    def hand_camera(self) -> HandCameraConfig:
+        try:
+            w, h = (int(v) for v in self.hand_size.lower().split("x"))
+        except ValueError:
+            raise ValueError(f"--hand-size must look like 80x60, got {self.hand_size!r}") from None
+        cfg = HandCameraConfig(width=w, height=h)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        self.cup_range()
+        self.hand_camera()
+        if self.user is not None and self.user_seed is not None:
+            raise ValueError("give --user or --user-seed, not both")
+        if self.user is not None:
+            user_style(self.user)
+        if self.frames < 1 or not self.fps > 0:
+            raise ValueError("--frames must be >= 1 and --fps > 0")
+        if self.workers < 1:
+            raise ValueError("--workers must be >= 1")
+        if self.kinematics is None:
+            if self.trials < 1:
+                raise ValueError("--trials must be >= 1 (or give --kinematics FILE.csv)")
+            if self.target is not None:
+                raise ValueError("--target is only for --kinematics mode")
+        else:
+            if self.target is None:
+                raise ValueError("--kinematics needs --target K")
+            if self.out.suffix != ".npz":
+                raise ValueError("in --kinematics mode --out is the .npz file to write")
+
+
+# ----------------------------------------------------------------------------- one trial
+class TrialMaker:
+    """Holds one worker's PyBullet clients (robot scenes per cup count, the user's room)."""
+
+    def __init__(self, cfg: RecordConfig):
+        from sim.scene import SceneConfig, TableScene
+
+        self.cfg = cfg
+        self._scene_cls, self._scene_cfg_cls = TableScene, SceneConfig
+        self.scenes: dict[int, object] = {}
+        self.room = UserRoom(cfg.hand_camera())
+
+    def scene(self, n_cups: int):
+        if n_cups not in self.scenes:
+            self.scenes[n_cups] = self._scene_cls(self._scene_cfg_cls(n_cups=n_cups))
+        return self.scenes[n_cups]
+
+    def close(self) -> None:
+        for s in self.scenes.values():
+            s.close()
+        self.room.close()
+
+    def style_for(self, rng: np.random.Generator) -> UserStyle:
+        pick = int(rng.integers(len(TRAIN_USERS)))  # always drawn, so flags never shift other draws
+        if self.cfg.user is not None:
+            return user_style(self.cfg.user)
+        if self.cfg.user_seed is not None:
+            return sample_user_style(self.cfg.user_seed)
+        return user_style(TRAIN_USERS[pick])
+
+    def make(self, seed: int, index: int, kinematics: dict | None = None, target: int | None = None) -> dict:
+        cfg = self.cfg
+        rng = np.random.default_rng([int(seed), int(index), 0x7E1A])
+        # Balance: the cup count, the target's left-right rank in the robot image and its grasp
+        # type come from a 2-D low-discrepancy (R2) sequence over the trial index, so any run of
+        # trials covers them evenly; the layout is then searched until the cup at that rank
+        # presents that grasp (and, for "close" layouts, has another cup within
+        # CLOSE_BEARING_DEG of bearing). Every cup of an accepted scene is equally likely to be
+        # the target, so the scene alone does not reveal it.
+        lo, hi = cfg.cup_range()
+        u1 = (0.5 + (seed * 0.1234567) % 1 + index * 0.7548776662466927) % 1.0
+        u2 = (0.5 + (seed * 0.7654321) % 1 + index * 0.5698402909980532) % 1.0
+        n_cups = lo + min(int(u1 * (hi - lo + 1)), hi - lo)
+        category = min(int(u2 * 2 * n_cups), 2 * n_cups - 1)
+        target_rank, want_grasp = category // 2, ("handle", "wrap")[category % 2]
+        style = self.style_for(rng)
+        want_close = bool(rng.random() < CLOSE_LAYOUT_FRACTION) and n_cups == 3
+        scene_seeds = rng.integers(0, 2**31 - 1, MAX_LAYOUT_TRIES)
+        scene = self.scene(n_cups)
+        layout = "random"
+        for scene_seed in scene_seeds:
+            used_seed = int(scene_seed)
+            obs = scene.reset(used_seed)
+            bearings = cup_bearings_deg(scene.cups, obs["world_T_camera"])
+            by_rank = [int(i) for i in np.argsort(-bearings)]  # left to right in the image
+            ranked_target = by_rank[target_rank]
+            gap = min(abs(bearings[ranked_target] - bearings[j]) for j in range(n_cups) if j != ranked_target)
+            grasp_ok = grasp_type_for(scene.cups[ranked_target], obs["world_T_camera"], obs["affordance"],
+                                      obs["cup_instance"]) == want_grasp
+            if grasp_ok and (not want_close or gap <= CLOSE_BEARING_DEG):
+                layout = "close_bearing" if gap <= CLOSE_BEARING_DEG else "random"
+                break
+        T_cam = obs["world_T_camera"]
+        if target is not None:
+            if not 0 <= target < n_cups:
+                raise ValueError(f"--target {target} is not a cup index of this scene (0..{n_cups - 1})")
+            target_index = int(target)
+        else:
+            target_index = ranked_target
+        cup = scene.cups[target_index]
+        grasp = grasp_type_for(cup, T_cam, obs["affordance"], obs["cup_instance"])
+        goal_world = grasp_point_world(cup, grasp, T_cam)
+        goal = ReachGoal(target_m=perceived_target_m(goal_world, T_cam, style), grasp_type=grasp,
+                         part_size_m=grasp_part_size_m(cup, grasp),
+                         handle_angle_rad=handle_angle_to_user_rad(cup, T_cam))
+        reach_rng = np.random.default_rng([int(seed), int(index), 0x4EAC])
+        if kinematics is None:
+            kin = generate_reach(style, goal, reach_rng, n_frames=cfg.frames, fps=cfg.fps)
+            source = "generator"
+        else:
+            kin = kinematics_reach(style, goal, kinematics["t_s"], kinematics["xyz_m"], kinematics["aperture_m"],
+                                   kinematics.get("wrist_roll_rad"), cfg.frames, cfg.fps)
+            source = "kinematics"
+        room_T_cam = room_T_hand_camera(style)
+        self.room.reset(style, int(rng.integers(2**31 - 1)), room_T_cam)
+        frames = render_reach(self.room, kin)
+        return {
+            "hand_depth_mm": frames["hand_depth_mm"], "hand_rgb": frames["hand_rgb"], "hand_mask": frames["hand_mask"],
+            "t_s": kin["t_s"], "fps": cfg.fps,
+            "grip_center_m": kin["grip_center_m"], "wrist_position_m": frames["wrist_position_m"],
+            "grip_aperture_m": kin["aperture_m"], "wrist_roll_rad": kin["roll_rad"],
+            "hand_intrinsics": self.room.camera.intrinsics, "room_T_hand_camera": room_T_cam,
+            "robot_rgb": obs["rgb"], "robot_depth_mm": obs["depth_mm"], "affordance": obs["affordance"],
+            "cup_instance": obs["cup_instance"], "cup_bboxes_px": obs["cup_bboxes_px"],
+            "cup_positions_m": np.array([c.position_m for c in scene.cups], float),
+            "cup_handle_yaw_rad": np.array([c.handle_yaw_rad for c in scene.cups], float),
+            "cup_radius_m": np.array([c.radius_m for c in scene.cups], float),
+            "robot_intrinsics": obs["intrinsics"], "robot_world_T_camera": T_cam,
+            "target_index": target_index, "grasp_type": grasp, "perceived_target_m": goal.target_m,
+            "user_style": style.to_json(), "seed": int(seed), "trial_index": int(index),
+            "scene_seed": used_seed, "source": source, "hand_mask_source": "ground_truth",
+            "layout": layout, "scene_json": scene.scene_json(obs),
+        }
+
+
+def cup_bearings_deg(cups, world_T_camera: np.ndarray) -> np.ndarray:
+    """Horizontal bearing of each cup seen from the robot camera, degrees (+ = left in the image)."""
+    camera_T_world = np.linalg.inv(world_T_camera)
+    out = []
+    for c in cups:
+        pc = camera_T_world[:3, :3] @ np.asarray(c.position_m) + camera_T_world[:3, 3]
+        out.append(-math.degrees(math.atan2(pc[0], pc[2])))
+    return np.array(out)
+
+
+def trial_path(out: Path, index: int) -> Path:
+    return out / f"trial_{index:05d}.npz"
+
+
+def index_entry(path: Path, trial: dict) -> dict:
+    return {"file": path.name, "trial_index": trial["trial_index"], "target_index": trial["target_index"],
+            "grasp_type": trial["grasp_type"], "n_cups": int(len(trial["cup_positions_m"])),
+            "user": trial["user_style"]["name"], "layout": trial["layout"], "scene_seed": trial["scene_seed"],
+            "frames": int(len(trial["t_s"]))}
+
+
+# ----------------------------------------------------------------------------- workers
+_MAKER: TrialMaker | None = None
+
+
+def _quiet_native_output() -> None:
+    """PyBullet's C++ URDF importer prints warnings on fd 1/2 at every reset; silence them in
+    worker processes (Python exceptions still travel back to the parent)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+
+
+def _init_worker(cfg: RecordConfig, quiet: bool) -> None:
+    global _MAKER
+    if quiet:
+        _quiet_native_output()
+    _MAKER = TrialMaker(cfg)
+
+
+def _close_worker() -> None:
+    global _MAKER
+    if _MAKER is not None:
+        _MAKER.close()
+        _MAKER = None
+
+
+def _record_one(args: tuple[int, int, str]) -> dict:
+    seed, index, out = args
+    path = trial_path(Path(out), index)
+    trial = _MAKER.make(seed, index)
+    save_trial(path, trial)
+    return index_entry(path, trial)
+
+
+def record_dataset(cfg: RecordConfig, progress: bool = True, quiet_workers: bool = True) -> dict:
+    from tqdm import tqdm
+
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    for stale in cfg.out.glob(".*.partial"):
+        stale.unlink()
+    entries: dict[int, dict] = {}
+    todo = []
+    for i in range(cfg.trials):
+        path = trial_path(cfg.out, i)
+        if path.is_file():
+            try:
+                t = load_trial(path)
+                if t["seed"] == cfg.seed and t["trial_index"] == i:
+                    entries[i] = index_entry(path, t)
+                    continue
+            except RecordingError:
+                pass
+        todo.append((cfg.seed, i, str(cfg.out)))
+    t0 = time.perf_counter()
+    bar = tqdm(total=cfg.trials, initial=len(entries), unit="trial", disable=not progress, desc="recording")
+    if todo:
+        if cfg.workers == 1:
+            _init_worker(cfg, quiet=False)
+            results = map(_record_one, todo)
+            pool = None
+        else:
+            pool = mp.get_context("spawn").Pool(cfg.workers, initializer=_init_worker, initargs=(cfg, quiet_workers))
+            results = pool.imap_unordered(_record_one, todo)
+        try:
+            for e in results:
+                entries[e["trial_index"]] = e
+                bar.update(1)
+        finally:
+            if pool is not None:
+                pool.close()
+                pool.join()
+            else:
+                _close_worker()
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    n_frames = len(todo) * cfg.frames
+    index = {"format_version": FORMAT_VERSION, "seed": cfg.seed, "trials": cfg.trials,
+             "config": {f.name: (str(getattr(cfg, f.name)) if isinstance(getattr(cfg, f.name), Path)
+                                 else getattr(cfg, f.name)) for f in fields(cfg)},
+             "entries": [entries[i] for i in sorted(entries)]}
+    tmp = cfg.out / ".index.json.partial"
+    tmp.write_text(json.dumps(index, indent=1))
+    os.replace(tmp, cfg.out / "index.json")
+    return {"recorded": len(todo), "skipped": cfg.trials - len(todo), "seconds": elapsed,
+            "frames_per_s": n_frames / elapsed if elapsed > 0 and n_frames else 0.0, "index": index}
+
+
+# ----------------------------------------------------------------------------- kinematics CSV
+def read_kinematics_csv(path: Path) -> dict:
+    """Columns t_s, x_m, y_m, z_m, aperture_m [, wrist_roll_rad]; validated."""
+    try:
+        data = np.genfromtxt(path, delimiter=",", names=True, dtype=float, encoding="utf-8", autostrip=True)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot read as CSV ({exc})") from None
+    if data.dtype.names is None:
+        raise ValueError(f"{path}: no header row")
+    names = set(data.dtype.names)
+    need = ("t_s", "x_m", "y_m", "z_m", "aperture_m")
+    missing = [c for c in need if c not in names]
+    if missing:
+        raise ValueError(f"{path}: missing column(s) {missing}; has {sorted(names)}")
+    data = np.atleast_1d(data)
+    if len(data) < 2:
+        raise ValueError(f"{path}: needs at least 2 rows")
+    cols = {c: np.asarray(data[c], float) for c in data.dtype.names}
+    for c, v in cols.items():
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{path}: column {c} has empty or non-numeric values")
+    if not np.all(np.diff(cols["t_s"]) > 0):
+        raise ValueError(f"{path}: t_s must increase")
+    if np.any(cols["aperture_m"] < 0) or np.any(cols["aperture_m"] > 0.3):
+        raise ValueError(f"{path}: aperture_m must be within 0..0.3 m")
+    return {"t_s": cols["t_s"], "xyz_m": np.stack([cols["x_m"], cols["y_m"], cols["z_m"]], 1),
+            "aperture_m": cols["aperture_m"], "wrist_roll_rad": cols.get("wrist_roll_rad")}
+
+
+# ----------------------------------------------------------------------------- CLI
+class _OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str):
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def parse_args(argv: list[str] | None = None) -> RecordConfig:
+    ap = _OneLineParser(prog="python -m sim.record", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--trials", type=int, default=0, help="number of trials (generator mode)")
+    ap.add_argument("--seed", type=int, required=True, help="dataset seed S: trial i is a function of (S, i)")
+    ap.add_argument("--out", type=Path, required=True, help="output folder (generator) or .npz file (--kinematics)")
+    ap.add_argument("--cups", default="2-3", help="cups per scene: 2, 3 or 2-3 (default)")
+    who = ap.add_mutually_exclusive_group()
+    who.add_argument("--user", default=None, help="a named user style (sim.user.NAMED_USERS)")
+    who.add_argument("--user-seed", type=int, default=None, help="a random user style from the population prior")
+    ap.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    ap.add_argument("--kinematics", type=Path, default=None, help="replay this wrist-path CSV instead of the generator")
+    ap.add_argument("--target", type=int, default=None, help="target cup index (--kinematics mode)")
+    ap.add_argument("--frames", type=int, default=60, help="frames per trial (default 60)")
+    ap.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    ap.add_argument("--hand-size", default="80x60", help="hand camera WxH, 4:3 (default 80x60, the IEN input)")
+    ns = ap.parse_args(argv)
+    cfg = RecordConfig(**vars(ns))
+    try:
+        cfg.validate()
+    except ValueError as exc:
+        ap.error(str(exc))
+    return cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = parse_args(argv)
+    if cfg.kinematics is not None:
+        try:
+            kin = read_kinematics_csv(cfg.kinematics)
+        except ValueError as exc:
+            sys.stderr.write(f"python -m sim.record: error: {exc}\n")
+            return 2
+        maker = TrialMaker(cfg)
+        try:
+            trial = maker.make(cfg.seed, 0, kinematics=kin, target=cfg.target)
+        except ValueError as exc:
+            sys.stderr.write(f"python -m sim.record: error: {exc}\n")
+            return 2
+        finally:
+            maker.close()
+        save_trial(cfg.out, trial)
+        print(f"wrote {cfg.out} (target {trial['target_index']}, {trial['grasp_type']} grasp, {len(trial['t_s'])} frames)")
+        return 0
+    res = record_dataset(cfg)
+    print(f"recorded {res['recorded']} trials, skipped {res['skipped']} existing, in {res['seconds']:.1f} s "
+          f"({res['frames_per_s']:.1f} frames/s); index: {cfg.out / 'index.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
