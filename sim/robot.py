@@ -11,6 +11,9 @@ at load time (written to a cache file; the installed package is never touched):
   coupling joints and the finger abduction joints become fixed. With all 36 hand joints
   simulated with motors, 10 s of simulated time cost ~3 s of wall time; this keeps the hand
   able to really close while stepping stays fast.
+* Inertia tensors that are not physically valid (the antennas' are not positive definite;
+  PyBullet then warns and zeroes them at every load) are replaced by an isotropic tensor with
+  the largest of their diagonal entries. These links weigh 1 mg and are fixed.
 * ``visuals="simple"`` (the default) replaces every visual mesh by a box of the same
   bounds (in the mesh's own frame). This is a render-only change: collision geometry,
   inertia and kinematics are those of the original. The full meshes cost ~15 ms per
@@ -62,7 +65,7 @@ HAND_FLEX_JOINTS = (
 )
 CAMERA_LINK = "xtion_optical_frame"  # x right, y down, z forward (ROS optical convention)
 
-_URDF_VERSION = "3"  # bump when the rewrite below changes
+_URDF_VERSION = "4"  # bump when the rewrite below changes
 
 
 def _stl_bounds(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -112,6 +115,21 @@ def _simplify_visual(visual: ET.Element) -> None:
     ET.SubElement(geom, "box", size=" ".join(f"{v:.6f}" for v in size))
 
 
+def _fix_inertia(link: ET.Element) -> None:
+    inertia = link.find("inertial/inertia")
+    if inertia is None:
+        return
+    keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+    v = {k: float(inertia.get(k, "0")) for k in keys}
+    m = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]], [v["ixz"], v["iyz"], v["izz"]]])
+    d = np.diag(m)
+    valid = np.all(np.linalg.eigvalsh(m) > 0) and all(d[i] + d[j] >= d[k] for i, j, k in ((0, 1, 2), (1, 2, 0), (0, 2, 1)))
+    if not valid:
+        iso = f"{max(float(d.max()), 1e-12):.3e}"
+        for k in keys:
+            inertia.set(k, iso if k in ("ixx", "iyy", "izz") else "0")
+
+
 def _hand_joint_kept(name: str) -> bool:
     return name in HAND_FLEX_JOINTS
 
@@ -127,6 +145,7 @@ def simulation_urdf(visuals: str = "simple") -> Path:
         return out
     root = ET.parse(src).getroot()
     for link in root.findall("link"):
+        _fix_inertia(link)
         if link.get("name") == "hand_safety_box":
             for child in link.findall("visual") + link.findall("collision"):
                 link.remove(child)

@@ -1,0 +1,162 @@
+"""Grasp, pre-grasp and lift poses of the hey5 hand from perceived cup affordances.
+
+Hand frame: ``hand_grasping_frame`` of the URDF. Measured on the PyBullet model (see
+docs/control.md): the palm's inner surface lies within 3 mm of the frame's x-z plane and
+faces +y; the palm spans x in [-0.13, 0]; the four fingers start at x ~ 0.01, extend along
++x, are spread along z (index +0.04..+0.06, middle ~0, ring ~-0.03, little ~-0.065, thumb
+above at +0.07..+0.12) and curl towards +y about z. The lowest point of the open hand is
+~8.5 cm below the frame when z points up (little fingertip).
+
+Both grasps keep the frame's z axis vertical (fingers curl about a vertical axis):
+
+* **wrap-grasp** (affordance 2): the palm faces the cup's axis from approach direction
+  ``a`` (frame y = a), the fingers wrap around the body; the frame stands ``radius + gap``
+  from the axis.
+* **handle-grasp** (affordance 3): a hook around the handle's outer (vertical) bar. The palm
+  faces the cup from outside the handle (frame y = -handle direction), the fingers point
+  along ``z x handle direction`` and curl behind the bar into the handle's opening. The
+  wrist therefore lies on one side of the handle: a handle that points away from the arm's
+  reachable side gives an IK failure, reported as such.
+* **contain** (affordance 1) is never grasped.
+
+The pre-grasp is the grasp backed off along the approach direction (and raised a little);
+the lift pose is the grasp raised by ``lift_height_m``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pinocchio as pin
+
+from control.perception import CupEstimate
+
+AFFORDANCES = ("handle", "wrap")
+
+
+@dataclasses.dataclass
+class GraspConfig:
+    pregrasp_distance_m: float = 0.07  # back-off along the approach direction
+    pregrasp_raise_m: float = 0.02  # pre-grasp slightly higher than the grasp
+    lift_height_m: float = 0.12  # hand lift; the cup must rise >= 10 cm (a hook catches ~1-2 cm late)
+    wrap_palm_gap_m: float = 0.006  # palm stops this far from the perceived body surface
+    wrap_center_x_m: float = -0.01  # cup axis position along the hand x (palm side < 0)
+    handle_bar_in_hand_m: tuple[float, float] = (0.02, 0.008)  # bar centre in the hand frame (x, y)
+    handle_yaw_offset_rad: float = -0.5  # hand turned about the vertical (see handle_grasp)
+    handle_yaw_offsets_rad: tuple[float, ...] = (-0.5, -0.35, -0.65, -0.2)  # candidates, best first
+    hand_low_extent_m: float = 0.085  # lowest hand point (little fingertip) below the frame (z up)
+    table_clearance_m: float = 0.02  # kept between the lowest hand point and the table
+
+
+@dataclasses.dataclass
+class GraspPlan:
+    cup_index: int
+    affordance: str  # "handle" | "wrap"
+    grasp_pose: pin.SE3  # world pose of hand_grasping_frame at the grasp
+    pregrasp_pose: pin.SE3
+    lift_pose: pin.SE3
+    approach_dir: np.ndarray  # unit, horizontal: the hand moves along it from pre-grasp to grasp
+
+    def to_json(self) -> dict:
+        return {"cup_index": self.cup_index, "affordance": self.affordance,
+                "grasp_position_m": [float(v) for v in self.grasp_pose.translation],
+                "pregrasp_position_m": [float(v) for v in self.pregrasp_pose.translation],
+                "approach_dir": [float(v) for v in self.approach_dir]}
+
+
+class GraspError(ValueError):
+    """The requested grasp does not exist for this cup (e.g. no visible handle)."""
+
+
+def hand_rotation(toward: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+    """Rotation of the hand frame with y along ``toward`` and z along ``up`` (x = y cross z)."""
+    y = np.asarray(toward, float)
+    y = y - (y @ up) * up
+    y /= np.linalg.norm(y)
+    x = np.cross(y, up)
+    return np.column_stack([x, y, up])
+
+
+def _poses(cfg: GraspConfig, R: np.ndarray, grasp_p: np.ndarray, approach: np.ndarray):
+    grasp = pin.SE3(R, grasp_p)
+    pre = pin.SE3(R, grasp_p - cfg.pregrasp_distance_m * approach + np.array([0, 0, cfg.pregrasp_raise_m]))
+    lift = pin.SE3(R, grasp_p + np.array([0, 0, cfg.lift_height_m]))
+    return grasp, pre, lift
+
+
+def wrap_grasp(cup: CupEstimate, approach_yaw_rad: float, cfg: GraspConfig = GraspConfig()) -> GraspPlan:
+    """Wrap the hand around the body, approaching horizontally along ``approach_yaw_rad``."""
+    a = np.array([np.cos(approach_yaw_rad), np.sin(approach_yaw_rad), 0.0])
+    R = hand_rotation(a)
+    axis = cup.position_m[:2]
+    z = cup.table_z_m + max(0.5 * cup.height_m, cfg.hand_low_extent_m + cfg.table_clearance_m)
+    xy = axis - (cup.radius_m + cfg.wrap_palm_gap_m) * a[:2] - cfg.wrap_center_x_m * R[:2, 0]
+    grasp, pre, lift = _poses(cfg, R, np.array([xy[0], xy[1], z]), a)
+    return GraspPlan(cup.index, "wrap", grasp, pre, lift, a)
+
+
+def handle_grasp(cup: CupEstimate, cfg: GraspConfig = GraspConfig()) -> GraspPlan:
+    """Hook the fingers around the handle's outer bar, approaching it from outside."""
+    if not cup.has_handle:
+        raise GraspError(f"cup {cup.index} presents no handle-grasp affordance (no handle pixels seen)")
+    # the palm faces the cup from outside the handle, turned by handle_yaw_offset_rad about the
+    # vertical so the closing fingertips land on the bar rather than on the cup wall behind it
+    yaw = cup.handle_yaw_rad + np.pi + cfg.handle_yaw_offset_rad
+    a = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    R = hand_rotation(a)
+    bx, by = cfg.handle_bar_in_hand_m
+    p = cup.handle_center_m - bx * R[:, 0] - by * R[:, 1]
+    p[2] = max(cup.handle_center_m[2], cup.table_z_m + cfg.hand_low_extent_m + cfg.table_clearance_m)
+    grasp, pre, lift = _poses(cfg, R, p, a)
+    return GraspPlan(cup.index, "handle", grasp, pre, lift, a)
+
+
+def _segment_point_distance_xy(p0: np.ndarray, p1: np.ndarray, q: np.ndarray) -> float:
+    d = p1 - p0
+    t = float(np.clip((q - p0) @ d / max(d @ d, 1e-12), 0.0, 1.0))
+    return float(np.linalg.norm(p0 + t * d - q))
+
+
+def neighbour_clearance_xy(plan: GraspPlan, others: list[CupEstimate], forearm_m: float = 0.35) -> float:
+    """Smallest horizontal gap between the hand/forearm line and another perceived cup.
+
+    The forearm is modelled as the segment from the pre-grasp and grasp frames back along the
+    wrist direction (-x of the hand frame); cups as discs of radius + 3.5 cm (handle reach).
+    """
+    gap = np.inf
+    for pose in (plan.pregrasp_pose, plan.grasp_pose):
+        g = pose.translation[:2]
+        w = -pose.rotation[:2, 0]
+        tip = g + pose.rotation[:2, 0] * 0.10  # fingertips
+        for cup in others:
+            c = cup.position_m[:2]
+            r = cup.radius_m + 0.035
+            gap = min(gap, _segment_point_distance_xy(tip, g + w * forearm_m, c) - r)
+    return float(gap)
+
+
+def grasp_candidates(cup: CupEstimate, affordance: str, robot_xy: np.ndarray,
+                     cfg: GraspConfig = GraspConfig(),
+                     others: list[CupEstimate] | None = None) -> list[GraspPlan]:
+    """Grasps to try, best first.
+
+    Wrap: approach yaws from -90 to +120 degrees around the robot-to-cup direction, ordered by
+    the horizontal clearance of hand and forearm to the other perceived cups (largest first;
+    yaws whose clearance is under 1 cm are dropped when ``others`` is given).
+    """
+    if affordance not in AFFORDANCES:
+        raise GraspError(f"affordance must be one of {AFFORDANCES} (contain is never grasped), got {affordance!r}")
+    others = [o for o in (others or []) if o is not None and o.index != cup.index]
+    if affordance == "handle":
+        return [handle_grasp(cup, dataclasses.replace(cfg, handle_yaw_offset_rad=o))
+                for o in cfg.handle_yaw_offsets_rad]
+    d = cup.position_m[:2] - np.asarray(robot_xy, float)[:2]
+    yaw0 = float(np.arctan2(d[1], d[0]))
+    plans = [wrap_grasp(cup, yaw0 + o, cfg) for o in np.radians(np.arange(-90, 121, 15))]
+    if not others:
+        return sorted(plans, key=lambda g: abs(float(np.arctan2(g.approach_dir[1], g.approach_dir[0])) - yaw0))
+    scored = [(neighbour_clearance_xy(g, others), g) for g in plans]
+    scored = [sg for sg in scored if sg[0] >= 0.01]
+    scored.sort(key=lambda sg: -min(sg[0], 0.08))  # beyond 8 cm, keep the yaw order
+    return [g for _, g in scored]

@@ -1,0 +1,333 @@
+"""Pinocchio kinematics of TIAGo (example-robot-data URDF), reduced to the moving joints.
+
+The reduced model keeps the planar base (x, y, yaw as one Pinocchio ``JointModelPlanar``,
+stored as ``[x, y, cos(yaw), sin(yaw)]`` so ``nq != nv``), the torso lift joint and the 7 arm
+joints. Every other joint (wheels -- continuous joints stored as cos/sin --, head, hand) is
+locked at a reference configuration. The controller works in "dof" vectors of length 11:
+``DOF_NAMES = (base_x, base_y, base_yaw, torso_lift_joint, arm_1_joint..arm_7_joint)``;
+``q_from_dofs``/``dofs_from_q`` convert to and from Pinocchio's ``q`` (length 12).
+
+Joint names map one to one to the URDF (and to PyBullet's joint names); nothing is mapped by
+index.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import pinocchio as pin
+
+from sim.assets import tiago_urdf_path
+
+BASE_DOF_NAMES = ("base_x", "base_y", "base_yaw")
+ARM_JOINT_NAMES = ("torso_lift_joint",) + tuple(f"arm_{i}_joint" for i in range(1, 8))
+DOF_NAMES = BASE_DOF_NAMES + ARM_JOINT_NAMES
+N_DOF = len(DOF_NAMES)
+HAND_FRAME = "hand_grasping_frame"
+
+# PMB2 base controller limits (issue 6): linear 1.0 m/s, 0.5 m/s^2, 5 m/s^3; angular
+# 1.05 rad/s, 1.05 rad/s^2. The base is moved kinematically as a planar (holonomic) joint; each
+# of x and y gets limit / sqrt(2) so that the planar speed/acc/jerk norm never exceeds the PMB2
+# limit. The angular jerk is not given by PMB2; we use 5 rad/s^3.
+BASE_LINEAR_LIMITS = (1.0, 0.5, 5.0)
+BASE_ANGULAR_LIMITS = (1.05, 1.05, 5.0)
+# Documented (not in the URDF) acceleration / jerk limits for torso and arm.
+TORSO_ACC_LIMIT = 0.2  # m/s^2
+TORSO_JERK_LIMIT = 1.0  # m/s^3
+ARM_ACC_LIMIT = 2.0  # rad/s^2
+ARM_JERK_LIMIT = 10.0  # rad/s^3
+# Base workspace bound used as position "limits" for the planar dofs (metres / radians).
+BASE_XY_BOUND_M = 5.0
+BASE_YAW_BOUND_RAD = np.pi
+
+
+@dataclasses.dataclass
+class IKResult:
+    """Outcome of an inverse-kinematics solve."""
+
+    success: bool
+    dofs: np.ndarray  # (N_DOF,) final configuration (best found)
+    residual: float  # norm of the 6D log error (m / rad mixed), at the final iterate
+    position_error_m: float
+    rotation_error_rad: float
+    iterations: int
+    message: str = ""
+
+
+class TiagoKinematics:
+    """Reduced Pinocchio model of TIAGo (planar base + torso + 7-dof arm)."""
+
+    def __init__(self, urdf_path: str | pathlib.Path | None = None,
+                 locked_positions: dict[str, float] | None = None):
+        self.urdf_path = pathlib.Path(urdf_path) if urdf_path is not None else tiago_urdf_path()
+        full = pin.buildModelFromUrdf(str(self.urdf_path), pin.JointModelPlanar())
+        self.full_model = full
+        keep = set(ARM_JOINT_NAMES) | {"root_joint"}
+        q_ref = pin.neutral(full)
+        locked_positions = dict(locked_positions or {})
+        for name, value in locked_positions.items():
+            jid = full.getJointId(name)
+            if jid >= full.njoints:
+                raise KeyError(f"unknown joint {name!r}")
+            if full.joints[jid].nq != 1:
+                raise ValueError(f"joint {name!r} is not a 1-dof joint")
+            q_ref[full.joints[jid].idx_q] = value
+        lock_ids = [full.getJointId(n) for n in full.names[1:] if n not in keep]
+        self.model = pin.buildReducedModel(full, lock_ids, q_ref)
+        self.data = self.model.createData()
+        m = self.model
+        # index of each dof in q / v, by name
+        root = m.joints[m.getJointId("root_joint")]
+        self._root_iq, self._root_iv = root.idx_q, root.idx_v
+        self._arm_iq = np.array([m.joints[m.getJointId(n)].idx_q for n in ARM_JOINT_NAMES])
+        self._arm_iv = np.array([m.joints[m.getJointId(n)].idx_v for n in ARM_JOINT_NAMES])
+        # v-index of each dof (base x, y, yaw -> planar v is [vx, vy, wz] in the base frame)
+        self._dof_iv = np.concatenate([np.arange(3) + self._root_iv, self._arm_iv])
+        self.hand_frame_id = m.getFrameId(HAND_FRAME)
+        if self.hand_frame_id >= m.nframes:
+            raise KeyError(f"frame {HAND_FRAME!r} missing from the URDF")
+        lo = np.array([m.lowerPositionLimit[i] for i in self._arm_iq])
+        hi = np.array([m.upperPositionLimit[i] for i in self._arm_iq])
+        vel = np.array([m.velocityLimit[i] for i in self._arm_iv])
+        b = BASE_XY_BOUND_M
+        s2 = np.sqrt(2.0)
+        self.lower = np.concatenate([[-b, -b, -BASE_YAW_BOUND_RAD], lo])
+        self.upper = np.concatenate([[b, b, BASE_YAW_BOUND_RAD], hi])
+        self.max_velocity = np.concatenate([[BASE_LINEAR_LIMITS[0] / s2] * 2,
+                                            [BASE_ANGULAR_LIMITS[0]], vel])
+        self.max_acceleration = np.array(
+            [BASE_LINEAR_LIMITS[1] / s2] * 2 + [BASE_ANGULAR_LIMITS[1], TORSO_ACC_LIMIT]
+            + [ARM_ACC_LIMIT] * 7)
+        self.max_jerk = np.array(
+            [BASE_LINEAR_LIMITS[2] / s2] * 2 + [BASE_ANGULAR_LIMITS[2], TORSO_JERK_LIMIT]
+            + [ARM_JERK_LIMIT] * 7)
+
+    # ---------------------------------------------------------------- conversions
+    def q_from_dofs(self, dofs: np.ndarray) -> np.ndarray:
+        dofs = np.asarray(dofs, dtype=float)
+        q = pin.neutral(self.model)
+        i = self._root_iq
+        q[i:i + 4] = [dofs[0], dofs[1], np.cos(dofs[2]), np.sin(dofs[2])]
+        q[self._arm_iq] = dofs[3:]
+        return q
+
+    def dofs_from_q(self, q: np.ndarray) -> np.ndarray:
+        i = self._root_iq
+        yaw = np.arctan2(q[i + 3], q[i + 2])
+        return np.concatenate([[q[i], q[i + 1], yaw], q[self._arm_iq]])
+
+    def dofs_from_dict(self, joint_positions: dict[str, float], base_xyyaw) -> np.ndarray:
+        return np.concatenate([np.asarray(base_xyyaw, float),
+                               [joint_positions[n] for n in ARM_JOINT_NAMES]])
+
+    def neutral_dofs(self) -> np.ndarray:
+        """A tucked-in-front, collision-free default posture (inside all limits)."""
+        return np.array([0.0, 0.0, 0.0, 0.15, 0.2, -1.34, -0.2, 1.94, -1.57, 1.37, 0.0])
+
+    # ---------------------------------------------------------------- kinematics
+    def frame_pose(self, dofs: np.ndarray, frame: str = HAND_FRAME) -> pin.SE3:
+        """World pose of a URDF frame (link frame) at configuration ``dofs``."""
+        fid = self.model.getFrameId(frame)
+        if fid >= self.model.nframes:
+            raise KeyError(f"unknown frame {frame!r}")
+        q = self.q_from_dofs(dofs)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return pin.SE3(self.data.oMf[fid])
+
+    def hand_pose(self, dofs: np.ndarray) -> pin.SE3:
+        return self.frame_pose(dofs, HAND_FRAME)
+
+    def within_limits(self, dofs: np.ndarray, margin: float = 0.0) -> bool:
+        d = np.asarray(dofs)
+        return bool(np.all(d >= self.lower + margin) and np.all(d <= self.upper - margin))
+
+    def limit_margin(self, dofs: np.ndarray) -> float:
+        """Smallest distance to a torso/arm joint limit (the base has no hard limit)."""
+        d = np.asarray(dofs)[3:]
+        return float(np.min(np.minimum(d - self.lower[3:], self.upper[3:] - d)))
+
+    def ik(self, target: pin.SE3, dofs_init: np.ndarray, *, move_base: bool = False,
+           frame: str = HAND_FRAME, eps_pos_m: float = 1e-4, eps_rot_rad: float = 1e-3,
+           max_iterations: int = 200, damping: float = 1e-4, step: float = 1.0,
+           posture_gain: float = 0.1, rot_weight: float = 1.0,
+           posture_dofs: np.ndarray | None = None) -> IKResult:
+        """Damped-least-squares IK (after Pinocchio's ``inverse-kinematics.py`` example).
+
+        Solves ``frame(q) = target`` over the torso+arm joints (and the planar base when
+        ``move_base``), clamping to the URDF joint limits at every step. A small posture term
+        pulls the redundant arm towards ``dofs_init``. Returns an :class:`IKResult`;
+        ``success`` is False when the iterations run out before reaching tolerance (e.g. an
+        unreachable target), and ``dofs`` is then the closest configuration found.
+        ``posture_dofs`` (default ``dofs_init``) is the configuration the null-space term
+        pulls towards (the base x, y too when ``move_base``).
+        """
+        m, data = self.model, self.data
+        fid = m.getFrameId(frame)
+        dofs0 = np.clip(np.asarray(dofs_init, float), self.lower, self.upper)
+        q = self.q_from_dofs(dofs0)
+        if posture_dofs is not None:
+            dofs0 = np.asarray(posture_dofs, float)
+        cols = self._dof_iv if move_base else self._arm_iv
+        lo_arm, hi_arm = self.lower[3:], self.upper[3:]
+        W = np.diag([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])
+        best = (np.inf, q.copy(), np.inf, np.inf)
+        it = best_it = 0
+        for it in range(1, max_iterations + 1):
+            pin.forwardKinematics(m, data, q)
+            pin.updateFramePlacement(m, data, fid)
+            iMd = data.oMf[fid].actInv(target)
+            err = pin.log(iMd).vector  # in the local frame
+            pe, re = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+            res = float(np.linalg.norm(err))
+            if res < 0.999 * best[0]:
+                best_it = it
+            if res < best[0]:
+                best = (res, q.copy(), pe, re)
+            if pe < eps_pos_m and re < eps_rot_rad:
+                break
+            if it - best_it > 20:
+                break  # no progress for 20 iterations (limit or singularity): report failure
+            J = pin.computeFrameJacobian(m, data, q, fid, pin.ReferenceFrame.LOCAL)
+            J = -pin.Jlog6(iMd.inverse()) @ J
+            Jw = W @ J[:, cols]
+            e = W @ err
+            d_now = self.dofs_from_q(q)
+            posture = np.zeros(len(cols))
+            posture[-8:] = dofs0[3:] - d_now[3:]
+            if move_base:  # planar joint velocity is expressed in the base frame
+                c, sn = np.cos(d_now[2]), np.sin(d_now[2])
+                dx, dy = dofs0[:2] - d_now[:2]
+                posture[:2] = [c * dx + sn * dy, -sn * dx + c * dy]
+            # joints sitting on a limit are frozen (active set) so the clamp never stalls
+            # the solve; the posture pull towards dofs_init acts in the task's null space
+            active = np.ones(len(cols), dtype=bool)
+            arm_now = d_now[3:]
+            at_lo = np.zeros(len(cols), dtype=bool)
+            at_hi = np.zeros(len(cols), dtype=bool)
+            at_lo[-8:] = arm_now <= lo_arm + 1e-9
+            at_hi[-8:] = arm_now >= hi_arm - 1e-9
+            for _ in range(2):
+                Jr = Jw * active
+                Jpinv = Jr.T @ np.linalg.inv(Jr @ Jr.T + damping * np.eye(6))
+                N = np.eye(len(cols)) - np.linalg.pinv(Jr) @ Jr
+                dv = -Jpinv @ e + posture_gain * (N @ (posture * active))
+                blocked = (at_lo & (dv < 0)) | (at_hi & (dv > 0))
+                if not np.any(blocked & active):
+                    break
+                active &= ~blocked
+            v = np.zeros(m.nv)
+            v[cols] = step * dv
+            q = pin.integrate(m, q, v)
+            qa = q[self._arm_iq]
+            q[self._arm_iq] = np.clip(qa, lo_arm, hi_arm)
+        else:
+            it = max_iterations
+        res, qb, pe, re = best
+        ok = pe < eps_pos_m and re < eps_rot_rad
+        msg = "converged" if ok else (
+            f"did not converge: position error {pe * 1000:.1f} mm, rotation error "
+            f"{np.degrees(re):.2f} deg after {it} iterations (target unreachable?)")
+        return IKResult(success=ok, dofs=self.dofs_from_q(qb), residual=res,
+                        position_error_m=pe, rotation_error_rad=re, iterations=it, message=msg)
+
+
+# Arm postures used as IK seeds / null-space posture targets for forward reaching
+# (found by random-restart IK over the cup region, chosen for joint-limit margin).
+READY_POSTURES = (
+    np.array([0.25, 1.6, -0.2, -1.6, 1.6, 1.6, -0.9, -0.6]),
+    np.array([0.25, 2.3, 0.3, 0.8, 2.0, 0.8, -0.9, 1.3]),
+    np.array([0.25, 0.6, -0.4, -1.6, 1.5, -1.4, 0.9, 0.0]),
+)
+
+
+@dataclasses.dataclass
+class BasePlacementConfig:
+    base_radius_m: float = 0.30  # PMB2 footprint radius (0.27 m) plus a margin
+    table_front_x_m: float = 0.50  # the base must stay behind the table's front edge
+    table_margin_m: float = 0.03
+    joint_margin_rad: float = 0.05  # reachable "with margin": arm joints this far from limits
+    standoffs_m: tuple[float, ...] = (0.0, 0.1, 0.2)
+    lateral_offsets_m: tuple[float, ...] = (0.0, 0.15, -0.15, 0.3, -0.3)
+    yaw_offsets_rad: tuple[float, ...] = (0.0, -0.5, 0.5)
+
+
+@dataclasses.dataclass
+class ReachPlan:
+    success: bool
+    base_xyyaw: np.ndarray | None
+    dofs: list[np.ndarray]  # one configuration per requested pose (same base)
+    ik: list[IKResult]
+    margin_rad: float
+    message: str
+
+
+def _arm_margin(kin: TiagoKinematics, dofs: np.ndarray) -> tuple[float, float]:
+    d = np.asarray(dofs)
+    m = np.minimum(d - kin.lower, kin.upper - d)
+    return float(m[4:].min()), float(m[3])
+
+
+def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
+               cfg: BasePlacementConfig = BasePlacementConfig(),
+               start_xyyaw: np.ndarray | None = None, accept=None) -> ReachPlan:
+    """Where the base must stand so every pose in ``poses`` is reachable with joint margin.
+
+    Candidate base poses stand behind the table edge, ``standoffs_m`` back from it and
+    shifted sideways by ``lateral_offsets_m`` relative to the first pose (the grasp), facing
+    it (plus ``yaw_offsets_rad``); they are tried in order of travel from ``start_xyyaw``. For
+    each candidate and ready posture (IK seed and null-space posture), the arm IK (base
+    fixed) is solved for every pose in turn, each seeded by the previous solution. The first
+    candidate whose solutions all keep ``joint_margin_rad`` from the arm joint limits (and,
+    if given, pass ``accept(solutions) -> bool``, e.g. a collision check) wins; otherwise a
+    clear failure (unreachable / too close to limits / rejected) is returned.
+    """
+    start = np.zeros(3) if start_xyyaw is None else np.asarray(start_xyyaw, float)
+    target = poses[0].translation
+    x_max = cfg.table_front_x_m - cfg.base_radius_m - cfg.table_margin_m
+    cands = []
+    for lat in cfg.lateral_offsets_m:
+        for back in cfg.standoffs_m:
+            xy = np.array([x_max - back, target[1] + lat])
+            d = target[:2] - xy
+            for dyaw in cfg.yaw_offsets_rad:
+                yaw = float(np.arctan2(d[1], d[0])) + dyaw
+                cost = float(np.linalg.norm(xy - start[:2])) + 0.3 * abs(dyaw)
+                cands.append((cost, xy, yaw))
+    cands.sort(key=lambda c: c[0])
+    best = None
+    rejected = 0
+    for _, xy, yaw in cands:
+        for ready in READY_POSTURES:
+            seed = np.concatenate([xy, [yaw], ready])
+            r = kin.ik(poses[0], seed, max_iterations=60)
+            if not r.success:
+                continue
+            sols, results = [r.dofs], [r]
+            for pose in poses[1:]:
+                rr = kin.ik(pose, sols[-1], max_iterations=60)
+                if not rr.success:
+                    break
+                sols.append(rr.dofs)
+                results.append(rr)
+            if len(sols) < len(poses):
+                continue
+            arm_m = min(_arm_margin(kin, s)[0] for s in sols)
+            if arm_m >= cfg.joint_margin_rad:
+                if accept is None or accept(sols):
+                    return ReachPlan(True, np.array([xy[0], xy[1], yaw]), sols, results, arm_m, "reachable")
+                rejected += 1
+                continue
+            if best is None or arm_m > best:
+                best = arm_m
+    if rejected:
+        msg = (f"target reachable from {rejected} base placements, but each was rejected "
+               f"(collision check)")
+    elif best is not None:
+        msg = (f"target reachable only {best:.3f} rad from an arm joint limit "
+               f"(< {cfg.joint_margin_rad} rad margin) from every base placement tried")
+    else:
+        msg = (f"target at {np.round(target, 3).tolist()} unreachable: IK failed from all "
+               f"{len(cands)} base placements x {len(READY_POSTURES)} postures tried")
+    return ReachPlan(False, None, [], [], float("nan"), msg)

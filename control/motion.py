@@ -1,0 +1,326 @@
+"""Jerk-limited, time-synchronised joint motion with Ruckig (base + torso + arm together).
+
+Two ways of using Ruckig, both over the 11 controller dofs of :mod:`control.kinematics`:
+
+* :func:`plan` -- offline: one time-optimal trajectory from a start state (position, velocity,
+  acceleration) to a target at rest (``Ruckig.calculate``), sampled with ``at_time``.
+  Ruckig's intermediate waypoints are not used (in the free version they call a cloud
+  service and fail offline); several targets are chained as consecutive segments, each one
+  starting from the previous segment's end state (:func:`plan_chain`).
+* :class:`OnlineTrajectory` -- the control loop: ``Ruckig.update`` once per control tick.
+  From rest it follows the straight joint-space segment to the target (Ruckig on the path
+  parameter); :meth:`OnlineTrajectory.set_target` may be called at any tick (another cup,
+  another affordance) and the motion continues from the current position, velocity and
+  acceleration (all dofs in Ruckig), so position, velocity and acceleration stay continuous
+  and the jerk stays bounded.
+
+Every Ruckig input field is assigned as a whole list (element-wise assignment on the bound
+vectors silently does nothing).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+from ruckig import InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
+
+from control.kinematics import DOF_NAMES, TiagoKinematics
+
+CONTROL_DT_S = 1.0 / 240.0
+
+
+@dataclasses.dataclass
+class MotionLimits:
+    """Per-dof kinematic limits, in the order of ``DOF_NAMES``."""
+
+    min_position: np.ndarray
+    max_position: np.ndarray
+    max_velocity: np.ndarray
+    max_acceleration: np.ndarray
+    max_jerk: np.ndarray
+
+    @classmethod
+    def from_kinematics(cls, kin: TiagoKinematics) -> MotionLimits:
+        return cls(kin.lower.copy(), kin.upper.copy(), kin.max_velocity.copy(),
+                   kin.max_acceleration.copy(), kin.max_jerk.copy())
+
+    @property
+    def n_dof(self) -> int:
+        return len(self.max_velocity)
+
+    def violations(self, position, velocity, acceleration, jerk=None, tol: float = 1e-6) -> list[str]:
+        """Names of the limits a state breaks (empty when within every limit)."""
+        out = []
+        checks = [("position", position, self.min_position, self.max_position),
+                  ("velocity", velocity, -self.max_velocity, self.max_velocity),
+                  ("acceleration", acceleration, -self.max_acceleration, self.max_acceleration)]
+        if jerk is not None:
+            checks.append(("jerk", jerk, -self.max_jerk, self.max_jerk))
+        for kind, x, lo, hi in checks:
+            x = np.asarray(x)
+            scale = np.maximum(np.abs(hi), 1.0)
+            bad = (x < lo - tol * scale) | (x > hi + tol * scale)
+            out += [f"{DOF_NAMES[i] if len(x) == len(DOF_NAMES) else i}:{kind}"
+                    for i in np.flatnonzero(bad)]
+        return out
+
+
+def _fill_input(inp: InputParameter, limits: MotionLimits, pos, vel, acc, target) -> None:
+    n = limits.n_dof
+    inp.current_position = [float(v) for v in pos]
+    inp.current_velocity = [float(v) for v in vel]
+    inp.current_acceleration = [float(v) for v in acc]
+    inp.target_position = [float(v) for v in target]
+    inp.target_velocity = [0.0] * n
+    inp.target_acceleration = [0.0] * n
+    inp.max_velocity = [float(v) for v in limits.max_velocity]
+    inp.max_acceleration = [float(v) for v in limits.max_acceleration]
+    inp.max_jerk = [float(v) for v in limits.max_jerk]
+    inp.min_position = [float(v) for v in limits.min_position]
+    inp.max_position = [float(v) for v in limits.max_position]
+    # phase synchronisation where Ruckig manages it (it silently falls back to time
+    # synchronisation in ~10 % of rest-to-rest moves; OnlineTrajectory therefore plans straight
+    # segments on the path parameter, see there)
+    inp.synchronization = Synchronization.Phase
+
+
+class PlanningError(RuntimeError):
+    """Ruckig refused the input (e.g. a target outside the position limits)."""
+
+
+def _check_target(limits: MotionLimits, target) -> np.ndarray:
+    target = np.asarray(target, dtype=float)
+    if target.shape != (limits.n_dof,):
+        raise ValueError(f"target must have shape ({limits.n_dof},), got {target.shape}")
+    bad = (target < limits.min_position) | (target > limits.max_position)
+    if np.any(bad):
+        names = [DOF_NAMES[i] for i in np.flatnonzero(bad)] if limits.n_dof == len(DOF_NAMES) else list(np.flatnonzero(bad))
+        raise PlanningError(f"target outside the position limits for {names}")
+    return target
+
+
+@dataclasses.dataclass
+class PlannedTrajectory:
+    trajectory: Trajectory
+    duration_s: float
+    plan_time_us: float
+
+    def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, acceleration) at time ``t_s`` (clamped to the duration)."""
+        p, v, a = self.trajectory.at_time(float(np.clip(t_s, 0.0, self.duration_s)))
+        return np.array(p), np.array(v), np.array(a)
+
+
+def plan(limits: MotionLimits, start_position, target_position, start_velocity=None,
+         start_acceleration=None) -> PlannedTrajectory:
+    """Time-optimal, time-synchronised, jerk-limited trajectory to ``target_position`` (at rest)."""
+    n = limits.n_dof
+    target = _check_target(limits, target_position)
+    vel = np.zeros(n) if start_velocity is None else start_velocity
+    acc = np.zeros(n) if start_acceleration is None else start_acceleration
+    otg = Ruckig(n)
+    inp = InputParameter(n)
+    _fill_input(inp, limits, start_position, vel, acc, target)
+    traj = Trajectory(n)
+    t0 = time.perf_counter()
+    result = otg.calculate(inp, traj)
+    dt_us = (time.perf_counter() - t0) * 1e6
+    if result not in (Result.Working, Result.Finished):
+        raise PlanningError(f"Ruckig failed: {result}")
+    return PlannedTrajectory(traj, float(traj.duration), dt_us)
+
+
+def plan_chain(limits: MotionLimits, start_position, targets) -> list[PlannedTrajectory]:
+    """Consecutive segments through ``targets`` (each ends at rest; no Ruckig waypoints)."""
+    out, pos = [], np.asarray(start_position, float)
+    for target in targets:
+        seg = plan(limits, pos, target)
+        out.append(seg)
+        pos = seg.sample(seg.duration_s)[0]
+    return out
+
+
+@dataclasses.dataclass
+class MotionSample:
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+    finished: bool
+    calculation_us: float
+    new_calculation: bool
+
+
+class OnlineTrajectory:
+    """Ruckig's ``update`` loop: one jerk-limited step per control tick, re-targetable any time.
+
+    * A target set while at rest is reached along the **straight joint-space segment**: Ruckig
+      plans the path parameter s in [0, 1] (one dof) with the tightest of the per-dof limits
+      scaled by the segment (v_s = min_i v_i / |d_i|, likewise a, j), so every dof stays within
+      its limits and the executed path is exactly the segment the collision checker validated.
+      (Ruckig's own phase synchronisation falls back to time synchronisation -- curved paths,
+      up to 0.15 rad off the segment -- in ~10 % of random rest-to-rest moves.)
+    * A target set while moving is a re-target: all dofs are handed to Ruckig together from the
+      current position, velocity and acceleration (time-synchronised), so position, velocity
+      and acceleration stay continuous and the jerk bounded.
+    """
+
+    def __init__(self, limits: MotionLimits, start_position, dt_s: float = CONTROL_DT_S):
+        self.limits = limits
+        self.dt_s = dt_s
+        n = limits.n_dof
+        self.otg = Ruckig(n, dt_s)
+        self.inp = InputParameter(n)
+        self.out = OutputParameter(n)
+        start = np.asarray(start_position, dtype=float)
+        _fill_input(self.inp, limits, start, np.zeros(n), np.zeros(n), start)
+        self.otg_line = Ruckig(1, dt_s)
+        self.inp_line = InputParameter(1)
+        self.out_line = OutputParameter(1)
+        self.position, self.velocity, self.acceleration = start.copy(), np.zeros(n), np.zeros(n)
+        self.target = start.copy()
+        self.finished = True
+        self.mode = "line"
+        self._seg_start = start.copy()
+        self._seg_delta = np.zeros(n)
+        self.calculation_us: list[float] = []
+
+    def set_target(self, target_position) -> None:
+        """Change the goal; the next :meth:`step` re-plans from the current state."""
+        self.target = _check_target(self.limits, target_position).copy()
+        n = self.limits.n_dof
+        if self.finished:
+            self.mode = "line"
+            self._seg_start = self.position.copy()
+            self._seg_delta = self.target - self._seg_start
+            d = np.abs(self._seg_delta)
+            moving = d > 1e-12
+            L = self.limits
+            if not np.any(moving):
+                self.finished = True
+                return
+            il = self.inp_line
+            il.current_position, il.current_velocity, il.current_acceleration = [0.0], [0.0], [0.0]
+            il.target_position, il.target_velocity, il.target_acceleration = [1.0], [0.0], [0.0]
+            il.max_velocity = [float(np.min(L.max_velocity[moving] / d[moving]))]
+            il.max_acceleration = [float(np.min(L.max_acceleration[moving] / d[moving]))]
+            il.max_jerk = [float(np.min(L.max_jerk[moving] / d[moving]))]
+        else:
+            self.mode = "free"
+            self.inp.current_position = [float(v) for v in self.position]
+            self.inp.current_velocity = [float(v) for v in self.velocity]
+            self.inp.current_acceleration = [float(v) for v in self.acceleration]
+            self.inp.target_position = [float(v) for v in self.target]
+            self.inp.target_velocity = [0.0] * n
+            self.inp.target_acceleration = [0.0] * n
+        self.finished = False
+
+    def step(self) -> MotionSample:
+        n = self.limits.n_dof
+        if self.finished:  # at rest: hold
+            z = np.zeros(n)
+            return MotionSample(self.position.copy(), z, z.copy(), z.copy(), True, 0.0, False)
+        if self.mode == "line":
+            result = self.otg_line.update(self.inp_line, self.out_line)
+            o = self.out_line
+        else:
+            result = self.otg.update(self.inp, self.out)
+            o = self.out
+        if result not in (Result.Working, Result.Finished):
+            raise PlanningError(f"Ruckig update failed: {result}")
+        if o.new_calculation:
+            self.calculation_us.append(float(o.calculation_duration))
+        if self.mode == "line":
+            d = self._seg_delta
+            s, sd, sdd, sddd = o.new_position[0], o.new_velocity[0], o.new_acceleration[0], o.new_jerk[0]
+            pos, vel, acc, jerk = self._seg_start + s * d, sd * d, sdd * d, sddd * d
+        else:
+            pos, vel, acc = np.array(o.new_position), np.array(o.new_velocity), np.array(o.new_acceleration)
+            jerk = np.array(o.new_jerk)
+        calc_us, new_calc = float(o.calculation_duration), bool(o.new_calculation)
+        o.pass_to_input(self.inp_line if self.mode == "line" else self.inp)
+        self.finished = result == Result.Finished
+        if self.finished:
+            pos, vel, acc = self.target.copy(), np.zeros(n), np.zeros(n)
+        self.position, self.velocity, self.acceleration = pos, vel, acc
+        return MotionSample(pos, vel, acc, jerk, self.finished, calc_us, new_calc)
+
+    def run_to_end(self, max_steps: int = 100_000) -> list[MotionSample]:
+        samples = []
+        for _ in range(max_steps):
+            s = self.step()
+            samples.append(s)
+            if s.finished:
+                break
+        return samples
+
+
+# ---------------------------------------------------------------- collision-free joint paths
+def rrt_connect(start, goal, segment_free, lower, upper, rng: np.random.Generator,
+                max_iterations: int = 400, step: float = 0.4) -> list[np.ndarray] | None:
+    """Bidirectional RRT (RRT-Connect) in joint space; ``segment_free(a, b)`` checks a straight
+    segment. Returns the joint path start -> goal (shortcut), or ``None`` if none was found.
+
+    The path's corners are executed as chained Ruckig targets (no Ruckig waypoints)."""
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    if segment_free(start, goal):
+        return [start, goal]
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    trees = (([start], [-1]), ([goal], [-1]))
+
+    def nearest(tree, q):
+        nodes = np.asarray(tree[0])
+        return int(np.argmin(np.linalg.norm(nodes - q, axis=1)))
+
+    def extend(tree, q):
+        i = nearest(tree, q)
+        a = tree[0][i]
+        d = q - a
+        n = np.linalg.norm(d)
+        b = q if n <= step else a + d * (step / n)
+        if not segment_free(a, b):
+            return None
+        tree[0].append(b)
+        tree[1].append(i)
+        return len(tree[0]) - 1
+
+    def path_to_root(tree, i):
+        out = []
+        while i != -1:
+            out.append(tree[0][i])
+            i = tree[1][i]
+        return out
+
+    t_start, t_goal = trees
+    for it in range(max_iterations):
+        grow, other = (t_start, t_goal) if it % 2 == 0 else (t_goal, t_start)
+        q = rng.uniform(lower, upper)
+        ig = extend(grow, q)
+        if ig is None:
+            continue
+        target = grow[0][ig]
+        for _ in range(50):  # connect: greedy extension of the other tree towards the new node
+            io = extend(other, target)
+            if io is None:
+                break
+            if np.linalg.norm(other[0][io] - target) < 1e-9:
+                i_s, i_g = (ig, io) if grow is t_start else (io, ig)
+                path = path_to_root(t_start, i_s)[::-1] + path_to_root(t_goal, i_g)[1:]
+                return shortcut(path, segment_free, rng)
+    return None
+
+
+def shortcut(path: list[np.ndarray], segment_free, rng: np.random.Generator, tries: int = 60) -> list[np.ndarray]:
+    """Random shortcutting: drop corners whose neighbours see each other."""
+    path = list(path)
+    for _ in range(tries):
+        if len(path) <= 2:
+            break
+        i, j = sorted(rng.choice(len(path), size=2, replace=False))
+        if j - i < 2:
+            continue
+        if segment_free(path[i], path[j]):
+            path = path[:i + 1] + path[j:]
+    return path

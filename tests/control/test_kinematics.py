@@ -1,0 +1,89 @@
+import numpy as np
+import pinocchio as pin
+import pybullet as p
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from control.grasps import hand_rotation
+from control.kinematics import ARM_JOINT_NAMES, DOF_NAMES, HAND_FRAME, BasePlacementConfig, place_base
+
+FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+def _random_dofs(kin, u):
+    u = np.asarray(u)
+    d = kin.lower + u * (kin.upper - kin.lower)
+    d[:2] = (u[:2] - 0.5) * 2.0  # base within +-1 m
+    return d
+
+
+unit = st.lists(st.floats(0.0, 1.0), min_size=len(DOF_NAMES), max_size=len(DOF_NAMES))
+
+
+def test_reduced_model_shape(kin):
+    # planar base stored as (x, y, cos, sin): nq = 12 != nv = 11
+    assert kin.model.nq == 12 and kin.model.nv == 11
+    names = set(kin.model.names)
+    assert set(ARM_JOINT_NAMES) <= names
+    assert not any(n.startswith(("wheel", "head", "hand")) for n in names)
+    d = kin.neutral_dofs()
+    np.testing.assert_allclose(kin.dofs_from_q(kin.q_from_dofs(d)), d)
+
+
+def _set_pb(robot, dofs):
+    robot.set_base_pose(*dofs[:3])
+    for n, v in zip(ARM_JOINT_NAMES, dofs[3:]):
+        p.resetJointState(robot.body_id, robot.joint_index[n], float(v), physicsClientId=robot.client)
+
+
+@FAST
+@given(unit)
+def test_fk_agrees_with_pybullet(kin, pb_robot, u):
+    dofs = _random_dofs(kin, u)
+    _set_pb(pb_robot, dofs)
+    for frame in (HAND_FRAME, "arm_4_link", "arm_7_link"):
+        T = kin.frame_pose(dofs, frame)
+        Tpb = pb_robot.link_pose(frame)
+        assert np.linalg.norm(Tpb[:3, 3] - T.translation) < 1e-3
+        assert np.linalg.norm(pin.log3(Tpb[:3, :3].T @ T.rotation)) < 1e-3
+
+
+@FAST
+@given(unit, unit)
+def test_ik_reaches_random_poses_and_pybullet_agrees(kin, pb_robot, u_target, u_seed):
+    target_dofs = _random_dofs(kin, u_target)
+    target_dofs[3:] = np.clip(target_dofs[3:], kin.lower[3:] + 0.2, kin.upper[3:] - 0.2)
+    target = kin.hand_pose(target_dofs)
+    seed = target_dofs.copy()
+    # a nearby but different start: the solver has to move every joint
+    seed[3:] += (np.asarray(u_seed[3:]) - 0.5) * 0.4
+    r = kin.ik(target, seed)
+    assert r.success, r.message
+    assert r.iterations >= 1 and r.residual < 2e-3
+    assert kin.within_limits(r.dofs)
+    np.testing.assert_allclose(r.dofs[:3], seed[:3])  # base fixed unless move_base
+    _set_pb(pb_robot, r.dofs)
+    assert np.linalg.norm(pb_robot.link_pose(HAND_FRAME)[:3, 3] - target.translation) < 1e-3
+
+
+def test_ik_unreachable_is_a_clear_failure(kin):
+    d = kin.neutral_dofs()
+    target = pin.SE3(hand_rotation(np.array([1.0, 0, 0])), np.array([2.5, 0.0, 0.9]))
+    r = kin.ik(target, d)
+    assert not r.success
+    assert "did not converge" in r.message and r.position_error_m > 0.5
+    assert kin.within_limits(r.dofs)  # never a configuration outside the limits
+
+
+def test_place_base_reaches_a_cup_pose_and_rejects_far_one(kin):
+    R = hand_rotation(np.array([1.0, 0, 0]))
+    near = pin.SE3(R, np.array([0.62, -0.05, 0.9]))
+    plan = place_base(kin, [near], BasePlacementConfig())
+    assert plan.success, plan.message
+    assert plan.base_xyyaw[0] <= 0.5 - 0.3 - 0.03 + 1e-9  # behind the table edge
+    assert np.linalg.norm(kin.hand_pose(plan.dofs[0]).translation - near.translation) < 1e-3
+    assert plan.margin_rad >= BasePlacementConfig().joint_margin_rad
+    far = pin.SE3(R, np.array([1.9, 0.0, 0.9]))  # a cup placed out of reach behind the table
+    bad = place_base(kin, [far], BasePlacementConfig())
+    assert not bad.success and "unreachable" in bad.message
+    assert bad.base_xyyaw is None and bad.dofs == []

@@ -1,0 +1,133 @@
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from ruckig import InputParameter
+
+from control.kinematics import N_DOF
+from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, _fill_input, plan, rrt_connect
+
+FAST = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+unit = st.lists(st.floats(0.0, 1.0), min_size=N_DOF, max_size=N_DOF)
+signed = st.lists(st.floats(-1.0, 1.0), min_size=N_DOF, max_size=N_DOF)
+
+
+def _limits(kin) -> MotionLimits:
+    L = MotionLimits.from_kinematics(kin)
+    L.min_position[:2], L.max_position[:2] = -1.0, 1.0
+    return L
+
+
+def _inside(L, u, margin=0.05):
+    u = np.asarray(u)
+    span = L.max_position - L.min_position
+    return L.min_position + margin * span + u * (1 - 2 * margin) * span
+
+
+def _check_samples(L, pos, vel, acc, dt, tol=1e-6):
+    assert not L.violations(pos, vel, acc, tol=tol) if pos.ndim == 1 else True
+    for k in range(len(pos)):
+        assert not L.violations(pos[k], vel[k], acc[k], tol=tol), L.violations(pos[k], vel[k], acc[k])
+    jerk = np.diff(acc, axis=0) / dt
+    assert np.all(np.abs(jerk) <= L.max_jerk * (1 + 1e-3) + 1e-6)
+
+
+def test_inputs_are_really_assigned(kin):
+    L = MotionLimits.from_kinematics(kin)
+    inp = InputParameter(N_DOF)
+    _fill_input(inp, L, np.zeros(N_DOF), np.zeros(N_DOF), np.zeros(N_DOF), np.ones(N_DOF) * 0.1)
+    np.testing.assert_allclose(inp.max_velocity, L.max_velocity)
+    np.testing.assert_allclose(inp.max_jerk, L.max_jerk)
+    np.testing.assert_allclose(inp.target_position, 0.1)
+    inp.max_velocity[0] = 123.0  # element-wise assignment is silently lost (Ruckig binding copies)
+    assert inp.max_velocity[0] != 123.0
+
+
+@FAST
+@given(unit, signed, signed, unit)
+def test_planned_trajectory_within_all_limits(kin, u0, v0, a0, u1):
+    L = _limits(kin)
+    start = _inside(L, u0, 0.2)
+    vel = np.asarray(v0) * L.max_velocity * 0.3
+    acc = np.asarray(a0) * L.max_acceleration * 0.3
+    target = _inside(L, u1)
+    traj = plan(L, start, target, vel, acc)
+    assert traj.duration_s > 0
+    dt = 1e-3
+    ts = np.arange(0.0, traj.duration_s, dt)
+    samples = [traj.sample(t) for t in ts] + [traj.sample(traj.duration_s)]
+    pos, v, a = (np.array(x) for x in zip(*samples))
+    _check_samples(L, pos, v, a, dt)
+    np.testing.assert_allclose(pos[-1], target, atol=1e-8)
+    np.testing.assert_allclose(v[-1], 0.0, atol=1e-8)
+
+
+@FAST
+@given(unit, unit, unit, st.integers(1, 400))
+def test_retargeting_is_continuous(kin, u0, u1, u2, switch_tick):
+    L = _limits(kin)
+    otg = OnlineTrajectory(L, _inside(L, u0))
+    otg.set_target(_inside(L, u1))
+    pos, vel, acc = [otg.position], [otg.velocity], [otg.acceleration]
+    for k in range(switch_tick + 800):
+        if k == switch_tick:
+            otg.set_target(_inside(L, u2))  # another cup: re-plan from the current state
+        s = otg.step()
+        assert np.all(np.abs(s.jerk) <= L.max_jerk * (1 + 1e-6) + 1e-9)
+        pos.append(s.position)
+        vel.append(s.velocity)
+        acc.append(s.acceleration)
+    pos, vel, acc = np.array(pos), np.array(vel), np.array(acc)
+    dt = CONTROL_DT_S
+    _check_samples(L, pos, vel, acc, dt)
+    # no jump in position, velocity or acceleration at any tick, the re-target included
+    assert np.all(np.abs(np.diff(pos, axis=0)) <= L.max_velocity * dt * (1 + 1e-6) + 1e-9)
+    assert np.all(np.abs(np.diff(vel, axis=0)) <= L.max_acceleration * dt * (1 + 1e-6) + 1e-9)
+    assert np.all(np.abs(np.diff(acc, axis=0)) <= L.max_jerk * dt * (1 + 1e-6) + 1e-9)
+
+
+def test_target_outside_limits_is_refused(kin):
+    L = _limits(kin)
+    bad = L.max_position + 0.1
+    try:
+        plan(L, _inside(L, np.full(N_DOF, 0.5)), bad)
+    except PlanningError as exc:
+        assert "outside the position limits" in str(exc)
+    else:
+        raise AssertionError("a target outside the joint limits must be refused")
+
+
+def test_rrt_connect_goes_around_an_obstacle():
+    # 2-D toy: a wall at x in [0.4, 0.6] for y < 0.8 between start and goal
+    def free_point(q):
+        return not (0.4 <= q[0] <= 0.6 and q[1] < 0.8)
+
+    def segment_free(a, b):
+        return all(free_point(a + (b - a) * s) for s in np.linspace(0, 1, 50))
+
+    start, goal = np.array([0.1, 0.1]), np.array([0.9, 0.1])
+    path = rrt_connect(start, goal, segment_free, np.zeros(2), np.ones(2), np.random.default_rng(0),
+                       max_iterations=2000, step=0.2)
+    assert path is not None
+    np.testing.assert_allclose(path[0], start)
+    np.testing.assert_allclose(path[-1], goal)
+    assert len(path) >= 3  # the straight segment is blocked
+    assert all(segment_free(a, b) for a, b in zip(path[:-1], path[1:]))
+
+
+@FAST
+@given(unit, unit, unit)
+def test_chained_segments_follow_straight_joint_lines(kin, u0, u1, u2):
+    # the collision checker validates straight joint-space segments: execution must follow them,
+    # also for a segment that starts where the previous one stopped (phase synchronisation)
+    L = _limits(kin)
+    pts = [_inside(L, u) for u in (u0, u1, u2)]
+    otg = OnlineTrajectory(L, pts[0])
+    for a, b in zip(pts[:-1], pts[1:]):
+        otg.set_target(b)
+        d = b - a
+        if d @ d < 1e-12:
+            continue
+        for s in otg.run_to_end():
+            x = s.position - a
+            t = x @ d / (d @ d)
+            assert np.abs(x - t * d).max() < 1e-4  # round-off ~1e-6; the bug this guards against gave 5e-2
