@@ -538,3 +538,182 @@ class PickExecutor:
         report["ruckig_update_us_max"] = float(np.max(us)) if us else None
         report["t_elapsed_s"] = self.scene.t_s - t_start
         return report
+
+
+class PickSession:
+    """A pick driven tick by tick, whose goal may change at any tick (the tele-operation loop).
+
+    ``PickExecutor.run`` executes one pick to the end; a proactive tele-operation controller
+    instead learns its goal while moving: an early estimate, later estimates, then the user's
+    confirmation. This class keeps one Ruckig update loop (:class:`OnlineTrajectory`) alive
+    across all of them:
+
+    * :meth:`set_goal` (cup, affordance) plans with :meth:`PickExecutor.plan_pick` from the
+      trajectory's current reference and re-targets the running motion (position, velocity
+      and acceleration continuous). When the hand is already beside another cup it first
+      backs out to that cup's pre-grasp. A handle-grasp that cannot be planned falls back to
+      a wrap-grasp of the same cup (noted in ``fallbacks``). A failed plan keeps the current
+      motion; it fails the session only for the confirmed goal.
+    * :meth:`set_hedge` (probabilities per cup) moves the base and torso toward the
+      probability-weighted mean of the candidate cups' pre-grasp base placements, arm kept as
+      it is (a pose that serves the likely cups; used before any commit).
+    * :meth:`confirm` (cup, affordance) is the user's confirmation: only from then on may the
+      hand close, and only on the confirmed cup.
+    * :meth:`tick` advances one 240 Hz control tick (reference to the motors, one physics step)
+      and returns the phase: ``idle``, ``hedge``, ``reach``, ``approach``, ``wait`` (at the
+      grasp pose, waiting for the confirmation), ``close``, ``lift``, ``held`` or ``failed``.
+
+    The hand may move from the pre-grasp to the grasp pose before the confirmation
+    (``approach_before_confirmation``); it never closes before it.
+    """
+
+    def __init__(self, executor: PickExecutor, estimates: list[CupEstimate | None],
+                 approach_before_confirmation: bool = True):
+        self.ex = executor
+        self.estimates = estimates
+        self.approach_early = approach_before_confirmation
+        self.traj = OnlineTrajectory(executor.limits, executor.current_dofs())
+        self.fingers = dict(executor.finger_open)
+        self.phase = "idle"
+        self.goal: tuple[int, str] | None = None
+        self.plan: PickPlan | None = None
+        self.queue: list[np.ndarray] = []
+        self.confirmed = False
+        self.message = ""
+        self.fallbacks = 0
+        self.n_plans = 0
+        self.plan_wall_s = 0.0
+        self.violation_ticks = 0
+        self.helper: int | None = None
+        self._close_ticks = 0
+        self._hedge_plans: dict[int, PickPlan | None] = {}
+
+    # ------------------------------------------------------------------ goals
+    def _plan(self, cup: int, affordance: str) -> PickPlan:
+        est = self.estimates[cup] if 0 <= cup < len(self.estimates) else None
+        t0 = time.perf_counter()
+        plan = self.ex.plan_pick(est, affordance, self.traj.position, cup, self.estimates)
+        if not plan.success and affordance == "handle":
+            wrap = self.ex.plan_pick(est, "wrap", self.traj.position, cup, self.estimates)
+            if wrap.success:
+                self.fallbacks += 1
+                plan = wrap
+        self.n_plans += 1
+        self.plan_wall_s += time.perf_counter() - t0
+        return plan
+
+    def set_goal(self, cup: int, affordance: str) -> bool:
+        """Head for (cup, affordance); True when a plan was found."""
+        if self.phase in ("close", "lift", "held"):
+            return False  # the hand is closing or holding: too late to change
+        if self.goal == (cup, affordance) and self.plan is not None:
+            return True
+        plan = self._plan(cup, affordance)
+        old = self.plan
+        if not plan.success:
+            self.message = plan.message
+            if self.confirmed:
+                self.phase = "failed"
+            return False
+        self.goal, self.plan = (cup, affordance), plan
+        self.queue = plan.reach_targets()
+        if old is not None and self.phase in ("approach", "wait"):
+            self.queue = [old.dofs_pregrasp, *self.queue]  # back out to the old pre-grasp first
+        self.traj.set_target(self.queue.pop(0))
+        self.phase = "reach"
+        return True
+
+    def set_hedge(self, probabilities: dict[int, float]) -> None:
+        if self.goal is not None or self.phase not in ("idle", "hedge"):
+            return
+        for cup in probabilities:
+            if cup not in self._hedge_plans:
+                plan = self._plan(cup, "wrap")
+                self._hedge_plans[cup] = plan if plan.success else None
+        w = {c: p_ for c, p_ in probabilities.items() if self._hedge_plans.get(c) is not None}
+        total = sum(w.values())
+        if total <= 0:
+            return
+        target = self.traj.position.copy() if self.traj.finished else self.traj.target.copy()
+        mean = sum(p_ * self._hedge_plans[c].dofs_pregrasp[:4] for c, p_ in w.items()) / total
+        target[:4] = mean  # base x, y, yaw and torso; the arm stays as it is
+        self.traj.set_target(np.clip(target, self.ex.kin.lower, self.ex.kin.upper))
+        self.phase = "hedge"
+
+    def confirm(self, cup: int, affordance: str) -> bool:
+        """The user's confirmation: from now on the hand may close, and only on ``cup``.
+
+        Re-targets first if the current goal is another cup or another affordance (a handle
+        goal that fell back to a wrap-grasp of the same cup stays). If the confirmed cup
+        cannot be planned for, the session fails: it never grasps an unconfirmed cup."""
+        self.confirmed = True
+        same_cup = self.goal is not None and self.goal[0] == cup and self.plan is not None
+        same_grasp = same_cup and (self.goal[1] == affordance or self.plan.affordance == "wrap")
+        if not same_grasp:
+            if self.phase in ("close", "lift", "held"):
+                self.phase, self.message = "failed", "confirmation came after the hand closed on another goal"
+                return False
+            if not self.set_goal(cup, affordance):  # (a failed session never closes the hand)
+                self.phase = "failed"
+                self.message = f"confirmed cup {cup} ({affordance}): {self.message}"
+                return False
+        return True
+
+    # ------------------------------------------------------------------ control tick
+    def _try_attach(self) -> None:
+        """Engage the grasp helper on the cup the closed fingers touch on the planned part.
+
+        Goals are indices of *perceived* cups, which need not be the simulator's order: the
+        touched cup is found by contact (physics), the one nearest the perceived position if
+        several are touched. If perception was wrong, that is the wrong cup, and the scenario's
+        ground-truth check counts a wrong-cup grasp."""
+        ex = self.ex
+        if not ex.cfg.grasp_helper or self.helper is not None or self.plan is None:
+            return
+        part = PART_LINK[self.plan.affordance]
+        est = self.estimates[self.plan.cup_index]
+        touched = []
+        for cup in ex.scene.cups:
+            on_part = {rl for rl, cl in ex._hand_contacts(cup.body_id) if rl in ex.finger_links and cl == part}
+            if len(on_part) >= ex.cfg.min_finger_contacts:
+                touched.append((float(np.linalg.norm(cup.position_m[:2] - est.position_m[:2])), cup.body_id))
+        if touched:
+            self.helper = ex._attach(min(touched)[1])
+
+    def tick(self) -> str:
+        ex = self.ex
+        s = self.traj.step()
+        ex._apply(s.position, s.velocity, self.fingers)
+        ex.scene.step(1)
+        if ex.limits.violations(s.position, s.velocity, s.acceleration, s.jerk):
+            self.violation_ticks += 1
+        if self.phase == "reach" and s.finished:
+            if self.queue:
+                self.traj.set_target(self.queue.pop(0))
+            elif self.confirmed or self.approach_early:
+                self.traj.set_target(self.plan.dofs_grasp)
+                self.phase = "approach"
+        elif self.phase == "approach" and s.finished:
+            self.phase = "wait"
+        if self.phase == "wait" and self.confirmed:
+            self.phase, self._close_ticks = "close", 0
+        if self.phase == "close":
+            n_close = max(1, int(ex.cfg.hand_close_s / CONTROL_DT_S))
+            self._close_ticks += 1
+            a = min(1.0, self._close_ticks / n_close)
+            self.fingers = {n: (1 - a) * ex.finger_open[n] + a * ex.finger_closed[n] for n in ex.finger_names}
+            if self._close_ticks >= n_close + int(ex.cfg.hand_settle_s / CONTROL_DT_S):
+                self._try_attach()
+                self.traj.set_target(self.plan.dofs_lift)
+                self.phase = "lift"
+        elif self.phase == "lift":
+            self._try_attach()
+            if s.finished:
+                self.phase = "held"
+        return self.phase
+
+    def summary(self) -> dict:
+        return {"phase": self.phase, "message": self.message, "plans": self.n_plans,
+                "plan_wall_s": round(self.plan_wall_s, 3), "handle_to_wrap_fallbacks": self.fallbacks,
+                "limit_violation_ticks": self.violation_ticks, "grasp_helper_engaged": self.helper is not None,
+                "goal": list(self.goal) if self.goal else None}

@@ -64,7 +64,7 @@ class SceneConfig:
     table_height_m: float = 0.80  # high enough that a handle-height grasp keeps the hey5 hand off the top
     table_front_x_m: float = 0.50  # table edge in front of TIAGo's base (base radius ~0.27 m)
     table_size_m: tuple[float, float] = (0.60, 1.20)  # depth (x) and width (y)
-    cup_region_x_m: tuple[float, float] = (0.56, 0.76)  # where cup centres are drawn
+    cup_region_x_m: tuple[float, float] = (0.55, 0.70)  # where cup centres are drawn (within the arm's reach)
     cup_region_y_m: tuple[float, float] = (-0.20, 0.20)
     min_cup_gap_m: float = 0.02  # clearance between cup footprints (handles included)
     max_distractors: int = 0  # non-cup objects on the table, labelled background

@@ -1,0 +1,92 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scenarios.pickup import PickupConfig, PickupError, perceived_index_of, reach_end_s, run
+
+REPO = Path(__file__).resolve().parents[2]
+MODE_KEYS = {"completion_s", "success_rate", "wrong_cup_grasps", "wrong_commits"}
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pickup") / "result.json"
+    cfg = PickupConfig(compare=True, reactive=True, oracle=True, proactive=True, trials=1, seed=0, json=out,
+                       plot=out.with_suffix(".png"))
+    run(cfg)
+    return json.loads(out.read_text()), out
+
+
+def test_json_has_documented_keys(compared):
+    result, out = compared
+    assert set(result["modes"]) == {"reactive", "oracle", "proactive"}
+    for mode, summary in result["modes"].items():
+        assert MODE_KEYS <= set(summary), mode
+        assert set(summary["completion_s"]) >= {"mean", "ci95"}
+    for mode in ("oracle", "proactive"):
+        assert {"time_saved_vs_reactive_s", "time_saved_vs_reactive_pct", "oracle_share"} <= set(result["modes"][mode])
+    for ep in result["episodes"]:
+        assert {"mode", "trial", "success", "completion_s", "commit_s", "commit_frame", "wrong_commits",
+                "retargets", "wrong_cup_grasp", "path_length_m"} <= set(ep)
+    assert out.with_suffix(".png").stat().st_size > 0
+
+
+def test_robot_picks_the_confirmed_cup(compared):
+    result, _ = compared
+    for ep in result["episodes"]:
+        assert ep["success"], ep["reason"]
+        assert not ep["wrong_cup_grasp"]
+        assert ep["control"]["limit_violation_ticks"] == 0
+
+
+def test_oracle_is_never_slower_than_reactive(compared):
+    """In simulated time (deterministic): knowing the target at t = 0 cannot cost time."""
+    result, _ = compared
+    t = {e["mode"]: e["completion_s"] for e in result["episodes"]}
+    assert t["oracle"] <= t["reactive"] + 1e-9
+    # the reactive robot starts only after the confirmation has crossed the channel
+    reactive = next(e for e in result["episodes"] if e["mode"] == "reactive")
+    assert reactive["confirmation_arrived_s"] >= reactive["confirmation_sent_s"] + 0.13
+
+
+def test_reach_end_from_speed():
+    t = np.arange(60) / 30.0
+    x = np.clip((t - 0.2) / 1.0, 0, 1)
+    s = 10 * x**3 - 15 * x**4 + 6 * x**5
+    g = np.stack([0.4 * s, 0 * s, 0 * s], axis=1)
+    end = reach_end_s({"t_s": t, "grip_center_m": g})
+    assert 1.05 < end < 1.25
+    assert reach_end_s({"t_s": t, "grip_center_m": np.zeros((60, 3))}) == pytest.approx(t[-1])
+
+
+def test_confirmed_point_maps_to_the_box_holding_it():
+    boxes = np.array([[0, 0, 10, 10], [20, 0, 30, 10], [-1, -1, -1, -1]])
+    assert perceived_index_of(boxes, np.array([25, 5])) == 1
+    assert perceived_index_of(boxes, np.array([14, 5])) == 0
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--proactive", "--th-target", "1.5"], "--th-target"),
+    (["--proactive", "--latency-ms", "-5"], "latency"),
+    (["--proactive", "--checkpoint", "/nonexistent/ckpt"], "--checkpoint"),
+    (["--proactive", "--recordings", "/nonexistent/dir"], "--recordings"),
+    (["--reactive", "--proactive"], "--compare"),
+])
+def test_bad_options_one_line(args, needle):
+    r = subprocess.run([sys.executable, "-m", "scenarios.pickup", *args], cwd=REPO, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode != 0
+    lines = [line for line in r.stderr.strip().splitlines() if line.strip()]
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_bad_recording_is_a_clear_error(tmp_path):
+    bad = tmp_path / "trial.npz"
+    np.savez(bad, format_version=np.int64(1))
+    with pytest.raises(PickupError, match="field"):
+        run(PickupConfig(proactive=True, recordings=bad, trials=1))
