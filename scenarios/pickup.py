@@ -71,7 +71,7 @@ class PickupConfig:
     jitter_ms: float = 20.0
     recordings: Path | None = None  # a trial .npz or a folder of them; else fresh reaches
     user: str = "gus"  # simulated user for fresh reaches (held out from the shipped IEN's training)
-    ien_frames: int = 15  # frames the IEN reads (its evaluated horizon); the estimate then holds
+    ien_frames: int = 60  # frames the IEN reads, from the first (the streaming state is never reset); the estimate then holds
     max_episode_s: float = 25.0
     json: Path | None = None
     video: Path | None = None

@@ -1,0 +1,283 @@
+"""Train an Intention Estimation Network (Kojima & Miura, Sec. 5.1).
+
+    python -m intent.train --modality depth|rgb|rgb-hand --scene ao|o --data DIR --out DIR
+                           [--epochs E] [--seed S] [--resume]
+    torchrun --nproc_per_node N -m intent.train ...   (data-parallel, gloo on CPU)
+
+Recipe: load the trials, split off validation trials, cut every training trial into
+10-frame sliding windows, fit the IEN with the KL divergence between the target
+Gaussian and the predicted heatmap (AdamW, warm-up + cosine), validate with the paper's
+f-value on the first 15 frames of the validation trials, checkpoint under
+DIR/checkpoints/<step>/ (model folder + optimiser state in safetensors +
+train_config.json), keep the best validation model in DIR/best/. Same seed and data ->
+same weights.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from safetensors.torch import load_file, save_file
+from tqdm import tqdm
+
+from intent.data import WindowDataset, load_trials, split_trials
+from intent.evaluate import SceneOnlyBaseline, evaluate_model
+from intent.ien import IEN, IENConfig, kl_loss
+
+
+@dataclass
+class TrainConfig:
+    modality: str = field(default="depth", metadata={"help": "depth | rgb | rgb-hand"})
+    scene: str = field(default="ao", metadata={"help": "ao (affordances + boxes) | o (boxes)"})
+    data: str = field(default="", metadata={"help": "folder of training trial files"})
+    out: str = field(default="", metadata={"help": "output folder (checkpoints/, best/, log)"})
+    epochs: int = field(default=6, metadata={"help": "passes over all training windows"})
+    seed: int = field(default=0, metadata={"help": "seeds init, split, shuffling, step picks"})
+    resume: bool = field(default=False, metadata={"help": "continue from the latest checkpoint"})
+    batch_size: int = field(default=32, metadata={
+        "help": "global windows per step (split over torchrun ranks)"})
+    lr: float = field(default=3e-3, metadata={"help": "peak AdamW learning rate"})
+    weight_decay: float = field(default=1e-4, metadata={"help": "AdamW weight decay"})
+    warmup_steps: int = field(default=50, metadata={"help": "linear warm-up steps"})
+    min_lr_ratio: float = field(default=0.05, metadata={"help": "cosine floor / peak"})
+    grad_clip: float = field(default=1.0, metadata={"help": "global grad-norm clip"})
+    window_frames: int = field(default=10, metadata={"help": "frames per window (paper: 10)"})
+    decode_steps: int = field(default=3, metadata={
+        "help": "steps of each window whose heatmap is supervised (random, saves compute)"})
+    mix_prob: float = field(default=0.9, metadata={
+        "help": "chance a window's non-target cups are swapped for other trials' cups "
+                "(stops layout memorisation)"})
+    early_fraction: float = field(default=0.5, metadata={
+        "help": "share of each batch drawn from windows starting at rest (the test feeds "
+                "frames 1..15 from the trial start)"})
+    early_max_start: int = field(default=10, metadata={
+        "help": "a window 'starts at rest' if it starts before this frame"})
+    shift_px: int = field(default=0, metadata={
+        "help": "random translation of each training window's hand frames, pixels "
+                "(the same for all its frames)"})
+    max_depth_mm: float = field(default=650.0, metadata={
+        "help": "depth modality: farther is background (IENConfig.max_depth_mm)"})
+    depth_near_mm: float = field(default=250.0, metadata={
+        "help": "depth modality: nearness 1 at this depth (IENConfig.depth_near_mm)"})
+    target_sigma_px: float = field(default=5.0, metadata={
+        "help": "std of the target Gaussian on the cup, robot pixels"})
+    val_fraction: float = field(default=0.1, metadata={"help": "trials held out for validation"})
+    log_every: int = field(default=25, metadata={"help": "steps per log line"})
+    checkpoint_every: int = field(default=200, metadata={"help": "steps per checkpoint"})
+    keep_checkpoints: int = field(default=3, metadata={"help": "step folders kept on disk"})
+    max_steps: int = field(default=0, metadata={"help": "stop after this many steps (0: all)"})
+    hand_mask_source: str = field(default="extractor", metadata={
+        "help": "rgb-hand masks: extractor (sim.hand_extraction, honest) | recorded"})
+    threads: int = field(default=1, metadata={"help": "torch threads per process"})
+
+
+def parse_args(argv=None) -> TrainConfig:
+    p = argparse.ArgumentParser(prog="python -m intent.train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in dataclasses.fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        help_ = f.metadata["help"]
+        if f.type in ("bool", bool):
+            p.add_argument(flag, dest=f.name, action="store_true", help=help_)
+        elif f.name in ("modality", "scene"):
+            p.add_argument(flag, dest=f.name, required=True, help=help_,
+                           choices={"modality": ("depth", "rgb", "rgb-hand"),
+                                    "scene": ("ao", "o")}[f.name])
+        elif f.name in ("data", "out"):
+            p.add_argument(flag, dest=f.name, required=True, help=help_)
+        else:
+            typ = {"int": int, "float": float, "str": str}[str(f.type)]
+            p.add_argument(flag, dest=f.name, type=typ, default=f.default, help=help_)
+    return TrainConfig(**vars(p.parse_args(argv)))
+
+
+def lr_at(step: int, total: int, cfg: TrainConfig) -> float:
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    progress = (step - cfg.warmup_steps) / max(total - cfg.warmup_steps, 1)
+    return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 *
+                     (1 + math.cos(math.pi * min(progress, 1.0))))
+
+
+# --------------------------------------------------------------------- optimiser files
+
+def save_optimizer(opt: torch.optim.Optimizer, path: Path) -> dict:
+    """AdamW state -> safetensors (tensors) + a JSON-able dict (hyper-parameters)."""
+    sd = opt.state_dict()
+    tensors = {}
+    for pid, st in sd["state"].items():
+        for k, v in st.items():
+            tensors[f"state.{pid}.{k}"] = torch.as_tensor(v).detach().clone().contiguous()
+    save_file(tensors, str(path))
+    return {"param_groups": sd["param_groups"]}
+
+
+def load_optimizer(opt: torch.optim.Optimizer, path: Path, meta: dict) -> None:
+    tensors = load_file(str(path))
+    state: dict = {}
+    for key, v in tensors.items():
+        _, pid, k = key.split(".", 2)
+        state.setdefault(int(pid), {})[k] = v
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+def latest_checkpoint(out: Path) -> Path | None:
+    d = out / "checkpoints"
+    steps = sorted((p for p in d.iterdir() if p.name.isdigit()), key=lambda p: int(p.name)) \
+        if d.is_dir() else []
+    return steps[-1] if steps else None
+
+
+# --------------------------------------------------------------------- main recipe
+
+def main(argv=None) -> dict:
+    cfg = parse_args(argv)
+    torch.set_num_threads(cfg.threads)
+    torch.use_deterministic_algorithms(True)
+
+    # -- processes: torchrun sets WORLD_SIZE / RANK; gloo works on CPU
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if world > 1:
+        dist.init_process_group("gloo")
+    master = rank == 0
+    if cfg.batch_size % world:
+        raise SystemExit(f"--batch-size {cfg.batch_size} must divide by {world} processes")
+
+    def log(msg: str) -> None:
+        if master:
+            tqdm.write(msg)
+            with open(out / "train_log.txt", "a") as fh:
+                fh.write(msg + "\n")
+
+    out = Path(cfg.out)
+    if not cfg.resume and latest_checkpoint(out) is not None:
+        raise SystemExit(f"{out} already holds checkpoints; pass --resume or a new --out")
+    if master:
+        out.mkdir(parents=True, exist_ok=True)
+
+    # -- data
+    model_config = IENConfig(modality=cfg.modality, scene=cfg.scene, max_depth_mm=cfg.max_depth_mm,
+                             depth_near_mm=cfg.depth_near_mm)
+    try:
+        trials = load_trials(cfg.data, model_config, target_sigma_px=cfg.target_sigma_px,
+                             hand_mask_source=cfg.hand_mask_source)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from e
+    train_trials, val_trials = split_trials(trials, cfg.val_fraction, cfg.seed)
+    data = WindowDataset(train_trials, model_config, cfg.window_frames, cfg.mix_prob,
+                         cfg.shift_px)
+    early = data.early_ids(cfg.early_max_start)
+    steps_per_epoch = max(len(data) // cfg.batch_size, 1)
+    total_steps = cfg.epochs * steps_per_epoch
+    if cfg.max_steps:
+        total_steps = min(total_steps, cfg.max_steps)
+
+    # -- model, optimiser
+    torch.manual_seed(cfg.seed)
+    model = IEN(model_config)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step, best = 0, {"val_f06_mean": -1.0, "step": -1}
+    if cfg.resume:
+        ck = latest_checkpoint(out)
+        if ck is not None:
+            meta = json.loads((ck / "train_config.json").read_text())
+            model.load_state_dict(IEN.from_pretrained(ck / "model").state_dict())
+            load_optimizer(opt, ck / "optimizer.safetensors", meta["optimizer"])
+            step, best = int(meta["step"]), meta["best"]
+    ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    baseline = SceneOnlyBaseline.fit(train_trials, cfg.scene, model_config.robot_width,
+                                     model_config.robot_height)
+    log(f"IEN {model_config.case}: {model.n_parameters():,} parameters | "
+        f"{len(train_trials)} train trials -> {len(data)} windows | {len(val_trials)} val "
+        f"trials | {world} process(es) | {total_steps} steps ({steps_per_epoch}/epoch)"
+        + (f" | resumed at step {step}" if step else ""))
+
+    def validate() -> dict:
+        if not val_trials:
+            return {"val_f06_mean": float("nan"), "val_f06": []}
+        model.eval()
+        r = evaluate_model(model, val_trials)
+        model.train()
+        f06 = r["th_target"]["0.6"]["f"]
+        return {"val_f06_mean": float(np.mean(f06)), "val_f06": [round(v, 4) for v in f06]}
+
+    def save(step: int, val: dict) -> None:
+        nonlocal best
+        if val["val_f06_mean"] > best["val_f06_mean"] or not val_trials:
+            best = {"val_f06_mean": val["val_f06_mean"], "step": step}
+            model.save_pretrained(out / "best")
+            baseline.save(out / "best")
+        d = out / "checkpoints" / f"{step}"
+        tmp = out / "checkpoints" / f".{step}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        model.save_pretrained(tmp / "model")
+        baseline.save(tmp / "model")
+        meta = {"train_config": dataclasses.asdict(cfg), "step": step,
+                "total_steps": total_steps, "world_size": world, "validation": val,
+                "best": best, "optimizer": save_optimizer(opt, tmp / "optimizer.safetensors")}
+        (tmp / "train_config.json").write_text(json.dumps(meta, indent=2) + "\n")
+        shutil.rmtree(d, ignore_errors=True)
+        tmp.rename(d)
+        old = sorted((p for p in d.parent.iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
+        for p in old[:-cfg.keep_checkpoints]:
+            shutil.rmtree(p)
+
+    # -- training loop
+    model.train()
+    bar = tqdm(total=total_steps, initial=step, disable=not master, desc=model_config.case,
+               dynamic_ncols=True, file=sys.stderr, mininterval=2.0)
+    running, t0 = [], time.time()
+    while step < total_steps:
+        epoch, pos = divmod(step, steps_per_epoch)
+        perm = np.random.default_rng([cfg.seed, epoch]).permutation(len(data))
+        n_early = int(round(cfg.batch_size * cfg.early_fraction)) if len(early) else 0
+        n_uniform = cfg.batch_size - n_early
+        step_rng = np.random.default_rng([cfg.seed, step, 1])
+        ids = np.concatenate([step_rng.choice(early, n_early, replace=len(early) < n_early),
+                              perm[pos * n_uniform:(pos + 1) * n_uniform]])[rank::world]
+        steps = sorted(step_rng.permutation(cfg.window_frames)[:cfg.decode_steps].tolist())
+        hand, scene, target = data.batch(ids, seed=(cfg.seed, step))
+        for group in opt.param_groups:
+            group["lr"] = lr_at(step, total_steps, cfg)
+        logits, _ = ddp(hand, scene, decode_steps=steps)
+        loss = kl_loss(logits, model.grid_target(target)[:, None].expand_as(logits))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        step += 1
+        running.append(loss.item())
+        bar.update(1)
+        if step % cfg.log_every == 0 or step == total_steps:
+            log(f"step {step}/{total_steps} | epoch {epoch + 1} | loss {np.mean(running):.4f} | "
+                f"lr {group['lr']:.2e} | {(time.time() - t0) / len(running):.3f} s/step")
+            running, t0 = [], time.time()
+        if step % cfg.checkpoint_every == 0 or step == total_steps:
+            if master:
+                val = validate()
+                save(step, val)
+                log(f"step {step}: val f(th 0.6) mean {val['val_f06_mean']:.3f} | frames 1..15 "
+                    f"{val['val_f06']} | best step {best['step']}")
+            if world > 1:
+                dist.barrier()
+    bar.close()
+    if world > 1:
+        dist.destroy_process_group()
+    return {"step": step, "best": best}
+
+
+if __name__ == "__main__":
+    main()
