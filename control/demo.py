@@ -15,13 +15,14 @@ diagnostics (perception errors against ground truth, grasp helper, contacts).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from sim.cli import OneLineArgumentParser
 
 
 @dataclasses.dataclass
@@ -37,14 +38,8 @@ class DemoConfig:
     grasp_helper: bool = True
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
 def parse_args(argv: list[str] | None = None) -> DemoConfig:
-    ap = _OneLineParser(prog="python -m control.demo", description=__doc__.split("\n\n")[0])
+    ap = OneLineArgumentParser(prog="python -m control.demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, required=True)
     ap.add_argument("--cup", type=int, required=True, help="index of the cup to pick")
     ap.add_argument("--affordance", choices=("handle", "wrap"), required=True)

@@ -19,11 +19,9 @@ evaluation commands render (and cache) their own data the same way.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +36,7 @@ import sim.cups
 import sim.robot
 import sim.scene
 import sim.textures
+from sim.cli import OneLineArgumentParser
 from sim.scene import SceneConfig, TableScene
 
 _RENDER_MODULES = (sim.scene, sim.cups, sim.camera, sim.textures, sim.robot)
@@ -241,14 +240,8 @@ def augment_example(
 
 
 # ---------------------------------------------------------------- CLI
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(prog="python -m intent.affordance_data", description="Render an affordance dataset split.")
+    ap = OneLineArgumentParser(prog="python -m intent.affordance_data", description="Render an affordance dataset split.")
     ap.add_argument("--scenes", type=int, required=True)
     ap.add_argument("--seed", type=int, required=True)
     ap.add_argument("--split", choices=sorted(SPLITS), default="train")

@@ -73,7 +73,7 @@ class AffordanceNetConfig:
     min_cup_pixels: int = 6  # smaller groups are dropped (noise, not a cup)
     max_vote_distance_px: float = 20.0  # pixels voting farther than this from any centre stay unassigned
     # predict() under bfloat16 autocast: "auto" = where the CPU has native bf16 (AVX512-BF16 /
-    # AMX: ~2x faster, same metrics, see docs/results-affordance.md), "on", or "off" (float32)
+    # AMX: ~2x faster, same metrics, see docs/results.md), "on", or "off" (float32)
     bf16_inference: str = "auto"
 
     def to_dict(self) -> dict:

@@ -23,7 +23,6 @@ plus ``"hard": {same keys}`` and ``"meta": {...}`` (checkpoint, seeds, threads, 
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -38,6 +37,7 @@ from tqdm import tqdm
 
 from intent.affordance_data import AffordanceDataConfig, load_or_render
 from intent.affordance_net import AffordanceNet, assign_to_cups
+from sim.cli import OneLineArgumentParser
 from sim.labels import AFFORDANCE_NAMES
 
 AFFORDANCE_CLASSES = AFFORDANCE_NAMES[1:]  # contain, wrap-grasp, handle-grasp
@@ -185,14 +185,8 @@ class EvaluateAffordanceConfig:
     cache_dir: Path | None = Path("data/affordance")
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
 def parse_args(argv: list[str] | None = None) -> EvaluateAffordanceConfig:
-    ap = _Parser(prog="python -m intent.evaluate_affordance", description=__doc__.split("\n\n")[0])
+    ap = OneLineArgumentParser(prog="python -m intent.evaluate_affordance", description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", type=Path, required=True, help="directory with config.json + model.safetensors")
     ap.add_argument("--scenes", type=int, required=True, help="scenes per split (val and hard)")
     ap.add_argument("--seed", type=int, required=True)

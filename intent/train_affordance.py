@@ -38,6 +38,7 @@ from intent.affordance_net import (
     instance_targets,
 )
 from intent.evaluate_affordance import confusion_matrix, iou_from_confusion
+from sim.cli import OneLineArgumentParser
 
 STATE_NAME = "train_state.safetensors"
 
@@ -63,12 +64,7 @@ class TrainAffordanceConfig:
 def parse_args(argv: list[str] | None = None) -> TrainAffordanceConfig:
     """argparse built from the dataclass fields (--scenes, --seed, --out are required)."""
 
-    class Parser(argparse.ArgumentParser):
-        def error(self, message: str):
-            sys.stderr.write(f"{self.prog}: error: {message}\n")
-            raise SystemExit(2)
-
-    ap = Parser(prog="python -m intent.train_affordance", description="Train AffordanceNet on rendered scenes.")
+    ap = OneLineArgumentParser(prog="python -m intent.train_affordance", description="Train AffordanceNet on rendered scenes.")
     for f in dataclasses.fields(TrainAffordanceConfig):
         flag = "--" + f.name.replace("_", "-")
         required = f.default is dataclasses.MISSING

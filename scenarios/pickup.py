@@ -27,7 +27,6 @@ Completion time: t = 0 until the confirmed cup's bottom is 5 cm above where it s
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -40,6 +39,7 @@ import numpy as np
 
 from scenarios.channel import LatencyChannel
 from scenarios.report import MODES, aggregate, format_table
+from sim.cli import OneLineArgumentParser
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_IEN = REPO / "checkpoints" / "depth-ao"
@@ -294,6 +294,7 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
         confirmed_cup = perceived_index_of(percept.cup_bboxes_px, confirm_px)
         confirmed_grasp = ep["grasp_type"]
         ep["n_cups_perceived"] = len(seen)
+        ep["target_perceived"] = int(confirmed_cup)  # the target's index among the perceived cups
         t_confirm = reach_end_s(trial)
         ep["confirmation_sent_s"] = t_confirm
 
@@ -400,7 +401,7 @@ def plot_episode(log: EpisodeLog, ep: dict, path: Path) -> None:
     if log.probs:
         probs = np.array(log.probs)
         for i in range(probs.shape[1]):
-            ax.plot(log.t_s, probs[:, i], marker="o", ms=3, label=f"cup {i}" + (" (target)" if i == ep["target"] else ""))
+            ax.plot(log.t_s, probs[:, i], marker="o", ms=3, label=f"cup {i}" + (" (target)" if i == ep.get("target_perceived") else ""))
     ax.axhline(ep.get("th_target", 0.6), color="grey", ls=":", label="th_target")
     if ep.get("commit_s") is not None:
         ax.axvline(ep["commit_s"], color="k", ls="--", label=f"commit (frame {ep['commit_frame']})")
@@ -426,7 +427,8 @@ def plot_episode(log: EpisodeLog, ep: dict, path: Path) -> None:
 
 
 class VideoWriter:
-    """Robot view with the IEN heatmap overlaid, beside the user's hand view."""
+    """Three panels: the robot view the IEN reads (at reset) with its current heatmap
+    overlaid, the robot's live head camera, and the user's hand (depth) view."""
 
     def __init__(self, path: Path, trial: dict, every_ticks: int = 8):
         import cv2
@@ -435,26 +437,32 @@ class VideoWriter:
         self.writer = None
         self.path = path
         self.n = 0
+        self.reference_rgb: np.ndarray | None = None
 
     def __call__(self, scene, session, heat: np.ndarray | None) -> None:
+        cv2 = self.cv2
+        if self.reference_rgb is None:
+            self.reference_rgb = scene.observe()["rgb"]
         self.n += 1
         if self.n % self.every:
             return
-        cv2 = self.cv2
-        view = scene.observe()["rgb"].astype(np.float32)
+        view = self.reference_rgb.astype(np.float32)
         if heat is not None:
-            hm = cv2.resize(heat / max(heat.max(), 1e-9), (view.shape[1], view.shape[0]))
+            hm = cv2.resize(heat / max(float(heat.max()), 1e-9), (view.shape[1], view.shape[0]))
             view = 0.6 * view + 0.4 * cv2.applyColorMap((hm * 255).astype(np.uint8), cv2.COLORMAP_JET)[..., ::-1]
-        view = cv2.resize(view.astype(np.uint8), (320, 240), interpolation=cv2.INTER_NEAREST)
+        size = (320, 240)
+        view = cv2.resize(view.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
+        live = cv2.resize(scene.observe()["rgb"], size, interpolation=cv2.INTER_NEAREST)
         t = scene.t_s
         k = min(int(t * float(self.trial["fps"])), len(self.trial["t_s"]) - 1)
-        d = self.trial["hand_depth_mm"][k].astype(np.float32)
-        d = np.clip(d / 1500.0 * 255, 0, 255).astype(np.uint8)
-        hand = cv2.resize(cv2.applyColorMap(d, cv2.COLORMAP_BONE), (320, 240), interpolation=cv2.INTER_NEAREST)
-        frame = np.concatenate([view[..., ::-1], hand], axis=1).copy()
-        cv2.putText(frame, f"t {t:5.2f} s  {session.phase}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
+        d = np.clip(self.trial["hand_depth_mm"][k].astype(np.float32) / 1500.0 * 255, 0, 255).astype(np.uint8)
+        hand = cv2.resize(cv2.applyColorMap(d, cv2.COLORMAP_BONE), size, interpolation=cv2.INTER_NEAREST)
+        frame = np.concatenate([view[..., ::-1], live[..., ::-1], hand], axis=1).copy()
+        cv2.putText(frame, f"t {t:5.2f} s  robot: {session.phase}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1)
+        cv2.putText(frame, f"hand frame {k + 1}", (646, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
         if self.writer is None:
-            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), 30, (640, 240))
+            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), 30, (frame.shape[1], 240))
             if not self.writer.isOpened():
                 raise PickupError(f"--video {self.path}: cannot open a video writer there")
         self.writer.write(frame)
@@ -465,14 +473,8 @@ class VideoWriter:
 
 
 # ----------------------------------------------------------------------------- CLI
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
 def parse_args(argv: list[str] | None = None) -> PickupConfig:
-    ap = _OneLineParser(prog="python -m scenarios.pickup",
+    ap = OneLineArgumentParser(prog="python -m scenarios.pickup",
                         description="Tele-operated cup pickup: proactive (IEN) vs reactive, with the time saved.")
     d = PickupConfig()
     for m in MODES:

@@ -26,7 +26,6 @@ the perceived target (``sim.user.kinematics_reach``). The scene is trial 0 of se
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import multiprocessing as mp
@@ -38,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.cli import OneLineArgumentParser
 from sim.hand import UserRoom, render_reach
 from sim.hand_camera import HandCameraConfig
 from sim.recording import FORMAT_VERSION, RecordingError, load_trial, save_trial
@@ -365,14 +365,8 @@ def read_kinematics_csv(path: Path) -> dict:
 
 
 # ----------------------------------------------------------------------------- CLI
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
 def parse_args(argv: list[str] | None = None) -> RecordConfig:
-    ap = _OneLineParser(prog="python -m sim.record", description=__doc__.split("\n\n")[0])
+    ap = OneLineArgumentParser(prog="python -m sim.record", description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=0, help="number of trials (generator mode)")
     ap.add_argument("--seed", type=int, required=True, help="dataset seed S: trial i is a function of (S, i)")
     ap.add_argument("--out", type=Path, required=True, help="output folder (generator) or .npz file (--kinematics)")

@@ -43,6 +43,7 @@ import pybullet as p
 
 from sim import labels
 from sim.camera import Lighting, PinholeCamera, depth_to_mm, render, split_segmentation
+from sim.cli import OneLineArgumentParser
 from sim.cups import CUP_LINK_AFFORDANCE, CupSpec, build_cup, sample_cup_geometry
 from sim.robot import HOME_POSTURE, Tiago
 from sim.textures import TEXTURE_FAMILIES, make_texture, random_color, texture_file
@@ -184,10 +185,11 @@ class TableScene:
         table_rgb = random_color(rng, cfg.texture_family) * rng.uniform(0.5, 1.0)
         self.table_id = self._textured_box([depth / 2, width / 2, top], [cx, 0, cfg.table_height_m - top], table_rgb, rng)
         leg_h = (cfg.table_height_m - 2 * top) / 2
+        self.table_leg_ids = []
         for sx in (-1, 1):
             for sy in (-1, 1):
-                self._textured_box([0.02, 0.02, leg_h], [cx + sx * (depth / 2 - 0.04), sy * (width / 2 - 0.04), leg_h],
-                                   table_rgb * 0.8, rng)
+                self.table_leg_ids.append(self._textured_box([0.02, 0.02, leg_h], [cx + sx * (depth / 2 - 0.04), sy * (width / 2 - 0.04), leg_h],
+                                   table_rgb * 0.8, rng))
         p.changeDynamics(self.table_id, -1, lateralFriction=0.8, physicsClientId=c)
 
     def _visible(self, points_world: np.ndarray, world_T_camera: np.ndarray, margin_px: float) -> bool:
@@ -355,14 +357,8 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, no usage dump
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
 def parse_args(argv: list[str] | None = None) -> SceneCommand:
-    ap = _OneLineParser(prog="python -m sim.scene", description="Render one cup-table scene from a seed.")
+    ap = OneLineArgumentParser(prog="python -m sim.scene", description="Render one cup-table scene from a seed.")
     ap.add_argument("--seed", type=int, required=True)
     ap.add_argument("--cups", type=int, required=True, help="2 or 3")
     ap.add_argument("--out", type=Path, required=True)
