@@ -113,9 +113,30 @@ class PlannedTrajectory:
         return np.array(p), np.array(v), np.array(a)
 
 
+def _position_limit_violations(limits: MotionLimits, traj: Trajectory, tol: float = 1e-9) -> list[int]:
+    """Dofs that leave their position limits anywhere on the trajectory (Ruckig's position
+    extrema, and samples every 2 ms: the extrema of unsynchronised re-plans were seen to
+    miss the sampled minimum by ~2 cm)."""
+    lo, hi = limits.min_position - tol, limits.max_position + tol
+    bad = {i for i, e in enumerate(traj.position_extrema) if e.min < lo[i] or e.max > hi[i]}
+    for t in np.linspace(0.0, traj.duration, max(50, int(traj.duration / 0.002))):
+        p = np.asarray(traj.at_time(float(t))[0])
+        bad |= set(np.flatnonzero((p < lo) | (p > hi)).tolist())
+    return sorted(bad)
+
+
 def plan(limits: MotionLimits, start_position, target_position, start_velocity=None,
          start_acceleration=None) -> PlannedTrajectory:
-    """Time-optimal, time-synchronised, jerk-limited trajectory to ``target_position`` (at rest)."""
+    """Time-optimal, time-synchronised, jerk-limited trajectory to ``target_position`` (at rest).
+
+    Ruckig's community version ignores position limits. From a moving start, time
+    synchronisation can stretch a dof's profile so that it overshoots past its limit (seen:
+    arm_4 started 0.55 rad inside its lower limit, moving toward it at 0.47 rad/s, with its
+    target near the limit). The plan's exact position extrema are therefore checked; dofs
+    that leave their limits are re-planned without synchronisation (each then brakes as early
+    as its own limits allow), and a start state that cannot be stopped within the limits at
+    all raises :class:`PlanningError`.
+    """
     n = limits.n_dof
     target = _check_target(limits, target_position)
     vel = np.zeros(n) if start_velocity is None else start_velocity
@@ -127,6 +148,14 @@ def plan(limits: MotionLimits, start_position, target_position, start_velocity=N
     t0 = time.perf_counter()
     result = otg.calculate(inp, traj)
     dt_us = (time.perf_counter() - t0) * 1e6
+    if result in (Result.Working, Result.Finished):
+        bad = _position_limit_violations(limits, traj)
+        if bad:
+            inp.per_dof_synchronization = [Synchronization.No if i in bad else Synchronization.Time for i in range(n)]
+            result = otg.calculate(inp, traj)
+            if result in (Result.Working, Result.Finished) and _position_limit_violations(limits, traj):
+                names = [DOF_NAMES[i] if n == len(DOF_NAMES) else str(i) for i in _position_limit_violations(limits, traj)]
+                raise PlanningError(f"the start state cannot be stopped within the position limits of {names}")
     if result not in (Result.Working, Result.Finished):
         raise PlanningError(f"Ruckig failed: {result}")
     return PlannedTrajectory(traj, float(traj.duration), dt_us)

@@ -1,5 +1,6 @@
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from ruckig import InputParameter
 
@@ -50,6 +51,13 @@ def test_planned_trajectory_within_all_limits(kin, u0, v0, a0, u1):
     vel = np.asarray(v0) * L.max_velocity * 0.3
     acc = np.asarray(a0) * L.max_acceleration * 0.3
     target = _inside(L, u1)
+    # A start moving toward a limit faster than it can brake before it cannot stay within the
+    # limits (and plan() says so, see the test below); keep the states that can, with margin:
+    # braking distance <= v^2 / 2a + |v| a / j + a0^2-term, conservatively.
+    room = np.where(vel < 0, start - L.min_position, L.max_position - start)
+    a = L.max_acceleration
+    brake = vel**2 / (2 * a) + np.abs(vel) * a / L.max_jerk + np.abs(acc) ** 2 / (2 * L.max_jerk) * 4
+    assume(np.all(brake < 0.8 * room))
     traj = plan(L, start, target, vel, acc)
     assert traj.duration_s > 0
     dt = 1e-3
@@ -59,6 +67,15 @@ def test_planned_trajectory_within_all_limits(kin, u0, v0, a0, u1):
     _check_samples(L, pos, v, a, dt)
     np.testing.assert_allclose(pos[-1], target, atol=1e-8)
     np.testing.assert_allclose(v[-1], 0.0, atol=1e-8)
+
+
+def test_unstoppable_start_is_a_clear_failure(kin):
+    L = _limits(kin)
+    start = _inside(L, np.zeros(N_DOF), 0.2)
+    vel = np.zeros(N_DOF)
+    vel[7] = -0.3 * L.max_velocity[7]  # arm_4 at 1.37 rad/s toward its lower limit, 0.55 rad away
+    with pytest.raises(PlanningError, match="cannot be stopped within the position limits"):
+        plan(L, start, _inside(L, np.zeros(N_DOF)), vel, np.zeros(N_DOF))
 
 
 @FAST
