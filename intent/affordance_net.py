@@ -40,10 +40,10 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from sim.labels import AFFORDANCE_NAMES
+from sim.weights import load_checked_weights
 
 MODEL_TYPE = "teleop-intent/affordance-net"
 N_CLASSES = len(AFFORDANCE_NAMES)  # background, contain, wrap-grasp, handle-grasp
@@ -245,28 +245,7 @@ class AffordanceNet(nn.Module):
         except TypeError as exc:
             raise ValueError(f"{config_path}: bad affordance config: {exc}") from exc
         model = cls(config)
-        try:
-            state = load_file(str(weights_path))
-        except (SafetensorError, OSError, ValueError) as exc:
-            raise ValueError(f"{weights_path} is not a readable safetensors file: {exc}") from exc
-        expected = model.state_dict()
-        missing = sorted(set(expected) - set(state))
-        unexpected = sorted(set(state) - set(expected))
-        if missing or unexpected:
-            raise ValueError(
-                f"{weights_path} does not match the affordance-net architecture in {config_path}: "
-                f"missing {missing[:5]}{'...' if len(missing) > 5 else ''}, "
-                f"unexpected {unexpected[:5]}{'...' if len(unexpected) > 5 else ''}"
-            )
-        for name, tensor in state.items():
-            if tensor.shape != expected[name].shape or tensor.dtype != expected[name].dtype:
-                raise ValueError(
-                    f"{weights_path}: tensor {name} has shape {tuple(tensor.shape)} {tensor.dtype}, "
-                    f"expected {tuple(expected[name].shape)} {expected[name].dtype}"
-                )
-            if tensor.is_floating_point() and not torch.isfinite(tensor).all():
-                raise ValueError(f"{weights_path}: tensor {name} contains NaN or Inf")
-        model.load_state_dict(state)
+        load_checked_weights(model, weights_path, ValueError, config_path)
         model.eval()
         return model
 

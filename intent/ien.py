@@ -28,9 +28,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
+
+from sim.weights import load_checked_weights
 
 MODALITIES = ("depth", "rgb", "rgb-hand")
 SCENES = ("ao", "o")
@@ -453,23 +454,7 @@ class IEN(nn.Module):
         except (TypeError, ValueError) as e:
             raise CheckpointError(f"{cfg_path} has an invalid IEN config: {e}") from e
         model = cls(config)
-        try:
-            state = load_file(str(w_path))
-        except (SafetensorError, OSError, ValueError) as e:
-            raise CheckpointError(f"{w_path} is not a readable safetensors file: {e}") from e
-        expected = model.state_dict()
-        missing = sorted(set(expected) - set(state))
-        unexpected = sorted(set(state) - set(expected))
-        if missing or unexpected:
-            raise CheckpointError(f"{w_path} does not match the config: missing {missing[:5]}, "
-                                  f"unexpected {unexpected[:5]}")
-        for k, v in state.items():
-            if v.shape != expected[k].shape:
-                raise CheckpointError(f"{w_path}: tensor {k} has shape {tuple(v.shape)}, "
-                                      f"config expects {tuple(expected[k].shape)}")
-            if not torch.isfinite(v).all():
-                raise CheckpointError(f"{w_path}: tensor {k} contains NaN or inf")
-        model.load_state_dict(state)
+        load_checked_weights(model, w_path, CheckpointError, cfg_path)
         return model.eval()
 
     def n_parameters(self) -> int:

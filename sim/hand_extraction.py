@@ -149,8 +149,7 @@ def build_segmenter(config: HandSegmenterConfig):
 
 def load_segmenter(directory: str | Path = DEFAULT_CHECKPOINT):
     """``HandSegmenter`` from ``directory`` (config.json + model.safetensors), eval mode."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
+    from sim.weights import load_checked_weights
 
     directory = Path(directory)
     cfg_path, w_path = directory / CONFIG_NAME, directory / WEIGHTS_NAME
@@ -163,14 +162,7 @@ def load_segmenter(directory: str | Path = DEFAULT_CHECKPOINT):
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{cfg_path}: bad hand segmenter config ({exc})") from None
     model = build_segmenter(cfg)
-    try:
-        state = load_file(str(w_path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ValueError(f"{w_path} is not a readable safetensors file: {exc}") from None
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as exc:
-        raise ValueError(f"{w_path} does not fit the config in {cfg_path}: {exc}") from None
+    load_checked_weights(model, w_path, ValueError, cfg_path)
     return model.eval()
 
 
