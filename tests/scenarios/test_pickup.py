@@ -15,7 +15,7 @@ MODE_KEYS = {"completion_s", "success_rate", "wrong_cup_grasps", "wrong_commits"
 @pytest.fixture(scope="module")
 def compared(tmp_path_factory):
     out = tmp_path_factory.mktemp("pickup") / "result.json"
-    cfg = PickupConfig(compare=True, reactive=True, oracle=True, proactive=True, trials=1, seed=0, json=out,
+    cfg = PickupConfig(compare=True, reactive=True, oracle=True, proactive=True, trials=2, seed=0, json=out,
                        plot=out.with_suffix(".png"))
     run(cfg)
     return json.loads(out.read_text()), out
@@ -43,14 +43,16 @@ def test_robot_picks_the_confirmed_cup(compared):
         assert ep["control"]["limit_violation_ticks"] == 0
 
 
-def test_oracle_is_never_slower_than_reactive(compared):
-    """In simulated time (deterministic): knowing the target at t = 0 cannot cost time."""
+def test_proactive_and_oracle_never_slower_than_reactive(compared):
+    """In simulated time (deterministic), on these episodes with the shipped checkpoint."""
     result, _ = compared
-    t = {e["mode"]: e["completion_s"] for e in result["episodes"]}
-    assert t["oracle"] <= t["reactive"] + 1e-9
+    for trial in {e["trial"] for e in result["episodes"]}:
+        t = {e["mode"]: e["completion_s"] for e in result["episodes"] if e["trial"] == trial}
+        assert t["oracle"] <= t["reactive"] + 1e-9, trial
+        assert t["proactive"] <= t["reactive"] + 1e-9, trial
     # the reactive robot starts only after the confirmation has crossed the channel
-    reactive = next(e for e in result["episodes"] if e["mode"] == "reactive")
-    assert reactive["confirmation_arrived_s"] >= reactive["confirmation_sent_s"] + 0.13
+    for reactive in (e for e in result["episodes"] if e["mode"] == "reactive"):
+        assert reactive["confirmation_arrived_s"] >= reactive["confirmation_sent_s"] + 0.13
 
 
 def test_reach_end_from_speed():
