@@ -186,9 +186,7 @@ def perceive(obs: dict, affordance_net, source: str) -> RobotPerception:
         aff, inst, boxes = obs["affordance"], obs["cup_instance"], obs["cup_bboxes_px"]
     estimates = estimate_cups({**obs, "affordance": aff, "cup_instance": inst, "cup_bboxes_px": boxes})
     cam_xy = obs["world_T_camera"][:2, 3]
-    grasps = []
-    for est in estimates:
-        grasps.append(predicted_grasp(est, cam_xy))
+    grasps = [predicted_grasp(est, cam_xy) for est in estimates]
     return RobotPerception(aff, inst, np.asarray(boxes).reshape(-1, 4), estimates, grasps, source)
 
 
@@ -223,23 +221,16 @@ def perceived_index_of(boxes: np.ndarray, point_px: np.ndarray) -> int:
 # ----------------------------------------------------------------------------- models
 @dataclass
 class Models:
-    ien_dir: Path
+    estimator: object  # intent.streaming.StreamingEstimator (reset per episode)
     affordance_net: object | None
-    _estimator: object = None
-
-    def estimator(self):
-        from intent.streaming import StreamingEstimator
-
-        if self._estimator is None:
-            self._estimator = StreamingEstimator.from_pretrained(self.ien_dir)
-        return self._estimator
 
 
 def load_models(cfg: PickupConfig) -> Models:
     from intent.ien import IEN
+    from intent.streaming import StreamingEstimator
 
     try:
-        IEN.from_pretrained(cfg.checkpoint)
+        estimator = StreamingEstimator(IEN.from_pretrained(cfg.checkpoint))
     except (OSError, ValueError) as exc:
         raise PickupError(f"--checkpoint {cfg.checkpoint}: {exc}") from None
     net = None
@@ -250,13 +241,12 @@ def load_models(cfg: PickupConfig) -> Models:
             net = AffordanceNet.from_pretrained(cfg.affordance_checkpoint)
         except (OSError, ValueError) as exc:
             raise PickupError(f"affordance checkpoint {cfg.affordance_checkpoint}: {exc}") from None
-    return Models(Path(cfg.checkpoint), net)
+    return Models(estimator, net)
 
 
-def hand_frame(trial: dict, k: int, modality: str) -> tuple[np.ndarray, np.ndarray | None]:
-    if modality == "depth":
-        return trial["hand_depth_mm"][k], None
-    return trial["hand_rgb"][k], None
+def hand_frame(trial: dict, k: int, modality: str) -> np.ndarray:
+    """Frame k as the IEN's modality reads it (rgb-hand extracts the hand itself, from RGB)."""
+    return trial["hand_depth_mm" if modality == "depth" else "hand_rgb"][k]
 
 
 # ----------------------------------------------------------------------------- one episode
@@ -308,7 +298,7 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
 
         estimator = None
         if mode in ("proactive", "hedge"):
-            estimator = models.estimator()
+            estimator = models.estimator
             estimator.reset(affordance=percept.affordance, cup_bboxes_px=percept.cup_bboxes_px)
         executor = PickExecutor(scene)
         session = PickSession(executor, percept.estimates)
@@ -325,8 +315,7 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
                 kind = msg[0]
                 if kind == "frame":
                     k = msg[1]
-                    frame, mask = hand_frame(trial, k, estimator.config.modality)
-                    heat = estimator.step(frame, mask)
+                    heat = estimator.step(hand_frame(trial, k, estimator.config.modality))
                     if not np.all(np.isfinite(heat)):
                         raise RuntimeError("IEN heatmap contains NaN")
                     probs = estimator.probabilities(heat)
@@ -520,10 +509,11 @@ def run(cfg: PickupConfig) -> dict:
     models = load_models(cfg)
     trials = load_trials(cfg)
     modes = cfg.modes()
+    shown_mode = "proactive" if "proactive" in modes else modes[-1]  # the episode --plot/--video show
     episodes = []
     for i, trial in enumerate(trials):
         for mode in modes:
-            first = i == 0 and mode == modes[-1 if "proactive" not in modes else modes.index("proactive")]
+            first = i == 0 and mode == shown_mode
             log = EpisodeLog() if first and cfg.plot else None
             video = VideoWriter(cfg.video, trial) if first and cfg.video else None
             try:
