@@ -40,7 +40,7 @@ import pybullet as p
 
 from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, grasp_candidates
 from control.kinematics import ARM_JOINT_NAMES, BasePlacementConfig, TiagoKinematics, place_base
-from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, rrt_connect
+from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, rrt_connect
 from control.perception import CupEstimate, estimate_cups, estimation_errors
 
 PART_LINK = {"handle": 1, "wrap": -1}  # cup multibody link of each graspable affordance
@@ -615,11 +615,17 @@ class PickSession:
             if self.confirmed:
                 self.phase = "failed"
             return False
-        self.goal, self.plan = (cup, affordance), plan
-        self.queue = plan.reach_targets()
+        queue = plan.reach_targets()
         if old is not None and self.phase in ("approach", "wait"):
-            self.queue = [old.dofs_pregrasp, *self.queue]  # back out to the old pre-grasp first
-        self.traj.set_target(self.queue.pop(0))
+            queue = [old.dofs_pregrasp, *queue]  # back out to the old pre-grasp first
+        try:
+            self.traj.set_target(queue[0])
+        except PlanningError as exc:  # keep the current motion
+            self.message = str(exc)
+            if self.confirmed:
+                self.phase = "failed"
+            return False
+        self.goal, self.plan, self.queue = (cup, affordance), plan, queue[1:]
         self.phase = "reach"
         return True
 

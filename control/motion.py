@@ -244,6 +244,20 @@ class OnlineTrajectory:
             self.inp.target_position = [float(v) for v in self.target]
             self.inp.target_velocity = [0.0] * n
             self.inp.target_acceleration = [0.0] * n
+            # as in plan(): a synchronised re-plan from a moving state may overshoot a position
+            # limit (community Ruckig ignores them); such dofs brake unsynchronised instead
+            self.inp.per_dof_synchronization = [Synchronization.Time] * n
+            check = Trajectory(n)
+            if self.otg.calculate(self.inp, check) in (Result.Working, Result.Finished):
+                bad = _position_limit_violations(self.limits, check)
+                if bad:
+                    self.inp.per_dof_synchronization = [Synchronization.No if i in bad else Synchronization.Time
+                                                        for i in range(n)]
+                    if self.otg.calculate(self.inp, check) in (Result.Working, Result.Finished) and \
+                            _position_limit_violations(self.limits, check):
+                        names = [DOF_NAMES[i] if n == len(DOF_NAMES) else str(i) for i in bad]
+                        raise PlanningError(f"re-target: the current motion cannot be stopped within the "
+                                            f"position limits of {names}")
         self.finished = False
 
     def step(self) -> MotionSample:
