@@ -146,13 +146,13 @@ def test_cli_writes_files(tmp_path):
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["--seed", "1", "--cups", "7", "--out", "/tmp/x"], "--cups must be 2 or 3"),
+    (["--seed", "1", "--cups", "7", "--out", "{out}"], "--cups must be 2 or 3"),
     (["--seed", "1", "--cups", "2", "--out", "/proc/nope/out"], "cannot write"),
-    (["--seed", "1", "--cups", "2", "--out", "/tmp/x", "--size", "big"], "--size"),
-    (["--seed", "x", "--cups", "2", "--out", "/tmp/x"], "--seed"),
+    (["--seed", "1", "--cups", "2", "--out", "{out}", "--size", "big"], "--size"),
+    (["--seed", "x", "--cups", "2", "--out", "{out}"], "--seed"),
 ])
-def test_cli_bad_input_one_line(args, needle):
-    r = _run_cli(*args)
+def test_cli_bad_input_one_line(args, needle, tmp_path):
+    r = _run_cli(*[a.replace("{out}", str(tmp_path / "out")) for a in args])
     assert r.returncode != 0
     err = r.stderr.strip().splitlines()
     err = [line for line in err if "pybullet build time" not in line]
