@@ -256,7 +256,6 @@ class EpisodeLog:
     probs: list[list[float]] = field(default_factory=list)
     frames: list[int] = field(default_factory=list)
     phases: list[tuple[float, str]] = field(default_factory=list)
-    heatmaps: list[np.ndarray] = field(default_factory=list)
 
 
 def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, models: Models,
@@ -270,7 +269,7 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
           "commit_frame": None, "wrong_commits": 0, "retargets": 0, "wrong_cup_grasp": False,
           "path_length_m": 0.0, "reason": "", "target": int(trial["target_index"]),
           "grasp_type": str(trial["grasp_type"])}
-    scene = TableScene(scene_config_from_trial(trial))
+    scene = TableScene(scene_config_from_trial(trial), gui=cfg.gui)
     try:
         obs = scene.reset(int(trial["scene_seed"]))
         ep["scene_matches_recording"] = bool(np.array_equal(obs["rgb"], trial["robot_rgb"]))
@@ -324,7 +323,6 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
                         log.t_s.append(arrival)
                         log.probs.append([float(v) for v in probs])
                         log.frames.append(k + 1)
-                        log.heatmaps.append(heat)
                     if confirmed:
                         continue
                     best = int(np.argmax(probs))

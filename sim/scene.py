@@ -88,10 +88,11 @@ class SceneConfig:
 class TableScene:
     """TIAGo, a table, cups and optional distractors in a headless PyBullet client."""
 
-    def __init__(self, config: SceneConfig | None = None):
+    def __init__(self, config: SceneConfig | None = None, gui: bool = False):
+        """``gui=True`` opens PyBullet's GUI (needs a display); the default is headless DIRECT."""
         self.config = config or SceneConfig()
         self.config.validate()
-        self.client = p.connect(p.DIRECT)
+        self.client = p.connect(p.GUI if gui else p.DIRECT)
         self.camera = PinholeCamera(self.config.image_width, self.config.image_height, XTION_FOV_V_DEG)
         self.hmd_camera = PinholeCamera(self.config.hmd_width, self.config.hmd_height, XTION_FOV_V_DEG)
         self.cups: list[CupSpec] = []
