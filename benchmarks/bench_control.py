@@ -128,7 +128,8 @@ def bench_picks(cfg: BenchConfig) -> dict:
                 row = {k: r.get(k) for k in ("success", "affordance", "t_complete_s", "max_tracking_error_rad",
                                              "limit_violations", "min_clearance_m", "min_table_clearance_m",
                                              "min_other_cup_clearance_m", "grasp_helper_engaged", "message",
-                                             "phase_reached", "plan_time_us")}
+                                             "phase_reached", "plan_time_us", "ik_time_ms", "t_lift_5cm_s",
+                                             "via_configurations", "regrasps", "regrasp_plan_ms")}
                 row.update(seed=seed, cup=cup, wall_s=time.perf_counter() - t0)
                 rows.append(row)
                 print(json.dumps(row), file=sys.stderr, flush=True)
@@ -149,6 +150,19 @@ def bench_picks(cfg: BenchConfig) -> dict:
     done = [r["t_complete_s"] for r in rows if r["success"]]
     out["t_complete_s_median"] = float(np.median(done)) if done else None
     out["wall_s_per_pick_median"] = float(np.median([r["wall_s"] for r in rows])) if rows else None
+    # planning wall time (perception result -> grasp, base placement, IK, collision-checked path)
+    plan_s = [r["ik_time_ms"] / 1e3 for r in rows if r.get("ik_time_ms") is not None]
+    if plan_s:
+        out["planning_wall_s_median"] = float(np.median(plan_s))
+        out["planning_wall_s_p95"] = float(np.percentile(plan_s, 95))
+        out["planning_wall_s_max"] = float(np.max(plan_s))
+    lift5 = [r["t_lift_5cm_s"] for r in rows if r["success"] and r.get("t_lift_5cm_s") is not None]
+    out["t_lift_5cm_s_median"] = float(np.median(lift5)) if lift5 else None
+    out["regrasps"] = int(sum(r.get("regrasps") or 0 for r in rows))
+    for aff in ("wrap", "handle"):
+        sel = [r["t_lift_5cm_s"] for r in rows if r["affordance"] == aff and r["success"] and r.get("t_lift_5cm_s")]
+        if sel:
+            out[f"{aff}_t_lift_5cm_s_median"] = float(np.median(sel))
     return out
 
 
@@ -167,6 +181,14 @@ def main(argv: list[str] | None = None) -> int:
         result["picks"] = bench_picks(cfg)
         summary = {k: v for k, v in result["picks"].items() if k != "rows"}
         print(json.dumps(summary, indent=2))
+        pk = result["picks"]
+        for aff in ("wrap", "handle"):
+            if f"{aff}_attempts" in pk:
+                n = pk[f"{aff}_attempts"]
+                print(f"{aff}-grasp success: {round(pk[f'{aff}_success_rate'] * n)}/{n} = {100 * pk[f'{aff}_success_rate']:.1f} %")
+        print(f"planning wall: median {pk.get('planning_wall_s_median', float('nan')):.3f} s, "
+              f"p95 {pk.get('planning_wall_s_p95', float('nan')):.3f} s; simulated time to lift 5 cm: median "
+              f"{pk['t_lift_5cm_s_median']} s")
     if cfg.json is not None:
         cfg.json.write_text(json.dumps(result, indent=2, default=float) + "\n")
     return 0

@@ -7,7 +7,8 @@ to report errors and to judge success):
    affordance masks.
 2. **Plan** -- grasp / pre-grasp / lift hand poses for the requested affordance
    (:mod:`control.grasps`), base placement and arm IK for them
-   (:func:`control.kinematics.place_base`).
+   (:func:`control.kinematics.place_base`; the start pose with the torso kept first), a
+   collision-checked reach path (direct, a raised via, a remembered via chain, RRT-Connect).
 3. **Reach** -- one Ruckig ``update`` loop (:class:`control.motion.OnlineTrajectory`) over the
    11 dofs (planar base, torso, arm) to the pre-grasp configuration, at 240 Hz. The base is
    moved kinematically (``Tiago.set_base_pose``) along the trajectory; torso and arm get
@@ -15,7 +16,9 @@ to report errors and to judge success):
    A re-target (another cup) can come at any tick: the target of the same update loop is
    changed and the motion continues from the current position/velocity/acceleration.
 4. **Approach** -- same loop, target = grasp configuration.
-5. **Close** -- the 14 hey5 finger flexion joints are driven to their closed limit.
+5. **Close** -- the 14 hey5 finger flexion joints are driven toward their closed limit, each
+   finger held where it first touches the cup (guarded close). A wrap-grasp that closed
+   without a finger on the body opens, backs out and tries another approach (``regrasp``).
 6. **Grasp check / helper** -- contacts between the hand and the target cup are read; only
    if closed finger links touch the right part of the right cup (the cup's handle link for
    handle-grasp, its body for wrap-grasp) *and* that contact is there, a fixed constraint
@@ -34,26 +37,43 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import weakref
 
 import numpy as np
+import pinocchio as pin
 import pybullet as p
 
-from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, grasp_candidates
-from control.kinematics import ARM_JOINT_NAMES, BasePlacementConfig, TiagoKinematics, place_base
-from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, rrt_connect
+from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, grasp_candidates, handle_in_the_way
+from control.kinematics import (
+    ARM_JOINT_NAMES,
+    READY_POSTURES,
+    BasePlacementConfig,
+    TiagoKinematics,
+    base_candidates,
+    place_base,
+)
+from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, blend_due, rrt_connect
 from control.perception import CupEstimate, estimate_cups, estimation_errors
 
 PART_LINK = {"handle": 1, "wrap": -1}  # cup multibody link of each graspable affordance
+# Via chains of earlier RRT-Connect paths in this process (most recent first): a later plan
+# tries them (re-checked against its own obstacles) before searching anew. Experience only
+# speeds planning up; every path that is used is collision-checked for the current scene.
+_VIA_LIBRARY: list[list[np.ndarray]] = []
 
 
 @dataclasses.dataclass
 class ExecutorConfig:
-    hand_close_s: float = 0.6  # ramp of the finger references from open to closed
-    hand_settle_s: float = 0.3  # fingers keep squeezing before the contact check
+    hand_close_s: float = 0.45  # ramp of the finger references from open to closed
+    hand_settle_s: float = 0.1  # fingers keep squeezing before the contact check
     hold_s: float = 0.5  # held in the air after the lift
     lift_success_m: float = 0.10  # the cup's bottom must rise at least this much (hand lift 0.12)
     grasp_helper: bool = True  # contact-gated palm-cup constraint (docs/control.md)
     helper_max_force_n: float = 60.0
+    max_regrasps: int = 1  # wrap closed without a finger on the body: open, back out, another approach
+    hand_open_s: float = 0.3
+    regrasp_exclude_rad: float = 0.35  # approaches this close to a failed one are not retried
+    finger_squeeze_rad: float = 0.03  # a finger that touches the cup is held this far past where it is
     min_finger_contacts: int = 1  # distinct finger links on the right part
     clearance_query_m: float = 0.10  # getClosestPoints search radius
     clearance_every: int = 1  # ticks between clearance queries (1 = every tick)
@@ -64,6 +84,16 @@ class ExecutorConfig:
     target_clearance_m: float = 0.01  # reach path vs the target cup itself (the pre-grasp is next to it)
     planner_seed: int = 0
     planner_iterations: int = 1500
+    grid_seeds: int = 4  # IK seeds per grid base (the last grasp posture, then the ready postures)
+    handle_grid_bases: int = 15  # base placements tried for a handle-grasp (nearest first)
+    preferred_grid_bases: int = 6  # base grid size for the preferred grasps before the others are tried
+    keep_torso: bool = True  # try torso-fixed reaches first (the torso lifts at only 0.07 m/s)
+    max_reach_m: float = 1.04  # base centre -> grasp point, horizontal (sampled FK maximum)
+    via_raise_m: tuple[float, ...] = (0.10, 0.18)  # raised pre-grasps tried as the one via configuration
+    via_library_size: int = 24  # RRT via chains remembered for later plans
+    rrt_resolution: float = 0.1  # RRT tree edges sampled this coarsely; the final path is re-checked finely
+    blend_rad: float = 0.5  # pass via configurations without stopping (checked by a preview, else 0)
+    blend_check_every: int = 3  # preview ticks between clearance checks where the path leaves the segments
 
 
 @dataclasses.dataclass
@@ -79,6 +109,7 @@ class PickPlan:
     dofs_lift: np.ndarray | None = None
     ik_iterations: list[int] = dataclasses.field(default_factory=list)
     dofs_via: list[np.ndarray] = dataclasses.field(default_factory=list)  # before the pre-grasp
+    blend_rad: float = 0.0  # via targets are switched this far (max-abs, rad/m) before reaching them
 
     def reach_targets(self) -> list[np.ndarray]:
         return [*self.dofs_via, self.dofs_pregrasp]
@@ -87,14 +118,16 @@ class PickPlan:
 class ClearanceChecker:
     """Collision model of what the robot knows, for checking planned joint paths.
 
-    A second headless PyBullet client holds TIAGo (same simulation URDF), the table (the
-    map: front edge, size and legs from the scene config, top height as perceived; the floor is
-    queried only for links above the base) and, per
-    *perceived* cup, a cylinder (radius + 5 mm) and a box for the handle (a ring of boxes
-    when no handle was seen). The target cup is an obstacle for the reach, and ignored for
-    the approach and lift segments. Straight joint-space segments are sampled; the executor
-    searches a chain of them (RRT-Connect) when the direct one comes closer than
-    ``min_plan_clearance_m``.
+    A second headless PyBullet client holds TIAGo (same simulation URDF) and one static
+    multibody whose links are the obstacles: the table (the map: front edge, size and legs
+    from the scene config, top height as perceived), the floor (counted only for the arm and
+    hand: the base stands on it) and, per *perceived* cup, a cylinder (radius + 5 mm) and a box
+    for the handle (a ring of boxes when no handle was seen). One ``getClosestPoints`` call
+    per configuration then returns every robot-obstacle distance within the query radius,
+    link by link. The target cup (``target``, settable per query) is an obstacle for the reach
+    (with ``target_slack_m``) and ignored for the approach and lift segments. Straight
+    joint-space segments are sampled coarse-to-fine (midpoints first), so a blocked segment
+    is usually rejected after a few samples.
     """
 
     def __init__(self, table_front_x_m: float, table_size_m, table_top_z_m: float,
@@ -102,52 +135,83 @@ class ClearanceChecker:
         from sim.robot import Tiago  # the same loader as the simulation
 
         self.client = p.connect(p.DIRECT)
-        self.robot = Tiago(self.client)
+        self._finalizer = weakref.finalize(self, _disconnect, self.client)
+        c = self.client
+        self.robot = Tiago(c)
         depth, width = table_size_m
-        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[depth / 2, width / 2, 0.02],
-                                     physicsClientId=self.client)
         cx = table_front_x_m + depth / 2
-        self.table = p.createMultiBody(0, col, -1, [cx, 0, table_top_z_m - 0.02], physicsClientId=self.client)
-        self.obstacles = [self.table]
-        # the table's legs (same layout as sim.scene) and the floor
+        shapes: list[tuple[int, list[float], list[float], str]] = []  # (shape, position, quaternion, role)
+        q0 = [0.0, 0.0, 0.0, 1.0]
+        box = lambda he: p.createCollisionShape(p.GEOM_BOX, halfExtents=he, physicsClientId=c)  # noqa: E731
         leg_h = (table_top_z_m - 0.04) / 2
-        for sx in (-1, 1):
+        for sx in (-1, 1):  # the table's legs (same layout as sim.scene)
             for sy in (-1, 1):
-                col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.02, 0.02, leg_h], physicsClientId=self.client)
-                self.obstacles.append(p.createMultiBody(
-                    0, col, -1, [cx + sx * (depth / 2 - 0.04), sy * (width / 2 - 0.04), leg_h],
-                    physicsClientId=self.client))
-        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[3.0, 3.0, 0.01], physicsClientId=self.client)
-        self.floor = p.createMultiBody(0, col, -1, [0, 0, -0.01], physicsClientId=self.client)
-        self.target_slack_m = 0.0
-        self.target_bodies: list[int] = []  # the target cup's shapes (ignored near the grasp)
+                shapes.append((box([0.02, 0.02, leg_h]), [cx + sx * (depth / 2 - 0.04), sy * (width / 2 - 0.04), leg_h],
+                               q0, "table"))
         for est in cups:
             if est is None:
                 continue
-            first = len(self.obstacles)
             h = est.height_m
-            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=est.radius_m + 0.005, height=h,
-                                         physicsClientId=self.client)
-            self.obstacles.append(p.createMultiBody(0, col, -1, [*est.position_m[:2], est.position_m[2] + h / 2],
-                                                    physicsClientId=self.client))
+            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=est.radius_m + 0.005, height=h, physicsClientId=c)
+            shapes.append((col, [*est.position_m[:2], est.position_m[2] + h / 2], q0, f"cup{est.index}"))
             # the handle: a box from the wall to the perceived outer arc (a ring of boxes
             # around the body when no handle was seen, since it may hide behind the cup)
             yaws = [est.handle_yaw_rad] if est.has_handle else list(np.linspace(-np.pi, np.pi, 8, endpoint=False))
             for yaw in yaws:
                 reach = 0.035
                 u = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-                c = est.position_m + u * (est.radius_m + reach / 2) + np.array([0, 0, 0.55 * h])
-                col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[reach / 2, 0.012, 0.035],
-                                             physicsClientId=self.client)
-                self.obstacles.append(p.createMultiBody(0, col, -1, c.tolist(), p.getQuaternionFromEuler([0, 0, yaw]),
-                                                        physicsClientId=self.client))
-            if est.index == target:
-                self.target_bodies = self.obstacles[first:]
+                pos = est.position_m + u * (est.radius_m + reach / 2) + np.array([0, 0, 0.55 * h])
+                shapes.append((box([reach / 2, 0.012, 0.035]), pos.tolist(), list(p.getQuaternionFromEuler([0, 0, yaw])),
+                               f"cup{est.index}"))
+        base_pos = [cx, 0.0, table_top_z_m - 0.02]
+        n = len(shapes)
+        self.body = p.createMultiBody(
+            0, box([depth / 2, width / 2, 0.02]), -1, base_pos,
+            linkMasses=[0.0] * n, linkCollisionShapeIndices=[s[0] for s in shapes],
+            linkVisualShapeIndices=[-1] * n,
+            linkPositions=[[s[1][0] - base_pos[0], s[1][1] - base_pos[1], s[1][2] - base_pos[2]] for s in shapes],
+            linkOrientations=[s[2] for s in shapes],
+            linkInertialFramePositions=[[0, 0, 0]] * n, linkInertialFrameOrientations=[q0] * n,
+            linkParentIndices=[0] * n, linkJointTypes=[p.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n,
+            physicsClientId=c)
+        self.roles = {-1: "table"} | {k: s[3] for k, s in enumerate(shapes)}
+        # the floor: a body of its own (a link as large as the room would overlap every robot
+        # link's bounding box and make each query slow)
+        self.floor = p.createMultiBody(0, box([3.0, 3.0, 0.01]), -1, [0.0, 0.0, -0.01], physicsClientId=c)
+        self.table = self.body  # kept for callers of the old layout
+        self.target_slack_m = 0.0
+        self.target: int | None = None
+        self.set_target(target)
         self.joint_ids = [self.robot.joint_index[n] for n in ARM_JOINT_NAMES]
         self.arm_links = {j for n, j in self.robot.link_index.items() if n.startswith(("arm_", "hand_", "wrist_"))}
+        self._base: tuple[float, float, float] | None = None
+        self.n_queries = 0
+        # The robot's base stays at the origin of this client; a base pose (x, y, yaw) moves
+        # the obstacle body by its inverse instead (20 links to update instead of TIAGo's 77).
+        self._env_pose = (base_pos, [0.0, 0.0, 0.0, 1.0])
+        # floor: a bounding sphere per arm/hand link about its link frame (from its AABB at
+        # the load posture); only links whose sphere dips within the query radius of the floor
+        # are queried exactly -- the planar base motion never changes a link's height.
+        self._arm_link_list = sorted(self.arm_links)
+        states = p.getLinkStates(self.robot.body_id, self._arm_link_list, physicsClientId=c)
+        radii = []
+        for j, st in zip(self._arm_link_list, states):
+            lo, hi = (np.array(v) for v in p.getAABB(self.robot.body_id, j, physicsClientId=c))
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+            radii.append(float(np.max(np.linalg.norm(corners - np.array(st[4]), axis=1))))
+        self._link_radius = np.array(radii)
+
+    def set_target(self, target: int | None) -> None:
+        self.target = target
+        self._target_role = None if target is None else f"cup{target}"
 
     def set_dofs(self, dofs: np.ndarray) -> None:
-        self.robot.set_base_pose(float(dofs[0]), float(dofs[1]), float(dofs[2]))
+        base = (float(dofs[0]), float(dofs[1]), float(dofs[2]))
+        if base != self._base:  # obstacles in the base frame: T_base^-1 * T_env
+            inv_p, inv_q = p.invertTransform([base[0], base[1], 0.0], p.getQuaternionFromEuler([0, 0, base[2]]))
+            pos, orn = p.multiplyTransforms(inv_p, inv_q, *self._env_pose)
+            p.resetBasePositionAndOrientation(self.body, pos, orn, physicsClientId=self.client)
+            self._base = base
         # one call for all joints: resetJointState per joint costs ~0.1 ms each on this model
         p.resetJointStatesMultiDof(self.robot.body_id, self.joint_ids, [[float(v)] for v in dofs[3:]],
                                    physicsClientId=self.client)
@@ -156,17 +220,23 @@ class ClearanceChecker:
         """Smallest robot-obstacle distance; distances to the target cup count ``target_slack_m``
         more (the hand must come close to the cup it is about to grasp)."""
         self.set_dofs(dofs)
+        self.n_queries += 1
         best = query_m
-        for b in self.obstacles:
-            is_target = b in self.target_bodies
-            if is_target and not with_target:
-                continue
-            slack = self.target_slack_m if is_target else 0.0
-            for q in p.getClosestPoints(self.robot.body_id, b, query_m, physicsClientId=self.client):
-                best = min(best, q[8] + slack)
+        for q in p.getClosestPoints(self.robot.body_id, self.body, query_m, physicsClientId=self.client):
+            role = self.roles[q[4]]
+            if role == self._target_role:
+                if not with_target:
+                    continue
+                d = q[8] + self.target_slack_m
+            else:
+                d = q[8]
+            best = min(best, d)
         # the floor: only the arm and hand count (the base stands on it)
-        for q in p.getClosestPoints(self.robot.body_id, self.floor, query_m, physicsClientId=self.client):
-            if q[3] in self.arm_links:
+        states = p.getLinkStates(self.robot.body_id, self._arm_link_list, physicsClientId=self.client)
+        low = np.array([st[4][2] for st in states]) - self._link_radius
+        for k in np.flatnonzero(low < query_m):
+            for q in p.getClosestPoints(self.robot.body_id, self.floor, query_m,
+                                        linkIndexA=self._arm_link_list[k], physicsClientId=self.client):
                 best = min(best, q[8])
         return float(best)
 
@@ -175,16 +245,44 @@ class ClearanceChecker:
 
     def segment_free(self, d0: np.ndarray, d1: np.ndarray, min_clearance_m: float,
                      resolution: float = 0.06, with_target: bool = True) -> bool:
-        """True if every sample (at most ``resolution`` rad / m apart) clears the obstacles."""
+        """True if every sample (at most ``resolution`` rad / m apart) clears the obstacles.
+
+        Samples are visited coarse-to-fine (end points, then bisection order), so a blocked
+        segment is usually rejected after a few queries."""
+        d0, d1 = np.asarray(d0, float), np.asarray(d1, float)
         n = max(2, int(np.ceil(np.max(np.abs(d1 - d0)) / resolution)) + 1)
-        for s in np.linspace(0.0, 1.0, n):
-            if self.clearance(d0 + (d1 - d0) * s, query_m=min_clearance_m + 0.01, with_target=with_target) < min_clearance_m:
+        q = min_clearance_m + 0.01
+        for k in _bisection_order(n):
+            s = k / (n - 1)
+            if self.clearance(d0 + (d1 - d0) * s, query_m=q, with_target=with_target) < min_clearance_m:
                 return False
         return True
 
     def close(self) -> None:
-        if p.isConnected(self.client):
-            p.disconnect(self.client)
+        self._finalizer()
+
+
+def _disconnect(client: int) -> None:
+    if p.isConnected(client):
+        p.disconnect(client)
+
+
+def _bisection_order(n: int) -> list[int]:
+    """Indices 0..n-1: both ends, then midpoints of ever finer halvings (each exactly once)."""
+    order, seen = [0, n - 1], {0, n - 1}
+    step = n - 1
+    while step > 1:
+        half = step / 2
+        k = half
+        while k < n - 1:
+            i = int(round(k))
+            if i not in seen:
+                seen.add(i)
+                order.append(i)
+            k += step
+        step = half
+    order += [i for i in range(n) if i not in seen]
+    return order
 
 
 class PickExecutor:
@@ -207,6 +305,17 @@ class PickExecutor:
         self.hand_links = {j for name, j in r.link_index.items() if name.startswith("hand_")}
         self.finger_links = {r.link_index[n.replace("_joint", "_link")] for n in self.finger_names}
         self.palm_link = r.link_index["hand_palm_link"]
+        # finger (thumb, index, middle, ring, little) of each flexion joint and finger link
+        self._joint_finger = {n: n.split("_")[1] for n in self.finger_names}
+        self._held: dict[str, float] = {}  # finger joint -> reference held since its first contact
+        self._link_finger = {j: name.split("_")[1] for name, j in r.link_index.items()
+                             if name.startswith("hand_") and name.split("_")[1] in set(self._joint_finger.values())}
+        self._checker: ClearanceChecker | None = None
+        self._checker_key = None
+        self._checker_estimates = None
+        self._seed_cache: list[np.ndarray] = []
+        self.stats = {"ik_calls": 0, "direct_checks": 0, "via_paths": 0, "library_paths": 0,
+                      "rrt_paths": 0}
 
     # ------------------------------------------------------------------ state
     def current_dofs(self) -> np.ndarray:
@@ -214,9 +323,32 @@ class PickExecutor:
         return self.kin.dofs_from_dict(q, self.robot.base_xy_yaw)
 
     # ------------------------------------------------------------------ planning
+    def checker_for(self, estimates: list[CupEstimate | None]) -> ClearanceChecker:
+        """The collision model of these perceived cups (built once, reused by every re-plan)."""
+        key = id(estimates)
+        if self._checker is None or self._checker_key != key:
+            if self._checker is not None:
+                self._checker.close()
+            seen = [e for e in estimates if e is not None]
+            table_z = float(np.median([e.table_z_m for e in seen])) if seen else self.scene.config.table_height_m
+            self._checker = ClearanceChecker(self.scene.config.table_front_x_m, self.scene.config.table_size_m,
+                                             table_z, estimates, target=None)
+            self._checker_key, self._checker_estimates = key, estimates  # (keep the list alive: its id is the key)
+        return self._checker
+
     def plan_pick(self, est: CupEstimate | None, affordance: str, start_dofs: np.ndarray,
-                  cup_index: int, estimates: list[CupEstimate | None]) -> PickPlan:
-        """Grasp, base placement, IK and a collision-checked joint path for one cup."""
+                  cup_index: int, estimates: list[CupEstimate | None],
+                  start_velocity: np.ndarray | None = None,
+                  start_acceleration: np.ndarray | None = None,
+                  exclude_approach: list[np.ndarray] | None = None) -> PickPlan:
+        """Grasp, base placement, IK and a collision-checked joint path for one cup.
+
+        Cheapest motion first: (1) the base stays where it is and the torso keeps its height
+        (the arm alone reaches), (2) the base moves (candidates by travel time), torso kept,
+        (3) the torso moves too. Within a tier, grasp candidates in their order; per
+        candidate the arm IK is seeded by the last successful grasp posture, then the ready
+        postures. The first candidate whose poses clear the obstacles and that has a
+        collision-free reach path (direct, via a raised pre-grasp, or RRT-Connect) wins."""
         if affordance not in AFFORDANCES:
             return PickPlan(False, f"affordance must be one of {AFFORDANCES}", cup_index, affordance)
         if est is None:
@@ -225,12 +357,17 @@ class PickExecutor:
             cands = grasp_candidates(est, affordance, start_dofs[:2], self.grasp_cfg, others=estimates)
         except GraspError as exc:
             return PickPlan(False, str(exc), cup_index, affordance)
+        if exclude_approach:  # approaches that already failed (see plan_regrasp)
+            cos = np.cos(self.cfg.regrasp_exclude_rad)
+            cands = [g for g in cands if all(float(g.approach_dir @ np.asarray(a)) < cos for a in exclude_approach)]
         m = self.cfg.min_plan_clearance_m
-        checker = ClearanceChecker(self.scene.config.table_front_x_m, self.scene.config.table_size_m,
-                                   est.table_z_m, estimates, target=cup_index)
+        checker = self.checker_for(estimates)
+        checker.set_target(cup_index)
         # reach: keep min_reach_clearance_m from everything, but only target_clearance_m from the target
         checker.target_slack_m = max(0.0, self.cfg.min_reach_clearance_m - self.cfg.target_clearance_m)
-        start = np.asarray(start_dofs, float)
+        start = np.asarray(start_dofs, float).copy()
+        bc = self.base_cfg
+        x_max = bc.table_front_x_m - bc.base_radius_m - bc.table_margin_m
 
         def accept(sols) -> bool:
             d_grasp, d_pre, d_lift = sols
@@ -238,37 +375,153 @@ class PickExecutor:
                     and checker.segment_free(d_pre, d_grasp, m, with_target=False)
                     and checker.segment_free(d_grasp, d_lift, m, with_target=False))
 
+        def reachable(bases: list[np.ndarray], g: GraspPlan) -> list[np.ndarray]:
+            t = g.grasp_pose.translation[:2]
+            return [b for b in bases if np.linalg.norm(t - b[:2]) <= self.cfg.max_reach_m]
+
+        seeds = [*self._seed_cache, *READY_POSTURES]
+        # tiers: (base poses, torso fixed?); within a tier bases outer (cheapest travel first),
+        # grasp candidates inner
+        grid = [b for b in base_candidates(est.position_m[:2], start[:3], bc) if not np.allclose(b, start[:3])]
+        if affordance == "handle":  # a handle the arm cannot come to from nearby is left (fall back to wrap)
+            grid = grid[:self.cfg.handle_grid_bases]
+        tiers = []
+        if start[0] <= x_max + 1e-9:
+            tiers.append(([start[:3].copy()], self.cfg.keep_torso))
+        tiers.append((grid, self.cfg.keep_torso))
+        if self.cfg.keep_torso:
+            tiers.append(([start[:3].copy()] + grid if start[0] <= x_max + 1e-9 else grid, False))
+        # grasps whose approach has a seen handle in the way (wrap) are tried only after every
+        # tier failed for the others (those get the nearer part of the base grid)
+        clean = [g for g in cands if not handle_in_the_way(est, g, start[:2])] if affordance == "wrap" else cands
+        rest = [g for g in cands if g not in clean]
+        stages = [(clean, tiers)]
+        if rest:  # near bases for the clean grasps, then for the others, then the far bases
+            k = self.cfg.preferred_grid_bases
+            near = [(b if len(b) == 1 else b[:k], t) for b, t in tiers]
+            far = [(b[k:], t) for b, t in tiers if len(b) > 1]
+            stages = [(clean, near), (rest, near), (clean, far), (rest, far)]
         msg = ""
-        try:
-            for g in cands:
-                rp = place_base(self.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], self.base_cfg,
-                                start_xyyaw=start[:3], accept=accept)
-                if not rp.success:
-                    msg = rp.message
-                    continue
-                d_grasp, d_pre, d_lift = (d.copy() for d in rp.dofs)
-                # keep the yaw targets on the branch of the current yaw
-                for d in (d_grasp, d_pre, d_lift):
-                    d[2] = start[2] + np.arctan2(np.sin(d[2] - start[2]), np.cos(d[2] - start[2]))
-                via = self._via_path(checker, g, start, d_pre, self.cfg.min_reach_clearance_m)
-                if via is None:
-                    msg = "no collision-free joint path to the pre-grasp found (RRT-Connect)"
-                    continue
-                return PickPlan(True, "planned", cup_index, affordance, g, rp.base_xyyaw, d_pre, d_grasp, d_lift,
-                                [r.iterations for r in rp.ik], dofs_via=via)
-        finally:
-            checker.close()
+        for group, group_tiers in stages:
+            for bases, keep_torso in group_tiers:
+                for base in bases:
+                    for g in group:
+                        if np.linalg.norm(g.grasp_pose.translation[:2] - base[:2]) > self.cfg.max_reach_m:
+                            msg = msg or (f"target at {np.round(g.grasp_pose.translation, 3).tolist()} unreachable: "
+                                          f"out of reach (> {self.cfg.max_reach_m} m from the base placements)")
+                            continue
+                        rp = place_base(self.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], bc,
+                                        start_xyyaw=start[:3], accept=accept, bases=[base],
+                                        torso_m=float(start[3]) if keep_torso else None,
+                                        seeds=seeds if len(bases) == 1 else seeds[:self.cfg.grid_seeds])
+                        self.stats["ik_calls"] += rp.ik_calls
+                        if not rp.success:
+                            if "out of reach" in msg or not msg or ("unreachable" in msg and "unreachable" not in rp.message):
+                                msg = rp.message
+                            continue
+                        d_grasp, d_pre, d_lift = (d.copy() for d in rp.dofs)
+                        # keep the yaw targets on the branch of the current yaw
+                        for d in (d_grasp, d_pre, d_lift):
+                            d[2] = start[2] + np.arctan2(np.sin(d[2] - start[2]), np.cos(d[2] - start[2]))
+                        via = self._via_path(checker, g, start, d_pre, self.cfg.min_reach_clearance_m)
+                        if via is None:
+                            msg = "no collision-free joint path to the pre-grasp found (direct, raised via, RRT-Connect)"
+                            continue
+                        self._seed_cache = [d_grasp[3:].copy()]
+                        blend = 0.0
+                        for b in (self.cfg.blend_rad, 0.6 * self.cfg.blend_rad, 0.3 * self.cfg.blend_rad) if via else ():
+                            if b > 0 and self._preview_clear(checker, start, start_velocity, start_acceleration,
+                                                             [*via, d_pre], b, self.cfg.min_plan_clearance_m):
+                                blend = b
+                                break
+                        return PickPlan(True, "planned", cup_index, affordance, g, rp.base_xyyaw, d_pre, d_grasp, d_lift,
+                                        [r.iterations for r in rp.ik], dofs_via=via, blend_rad=blend)
         return PickPlan(False, f"no reachable, collision-free {affordance} grasp for cup {cup_index}: {msg}",
                         cup_index, affordance)
+
+    def _preview_clear(self, checker: ClearanceChecker, start, velocity, acceleration, targets, blend_rad: float,
+                       m: float) -> bool:
+        """Run the reach as it will be executed (same Ruckig loop, via targets switched
+        ``blend_rad`` early) and check the clearance wherever it leaves the checked straight
+        segments (every ``blend_check_every`` ticks)."""
+        traj = OnlineTrajectory(self.limits, start)
+        if velocity is not None and np.any(np.abs(velocity) > 1e-9):
+            traj.velocity = np.asarray(velocity, float).copy()
+            traj.acceleration = np.zeros(len(start)) if acceleration is None else np.asarray(acceleration, float).copy()
+            traj.finished = False
+        queue = [np.asarray(t, float) for t in targets]
+        traj.set_target(queue.pop(0))
+        k = 0
+        for _ in range(int(3 * self.cfg.max_phase_s / CONTROL_DT_S)):
+            s = traj.step()
+            k += 1
+            if traj.mode == "free" and k % self.cfg.blend_check_every == 0 and checker.clearance(
+                    s.position, query_m=m + 0.01) < m:
+                return False
+            if queue and blend_due(traj, blend_rad):
+                traj.set_target(queue.pop(0))
+            elif s.finished:
+                if not queue:
+                    return True
+                traj.set_target(queue.pop(0))
+        return False
 
     def _via_path(self, checker: ClearanceChecker, g: GraspPlan, start: np.ndarray, d_pre: np.ndarray,
                   m: float) -> list[np.ndarray] | None:
         """Intermediate configurations so that every straight joint segment start -> ... ->
-        pre-grasp clears the known obstacles by ``m`` (RRT-Connect + shortcutting, seeded for
-        reproducibility); ``[]`` when the direct segment is already clear."""
+        pre-grasp clears the known obstacles by ``m``; ``[]`` when the direct segment is clear.
+
+        Cheapest first: the direct segment; then one via configuration, the pre-grasp raised
+        by ``via_raise_m`` (same base, IK from the pre-grasp: the hand comes down onto the
+        pre-grasp from above the cups); only then RRT-Connect with random shortcutting
+        (seeded, reproducible) as the fallback."""
+        self.stats["direct_checks"] += 1
+        if checker.segment_free(start, d_pre, m):
+            return []
+        def raised(d: np.ndarray, pose: pin.SE3, dz: float) -> np.ndarray | None:
+            r = self.kin.ik(pin.SE3(pose.rotation, pose.translation + np.array([0.0, 0.0, dz])), d,
+                            move_torso=False, max_iterations=60)
+            if not r.success or self.kin.limit_margin(r.dofs) < 0.02:
+                return None
+            out = r.dofs
+            out[:3] = d[:3]
+            return out
+
+        ups = [raised(d_pre, g.pregrasp_pose, dz) for dz in self.cfg.via_raise_m]
+        ups = [u for u in ups if u is not None and checker.segment_free(u, d_pre, m)]
+        for up in ups:  # one via: above the pre-grasp
+            if checker.segment_free(start, up, m):
+                self.stats["via_paths"] += 1
+                return [up]
+        if ups:  # two vias: the start posture's hand lifted (base moved to the goal), then above the pre-grasp
+            s_base = start.copy()
+            s_base[:3] = d_pre[:3]
+            for dz in self.cfg.via_raise_m:
+                lift0 = raised(s_base, self.kin.hand_pose(s_base), dz)
+                if lift0 is None or not checker.segment_free(start, lift0, m):
+                    continue
+                for up in ups:
+                    if checker.segment_free(lift0, up, m):
+                        self.stats["via_paths"] += 1
+                        return [lift0, up]
+        # experience: via chains of earlier RRT paths (this process), re-validated here
+        for chain in list(_VIA_LIBRARY):
+            chain = [np.concatenate([d_pre[:3], c[3:]]) for c in chain]
+            if not checker.segment_free(start, chain[0], m):
+                continue
+            for j, c in enumerate(chain):
+                if j > 0 and not checker.segment_free(chain[j - 1], c, m):
+                    break
+                if checker.segment_free(c, d_pre, m):
+                    self.stats["library_paths"] += 1
+                    return chain[:j + 1]
+        self.stats["rrt_paths"] += 1
         lo, hi = self.kin.lower.copy(), self.kin.upper.copy()
-        lo[:3] = np.minimum(start[:3], d_pre[:3]) - 0.05
-        hi[:3] = np.maximum(start[:3], d_pre[:3]) + 0.05
+        same_base = np.allclose(start[:3], d_pre[:3], atol=1e-6)
+        lo[:3] = np.minimum(start[:3], d_pre[:3]) - (0.0 if same_base else 0.05)
+        hi[:3] = np.maximum(start[:3], d_pre[:3]) + (0.0 if same_base else 0.05)
+        if abs(start[3] - d_pre[3]) < 1e-6:  # torso kept: the slow torso stays out of the search too
+            lo[3] = hi[3] = start[3]
 
         def planner(resolution: float):
             def free(a, b):
@@ -280,12 +533,76 @@ class PickExecutor:
         def fine_ok(path) -> bool:  # every segment re-checked with samples <= 0.015 rad apart
             return all(checker.segment_free(a, b, m, resolution=0.015) for a, b in zip(path[:-1], path[1:]))
 
-        path = planner(0.06)
+        path = planner(self.cfg.rrt_resolution)
         if path is not None and not fine_ok(path):
-            path = planner(0.02)
+            path = planner(0.04)
             if path is not None and not fine_ok(path):
                 path = None
-        return None if path is None else [np.asarray(d) for d in path[1:-1]]
+        if path is None:
+            return None
+        via = [np.asarray(d) for d in path[1:-1]]
+        if via:
+            _VIA_LIBRARY.insert(0, [v.copy() for v in via])
+            del _VIA_LIBRARY[self.cfg.via_library_size:]
+        return via
+
+    # ------------------------------------------------------------------ hand
+    def close_fingers(self, refs: dict[str, float], a: float, cup_body: int | None) -> dict[str, float]:
+        """Finger references for closure fraction ``a``, closing *until contact*: a finger
+        (its three flexion joints) that touches the cup keeps its reference where the finger
+        is at that first contact, plus ``finger_squeeze_rad`` (a guarded close, as a
+        current-limited hand does); the others keep closing. Without this the free-closing fingers push the light cup
+        away (it slides ~2 cm) and lose the contact before the grasp check."""
+        out = {}
+        touching: set[str] = set()
+        if cup_body is not None:
+            names = self._link_finger
+            touching = {names[q[3]] for q in p.getContactPoints(self.robot.body_id, cup_body, physicsClientId=self.client)
+                        if q[3] in names}
+        new = [n for n in self.finger_names if self._joint_finger[n] in touching and n not in self._held]
+        if new:
+            measured = self.robot.joint_positions(new)
+            for n in new:  # held where the first contact found it (no ratchet into the cup)
+                self._held[n] = min(self.finger_closed[n], measured[n] + self.cfg.finger_squeeze_rad)
+        for n in self.finger_names:
+            goal = (1 - a) * self.finger_open[n] + a * self.finger_closed[n]
+            out[n] = min(goal, self._held[n]) if n in self._held else goal
+        return out
+
+    def reset_close(self) -> None:
+        """Forget the held fingers (before a new closing of the hand)."""
+        self._held = {}
+
+    def plan_regrasp(self, plan: PickPlan, estimates: list[CupEstimate | None], cup_body: int) -> PickPlan | None:
+        """After a wrap-grasp closed without a finger on the body: a new wrap from the old
+        pre-grasp, for a handle placed where the fingers felt it.
+
+        The hand's contacts with the cup's handle link tell where the handle is (touch, not
+        ground truth): the perceived cup gets that handle direction, so the approaches that put
+        it at the palm or in the fingers' way go last, and approaches within
+        ``regrasp_exclude_rad`` of the failed one are not tried again."""
+        est = estimates[plan.cup_index]
+        pts = [q[6] for q in p.getContactPoints(self.robot.body_id, cup_body, physicsClientId=self.client)
+               if q[3] in self.hand_links and q[4] == PART_LINK["handle"]]
+        if est is None:
+            return None
+        hinted = est
+        if pts:
+            c = np.mean(np.asarray(pts, float), axis=0)
+            d = c[:2] - est.position_m[:2]
+            if np.linalg.norm(d) > 1e-3:
+                yaw = float(np.arctan2(d[1], d[0]))
+                hinted = dataclasses.replace(est, has_handle=True, handle_yaw_rad=yaw, handle_center_m=c)
+        new_estimates = [hinted if e is est else e for e in estimates]
+        new = self.plan_pick(hinted, "wrap", plan.dofs_pregrasp, plan.cup_index, new_estimates,
+                             exclude_approach=[plan.grasp.approach_dir])
+        return new if new.success else None
+
+    def cup_body_near(self, est: CupEstimate | None) -> int | None:
+        """The simulated cup body nearest a perceived cup (for contact tests only)."""
+        if est is None or not self.scene.cups:
+            return None
+        return min(self.scene.cups, key=lambda c: float(np.linalg.norm(c.position_m[:2] - est.position_m[:2]))).body_id
 
     # ------------------------------------------------------------------ helpers
     def _apply(self, pos: np.ndarray, vel: np.ndarray, fingers: dict[str, float]) -> None:
@@ -321,7 +638,7 @@ class PickExecutor:
             "limit_violations": 0, "min_clearance_m": float(cfg.clearance_query_m),
             "min_table_clearance_m": float(cfg.clearance_query_m),
             "min_other_cup_clearance_m": float(cfg.clearance_query_m),
-            "plan_time_us": None, "ruckig_update_us_max": None, "ik_time_ms": None,
+            "plan_time_us": None, "ruckig_update_us_max": None, "ik_time_ms": None, "t_lift_5cm_s": None,
             "perception": perception, "retargeted": False, "grasp_helper_engaged": False,
             "phase_reached": "plan", "message": "",
         }
@@ -357,11 +674,17 @@ class PickExecutor:
         table_parts = [b for b in (p.getBodyUniqueId(i, physicsClientId=self.client) for i in range(n_bodies))
                        if b not in skip]
 
+        lift_watch: list = []  # [cup body, its start height] once the hand closes
+
         def tick(sample) -> None:
             pos, vel = sample.position, sample.velocity
             self._apply(pos, vel, fingers)
             sc.step(1)
             ticks[0] += 1
+            if lift_watch and report.get("t_lift_5cm_s") is None:  # the scenario's completion criterion
+                z = p.getBasePositionAndOrientation(lift_watch[0], physicsClientId=self.client)[0][2]
+                if z - lift_watch[1] >= 0.05:
+                    report["t_lift_5cm_s"] = sc.t_s - t_start
             # limits of the reference, of the measured joints; tracking error
             kinds = self.limits.violations(pos, vel, sample.acceleration, sample.jerk)
             q = self.robot.joint_positions(ARM_JOINT_NAMES)
@@ -435,7 +758,9 @@ class PickExecutor:
                 report["phase_reached"] = phase
             s = traj.step()
             tick(s)
-            if s.finished:
+            if phase == "reach" and queue and blend_due(traj, state["plan"].blend_rad):
+                traj.set_target(queue.pop(0))  # pass the via configuration without stopping
+            elif s.finished:
                 if queue:
                     traj.set_target(queue.pop(0))
                 elif phase in ("reach", "backout"):
@@ -450,21 +775,10 @@ class PickExecutor:
         plan = state["plan"]
         target_cup = sc.cups[plan.cup_index]
         z0 = sc.cup_poses()[plan.cup_index]["position_m"][2]
-        # close the hand (arm holds the grasp configuration)
-        report["phase_reached"] = "close"
-        n_close = max(1, int(cfg.hand_close_s / CONTROL_DT_S))
-        for i in range(n_close + int(cfg.hand_settle_s / CONTROL_DT_S)):
-            a = min(1.0, (i + 1) / n_close)
-            fingers.update({n: (1 - a) * self.finger_open[n] + a * self.finger_closed[n] for n in self.finger_names})
-            tick(traj.step())
-        contacts = self._hand_contacts(target_cup.body_id)
-        part = PART_LINK[plan.affordance]
-        finger_on_part = {rl for rl, cl in contacts if rl in self.finger_links and cl == part}
-        report["finger_links_on_part"] = len(finger_on_part)
-        report["hand_contacts"] = len(contacts)
-        wrong_part = {cl for _, cl in contacts if cl != part}
-        report["contacts_on_other_parts"] = sorted(int(c) for c in wrong_part)
+        lift_watch[:] = [target_cup.body_id, p.getBasePositionAndOrientation(
+            target_cup.body_id, physicsClientId=self.client)[0][2]]
         helper = [None]
+        part = PART_LINK[plan.affordance]
 
         def try_attach() -> None:
             # the helper engages only once closed finger links touch the right part of the right cup
@@ -478,6 +792,52 @@ class PickExecutor:
                 report["grasp_helper_t_s"] = sc.t_s - t_start
                 report["finger_links_on_part"] = max(report["finger_links_on_part"], len(on_part))
 
+        report["regrasps"] = 0
+        for attempt in range(1 + cfg.max_regrasps):
+            # close the hand (arm holds the grasp configuration)
+            report["phase_reached"] = "close"
+            n_close = max(1, int(cfg.hand_close_s / CONTROL_DT_S))
+            self.reset_close()
+            for i in range(n_close + int(cfg.hand_settle_s / CONTROL_DT_S)):
+                a = min(1.0, (i + 1) / n_close)
+                fingers.update(self.close_fingers(fingers, a, target_cup.body_id))
+                tick(traj.step())
+            contacts = self._hand_contacts(target_cup.body_id)
+            finger_on_part = {rl for rl, cl in contacts if rl in self.finger_links and cl == part}
+            report["finger_links_on_part"] = len(finger_on_part)
+            report["hand_contacts"] = len(contacts)
+            wrong_part = {cl for _, cl in contacts if cl != part}
+            report["contacts_on_other_parts"] = sorted(int(c) for c in wrong_part)
+            try_attach()
+            if helper[0] is not None or attempt == cfg.max_regrasps or plan.affordance != "wrap":
+                break
+            t1 = time.perf_counter()
+            new = self.plan_regrasp(plan, estimates, target_cup.body_id)
+            report["regrasp_plan_ms"] = (time.perf_counter() - t1) * 1e3
+            if new is None:
+                break
+            # open the hand while backing out to the pre-grasp, then reach and approach anew
+            report["regrasps"] += 1
+            report["phase_reached"] = "regrasp"
+            n_open = max(1, int(cfg.hand_open_s / CONTROL_DT_S))
+            closed_refs = dict(fingers)
+            traj.set_target(plan.dofs_pregrasp)
+            for i in range(int(cfg.max_phase_s / CONTROL_DT_S)):
+                a = min(1.0, (i + 1) / n_open)
+                fingers.update({n: (1 - a) * closed_refs[n] + a * self.finger_open[n] for n in closed_refs})
+                s = traj.step()
+                tick(s)
+                if s.finished and i + 1 >= n_open:
+                    break
+            for target in [*new.reach_targets(), new.dofs_grasp]:  # (stopping at each, as checked)
+                traj.set_target(target)
+                for _ in range(int(cfg.max_phase_s / CONTROL_DT_S)):
+                    s = traj.step()
+                    tick(s)
+                    if s.finished:
+                        break
+            plan = state["plan"] = new
+            report["plan"] = new.grasp.to_json() | {"base_xyyaw": [float(v) for v in new.base_xyyaw]}
         try_attach()
         # lift (the helper may still engage on the first ticks, when the hook catches) and hold
         traj.set_target(plan.dofs_lift)
@@ -552,16 +912,21 @@ class PickSession:
       trajectory's current reference and re-targets the running motion (position, velocity
       and acceleration continuous). When the hand is already beside another cup it first
       backs out to that cup's pre-grasp. A handle-grasp that cannot be planned falls back to
-      a wrap-grasp of the same cup (noted in ``fallbacks``). A failed plan keeps the current
+      a wrap-grasp of the same cup (noted in ``fallbacks``); that cup's handle is then not
+      searched again in this session (it failed for its orientation, not for the start). A failed plan keeps the current
       motion; it fails the session only for the confirmed goal.
-    * :meth:`set_hedge` (probabilities per cup) moves the base and torso toward the
-      probability-weighted mean of the candidate cups' pre-grasp base placements, arm kept as
-      it is (a pose that serves the likely cups; used before any commit).
+    * :meth:`set_hedge` (probabilities per cup), before any commit: the robot moves along the
+      first (checked) segment of the most probable cup's reach -- typically the arm leaving
+      its tucked pose, which the cups' paths share --, or, for a direct reach, base and torso
+      toward the probability-weighted mean of the candidates' pre-grasp placements.
     * :meth:`confirm` (cup, affordance) is the user's confirmation: only from then on may the
       hand close, and only on the confirmed cup.
     * :meth:`tick` advances one 240 Hz control tick (reference to the motors, one physics step)
       and returns the phase: ``idle``, ``hedge``, ``reach``, ``approach``, ``wait`` (at the
-      grasp pose, waiting for the confirmation), ``close``, ``lift``, ``held`` or ``failed``.
+      grasp pose, waiting for the confirmation), ``close``, ``regrasp`` (a wrap-grasp closed
+      without a finger on the body: the hand opens and backs out, then ``reach`` /
+      ``approach`` / ``close`` again with another approach, at most ``max_regrasps`` times),
+      ``lift``, ``held`` or ``failed``.
 
     The hand may move from the pre-grasp to the grasp pose before the confirmation
     (``approach_before_confirmation``); it never closes before it.
@@ -587,14 +952,28 @@ class PickSession:
         self.helper: int | None = None
         self._close_ticks = 0
         self._hedge_plans: dict[int, PickPlan | None] = {}
+        self._hedge_cup: int | None = None
+        self._blend = 0.0
+        self.regrasps = 0
+        self._handle_unplannable: dict[int, str] = {}  # cup -> why its handle-grasp failed to plan
+        self._closed_refs: dict[str, float] = {}
+        self._open_ticks = 0
 
     # ------------------------------------------------------------------ goals
     def _plan(self, cup: int, affordance: str) -> PickPlan:
         est = self.estimates[cup] if 0 <= cup < len(self.estimates) else None
         t0 = time.perf_counter()
-        plan = self.ex.plan_pick(est, affordance, self.traj.position, cup, self.estimates)
+        moving = (self.traj.velocity, self.traj.acceleration) if not self.traj.finished else (None, None)
+        if affordance == "handle" and cup in self._handle_unplannable:
+            # a handle that could not be planned for once (it points to the side the wrist
+            # cannot come from, or at the other cup) is not searched again in this session
+            plan = PickPlan(False, self._handle_unplannable[cup], cup, affordance)
+        else:
+            plan = self.ex.plan_pick(est, affordance, self.traj.position, cup, self.estimates, *moving)
+            if not plan.success and affordance == "handle":
+                self._handle_unplannable[cup] = plan.message
         if not plan.success and affordance == "handle":
-            wrap = self.ex.plan_pick(est, "wrap", self.traj.position, cup, self.estimates)
+            wrap = self.ex.plan_pick(est, "wrap", self.traj.position, cup, self.estimates, *moving)
             if wrap.success:
                 self.fallbacks += 1
                 plan = wrap
@@ -616,8 +995,10 @@ class PickSession:
                 self.phase = "failed"
             return False
         queue = plan.reach_targets()
+        self._blend = plan.blend_rad
         if old is not None and self.phase in ("approach", "wait"):
             queue = [old.dofs_pregrasp, *queue]  # back out to the old pre-grasp first
+            self._blend = 0.0  # (the preview did not include the back-out)
         try:
             self.traj.set_target(queue[0])
         except PlanningError as exc:  # keep the current motion
@@ -630,6 +1011,15 @@ class PickSession:
         return True
 
     def set_hedge(self, probabilities: dict[int, float]) -> None:
+        """Before any commit: move toward what serves the likely cups.
+
+        Each candidate cup's wrap pick is planned once from the start. If the most probable
+        cup's reach begins with a via configuration (typically the arm leaving its tucked pose,
+        shared by the cups' paths), the robot moves there: the collision-checked first segment
+        of that path, so a later ``set_goal`` re-plans from a robot that is already on its way.
+        Otherwise (a direct reach) base and torso move toward the probability-weighted mean of
+        the candidates' pre-grasp placements, the arm kept as it is. The target only changes
+        when the most probable cup does."""
         if self.goal is not None or self.phase not in ("idle", "hedge"):
             return
         for cup in probabilities:
@@ -640,10 +1030,20 @@ class PickSession:
         total = sum(w.values())
         if total <= 0:
             return
-        target = self.traj.position.copy() if self.traj.finished else self.traj.target.copy()
-        mean = sum(p_ * self._hedge_plans[c].dofs_pregrasp[:4] for c, p_ in w.items()) / total
-        target[:4] = mean  # base x, y, yaw and torso; the arm stays as it is
+        best = max(w, key=w.get)
+        if self.phase == "hedge" and self._hedge_cup == best:
+            return
+        plan = self._hedge_plans[best]
+        if plan.dofs_via and self.phase == "idle":  # the first segment was checked from this start
+            target = plan.dofs_via[0].copy()
+        else:
+            target = self.traj.position.copy() if self.traj.finished else self.traj.target.copy()
+            mean = sum(p_ * self._hedge_plans[c].dofs_pregrasp[:4] for c, p_ in w.items()) / total
+            if self.phase == "hedge" and self._hedge_cup is not None and self._hedge_plans[self._hedge_cup].dofs_via:
+                return  # already on the first via of another cup's path: stay on that checked segment
+            target[:4] = mean  # base x, y, yaw and torso; the arm stays as it is
         self.traj.set_target(np.clip(target, self.ex.kin.lower, self.ex.kin.upper))
+        self._hedge_cup = best
         self.phase = "hedge"
 
     def confirm(self, cup: int, affordance: str) -> bool:
@@ -693,7 +1093,9 @@ class PickSession:
         ex.scene.step(1)
         if ex.limits.violations(s.position, s.velocity, s.acceleration, s.jerk):
             self.violation_ticks += 1
-        if self.phase == "reach" and s.finished:
+        if self.phase == "reach" and self.queue and blend_due(self.traj, self._blend):
+            self.traj.set_target(self.queue.pop(0))  # pass the via configuration without stopping
+        elif self.phase == "reach" and s.finished:
             if self.queue:
                 self.traj.set_target(self.queue.pop(0))
             elif self.confirmed or self.approach_early:
@@ -703,15 +1105,37 @@ class PickSession:
             self.phase = "wait"
         if self.phase == "wait" and self.confirmed:
             self.phase, self._close_ticks = "close", 0
+            ex.reset_close()
         if self.phase == "close":
             n_close = max(1, int(ex.cfg.hand_close_s / CONTROL_DT_S))
             self._close_ticks += 1
             a = min(1.0, self._close_ticks / n_close)
-            self.fingers = {n: (1 - a) * ex.finger_open[n] + a * ex.finger_closed[n] for n in ex.finger_names}
+            cup_body = ex.cup_body_near(self.estimates[self.plan.cup_index])
+            self.fingers = ex.close_fingers(self.fingers, a, cup_body)
             if self._close_ticks >= n_close + int(ex.cfg.hand_settle_s / CONTROL_DT_S):
                 self._try_attach()
+                if self.helper is None and self.plan.affordance == "wrap" and self.regrasps < ex.cfg.max_regrasps:
+                    t0 = time.perf_counter()
+                    new = ex.plan_regrasp(self.plan, self.estimates, cup_body)
+                    self.plan_wall_s += time.perf_counter() - t0
+                    self.n_plans += 1
+                    if new is not None:  # open while backing out, then reach and approach anew
+                        self.regrasps += 1
+                        self._closed_refs, self._open_ticks = dict(self.fingers), 0
+                        self.traj.set_target(self.plan.dofs_pregrasp)
+                        self.plan, self.queue, self._blend = new, new.reach_targets(), 0.0
+                        self.phase = "regrasp"
+                        return self.phase
                 self.traj.set_target(self.plan.dofs_lift)
                 self.phase = "lift"
+        elif self.phase == "regrasp":
+            n_open = max(1, int(ex.cfg.hand_open_s / CONTROL_DT_S))
+            self._open_ticks += 1
+            a = min(1.0, self._open_ticks / n_open)
+            self.fingers = {n: (1 - a) * self._closed_refs[n] + a * ex.finger_open[n] for n in self._closed_refs}
+            if s.finished and self._open_ticks >= n_open:
+                self.traj.set_target(self.queue.pop(0))
+                self.phase = "reach"
         elif self.phase == "lift":
             self._try_attach()
             if s.finished:
@@ -722,4 +1146,5 @@ class PickSession:
         return {"phase": self.phase, "message": self.message, "plans": self.n_plans,
                 "plan_wall_s": round(self.plan_wall_s, 3), "handle_to_wrap_fallbacks": self.fallbacks,
                 "limit_violation_ticks": self.violation_ticks, "grasp_helper_engaged": self.helper is not None,
+                "regrasps": self.regrasps,
                 "goal": list(self.goal) if self.goal else None}

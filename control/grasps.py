@@ -33,18 +33,19 @@ import pinocchio as pin
 from control.perception import CupEstimate
 
 AFFORDANCES = ("handle", "wrap")
+UNSEEN_HANDLE_CONE_RAD = 0.7  # an unseen handle points away from the camera, within this of the view line
 
 
 @dataclasses.dataclass
 class GraspConfig:
-    pregrasp_distance_m: float = 0.07  # back-off along the approach direction
+    pregrasp_distance_m: float = 0.06  # back-off along the approach direction
     pregrasp_raise_m: float = 0.02  # pre-grasp slightly higher than the grasp
-    lift_height_m: float = 0.12  # hand lift; the cup must rise >= 10 cm (a hook catches ~1-2 cm late)
+    lift_height_m: float = 0.14  # hand lift; the cup must rise >= 10 cm (a finger may catch the handle ~2-4 cm late)
     wrap_palm_gap_m: float = 0.006  # palm stops this far from the perceived body surface
     wrap_center_x_m: float = -0.01  # cup axis position along the hand x (palm side < 0)
-    handle_bar_in_hand_m: tuple[float, float] = (0.02, 0.008)  # bar centre in the hand frame (x, y)
-    handle_yaw_offset_rad: float = -0.5  # hand turned about the vertical (see handle_grasp)
-    handle_yaw_offsets_rad: tuple[float, ...] = (-0.5, -0.35, -0.65, -0.2)  # candidates, best first
+    handle_bar_in_hand_m: tuple[float, float] = (0.045, 0.02)  # bar centre in the hand frame (x, y)
+    handle_yaw_offset_rad: float = 0.0  # hand turned about the vertical (see handle_grasp)
+    handle_yaw_offsets_rad: tuple[float, ...] = (0.0, -0.3, 0.3, -0.6, 0.6, -0.9, 0.9)  # candidates, best first
     hand_low_extent_m: float = 0.085  # lowest hand point (little fingertip) below the frame (z up)
     table_clearance_m: float = 0.02  # kept between the lowest hand point and the table
 
@@ -141,9 +142,9 @@ def grasp_candidates(cup: CupEstimate, affordance: str, robot_xy: np.ndarray,
                      others: list[CupEstimate] | None = None) -> list[GraspPlan]:
     """Grasps to try, best first.
 
-    Wrap: approach yaws from -90 to +120 degrees around the robot-to-cup direction, ordered by
+    Wrap: approach yaws from -90 to +180 degrees around the robot-to-cup direction, ordered by
     the horizontal clearance of hand and forearm to the other perceived cups (largest first;
-    yaws whose clearance is under 1 cm are dropped when ``others`` is given).
+    yaws whose clearance is under 1 cm, or with the handle in the way, go last).
     """
     if affordance not in AFFORDANCES:
         raise GraspError(f"affordance must be one of {AFFORDANCES} (contain is never grasped), got {affordance!r}")
@@ -153,10 +154,39 @@ def grasp_candidates(cup: CupEstimate, affordance: str, robot_xy: np.ndarray,
                 for o in cfg.handle_yaw_offsets_rad]
     d = cup.position_m[:2] - np.asarray(robot_xy, float)[:2]
     yaw0 = float(np.arctan2(d[1], d[0]))
-    plans = [wrap_grasp(cup, yaw0 + o, cfg) for o in np.radians(np.arange(-90, 121, 15))]
+    plans = [wrap_grasp(cup, yaw0 + o, cfg) for o in np.radians(np.arange(-90, 181, 15))]
     if not others:
-        return sorted(plans, key=lambda g: abs(float(np.arctan2(g.approach_dir[1], g.approach_dir[0])) - yaw0))
-    scored = [(neighbour_clearance_xy(g, others), g) for g in plans]
-    scored = [sg for sg in scored if sg[0] >= 0.01]
-    scored.sort(key=lambda sg: -min(sg[0], 0.08))  # beyond 8 cm, keep the yaw order
+        scored = [(1.0, g) for g in sorted(plans, key=lambda g: abs(float(np.arctan2(g.approach_dir[1],
+                                                                                     g.approach_dir[0])) - yaw0))]
+    else:
+        scored = [(neighbour_clearance_xy(g, others), g) for g in plans]
+    # a handle should not be where the palm lands or where the fingers close (they would touch
+    # the handle instead of the body), and the hand/forearm line should clear the other cups by
+    # 1 cm (a conservative 2-D model; the collision checker decides): such yaws go last
+    scored.sort(key=lambda sg: (sg[0] < 0.01, handle_in_the_way(cup, sg[1], robot_xy),
+                                -min(sg[0], 0.08)))  # beyond 8 cm: yaw order
     return [g for _, g in scored]
+
+
+def handle_in_the_way(cup: CupEstimate, plan: GraspPlan, robot_xy: np.ndarray | None = None) -> bool:
+    """For a wrap-grasp: does the handle point at the palm (``-approach``) or into the region
+    where the fingers close (hand +x, not on the far side of the cup)?
+
+    A seen handle is tested at its perceived direction. An unseen one hides behind the body,
+    i.e. points away from the robot's camera: it is tested at the robot-to-cup direction and
+    +-``UNSEEN_HANDLE_CONE_RAD`` around it (needs ``robot_xy``)."""
+    if cup.has_handle and cup.handle_yaw_rad is not None:
+        yaws = [cup.handle_yaw_rad]
+    elif robot_xy is not None:
+        d = cup.position_m[:2] - np.asarray(robot_xy, float)[:2]
+        y0 = float(np.arctan2(d[1], d[0]))
+        yaws = [y0 - UNSEEN_HANDLE_CONE_RAD, y0, y0 + UNSEEN_HANDLE_CONE_RAD]
+    else:
+        return False
+    a = plan.approach_dir[:2]
+    x = plan.grasp_pose.rotation[:2, 0]
+    for yaw in yaws:
+        u = np.array([np.cos(yaw), np.sin(yaw)])
+        if u @ -a > 0.3 or (u @ x > 0.3 and u @ a < 0.6):
+            return True
+    return False

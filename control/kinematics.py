@@ -34,10 +34,10 @@ HAND_FRAME = "hand_grasping_frame"
 BASE_LINEAR_LIMITS = (1.0, 0.5, 5.0)
 BASE_ANGULAR_LIMITS = (1.05, 1.05, 5.0)
 # Documented (not in the URDF) acceleration / jerk limits for torso and arm.
-TORSO_ACC_LIMIT = 0.2  # m/s^2
-TORSO_JERK_LIMIT = 1.0  # m/s^3
-ARM_ACC_LIMIT = 2.0  # rad/s^2
-ARM_JERK_LIMIT = 10.0  # rad/s^3
+TORSO_ACC_LIMIT = 0.5  # m/s^2
+TORSO_JERK_LIMIT = 5.0  # m/s^3
+ARM_ACC_LIMIT = 8.0  # rad/s^2
+ARM_JERK_LIMIT = 80.0  # rad/s^3
 # Base workspace bound used as position "limits" for the planar dofs (metres / radians).
 BASE_XY_BOUND_M = 5.0
 BASE_YAW_BOUND_RAD = np.pi
@@ -149,19 +149,21 @@ class TiagoKinematics:
         return float(np.min(np.minimum(d - self.lower[3:], self.upper[3:] - d)))
 
     def ik(self, target: pin.SE3, dofs_init: np.ndarray, *, move_base: bool = False,
+           move_torso: bool = True,
            frame: str = HAND_FRAME, eps_pos_m: float = 1e-4, eps_rot_rad: float = 1e-3,
            max_iterations: int = 200, damping: float = 1e-4, step: float = 1.0,
            posture_gain: float = 0.1, rot_weight: float = 1.0,
            posture_dofs: np.ndarray | None = None) -> IKResult:
         """Damped-least-squares IK (after Pinocchio's ``inverse-kinematics.py`` example).
 
-        Solves ``frame(q) = target`` over the torso+arm joints (and the planar base when
-        ``move_base``), clamping to the URDF joint limits at every step. A small posture term
-        pulls the redundant arm towards ``dofs_init``. Returns an :class:`IKResult`;
-        ``success`` is False when the iterations run out before reaching tolerance (e.g. an
-        unreachable target), and ``dofs`` is then the closest configuration found.
-        ``posture_dofs`` (default ``dofs_init``) is the configuration the null-space term
-        pulls towards (the base x, y too when ``move_base``).
+        Solves ``frame(q) = target`` over the arm joints, the torso (unless ``move_torso`` is
+        False: it then stays at ``dofs_init``'s value) and the planar base when ``move_base``,
+        clamping to the URDF joint limits at every step. A small posture term pulls the
+        redundant dofs towards ``dofs_init``. Returns an :class:`IKResult`; ``success`` is
+        False when the iterations run out before reaching tolerance (e.g. an unreachable
+        target), and ``dofs`` is then the closest configuration found. ``posture_dofs``
+        (default ``dofs_init``) is the configuration the null-space term pulls towards (the
+        base x, y, yaw too when ``move_base``).
         """
         m, data = self.model, self.data
         fid = m.getFrameId(frame)
@@ -169,8 +171,10 @@ class TiagoKinematics:
         q = self.q_from_dofs(dofs0)
         if posture_dofs is not None:
             dofs0 = np.asarray(posture_dofs, float)
-        cols = self._dof_iv if move_base else self._arm_iv
-        lo_arm, hi_arm = self.lower[3:], self.upper[3:]
+        sel = np.array(([0, 1, 2] if move_base else []) + ([3] if move_torso else []) + list(range(4, N_DOF)))
+        cols = self._dof_iv[sel]
+        lo_sel, hi_sel = self.lower[sel], self.upper[sel]
+        bounded = sel >= 3  # the planar base has no hard limit
         W = np.diag([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])
         best = (np.inf, q.copy(), np.inf, np.inf)
         it = best_it = 0
@@ -194,20 +198,18 @@ class TiagoKinematics:
             Jw = W @ J[:, cols]
             e = W @ err
             d_now = self.dofs_from_q(q)
-            posture = np.zeros(len(cols))
-            posture[-8:] = dofs0[3:] - d_now[3:]
+            posture = dofs0[sel] - d_now[sel]
             if move_base:  # planar joint velocity is expressed in the base frame
                 c, sn = np.cos(d_now[2]), np.sin(d_now[2])
                 dx, dy = dofs0[:2] - d_now[:2]
                 posture[:2] = [c * dx + sn * dy, -sn * dx + c * dy]
+                posture[2] = float(np.arctan2(np.sin(dofs0[2] - d_now[2]), np.cos(dofs0[2] - d_now[2])))
             # joints sitting on a limit are frozen (active set) so the clamp never stalls
             # the solve; the posture pull towards dofs_init acts in the task's null space
             active = np.ones(len(cols), dtype=bool)
-            arm_now = d_now[3:]
-            at_lo = np.zeros(len(cols), dtype=bool)
-            at_hi = np.zeros(len(cols), dtype=bool)
-            at_lo[-8:] = arm_now <= lo_arm + 1e-9
-            at_hi[-8:] = arm_now >= hi_arm - 1e-9
+            now_sel = d_now[sel]
+            at_lo = bounded & (now_sel <= lo_sel + 1e-9)
+            at_hi = bounded & (now_sel >= hi_sel - 1e-9)
             for _ in range(2):
                 Jr = Jw * active
                 Jpinv = Jr.T @ np.linalg.inv(Jr @ Jr.T + damping * np.eye(6))
@@ -221,7 +223,7 @@ class TiagoKinematics:
             v[cols] = step * dv
             q = pin.integrate(m, q, v)
             qa = q[self._arm_iq]
-            q[self._arm_iq] = np.clip(qa, lo_arm, hi_arm)
+            q[self._arm_iq] = np.clip(qa, self.lower[3:], self.upper[3:])
         else:
             it = max_iterations
         res, qb, pe, re = best
@@ -251,6 +253,7 @@ class BasePlacementConfig:
     standoffs_m: tuple[float, ...] = (0.0, 0.1, 0.2)
     lateral_offsets_m: tuple[float, ...] = (0.0, 0.15, -0.15, 0.3, -0.3)
     yaw_offsets_rad: tuple[float, ...] = (0.0, -0.5, 0.5)
+    ik_iterations: int = 35
 
 
 @dataclasses.dataclass
@@ -261,6 +264,7 @@ class ReachPlan:
     ik: list[IKResult]
     margin_rad: float
     message: str
+    ik_calls: int = 0
 
 
 def _arm_margin(kin: TiagoKinematics, dofs: np.ndarray) -> tuple[float, float]:
@@ -269,44 +273,81 @@ def _arm_margin(kin: TiagoKinematics, dofs: np.ndarray) -> tuple[float, float]:
     return float(m[4:].min()), float(m[3])
 
 
-def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
-               cfg: BasePlacementConfig = BasePlacementConfig(),
-               start_xyyaw: np.ndarray | None = None, accept=None) -> ReachPlan:
-    """Where the base must stand so every pose in ``poses`` is reachable with joint margin.
+def travel_time_s(distance: float, v_max: float, a_max: float) -> float:
+    """Rest-to-rest time of one dof with velocity and acceleration limits (jerk ignored)."""
+    d = abs(float(distance))
+    if d * a_max < v_max * v_max:
+        return 2.0 * np.sqrt(d / a_max)
+    return d / v_max + v_max / a_max
 
-    Candidate base poses stand behind the table edge, ``standoffs_m`` back from it and
-    shifted sideways by ``lateral_offsets_m`` relative to the first pose (the grasp), facing
-    it (plus ``yaw_offsets_rad``); they are tried in order of travel from ``start_xyyaw``. For
-    each candidate and ready posture (IK seed and null-space posture), the arm IK (base
-    fixed) is solved for every pose in turn, each seeded by the previous solution. The first
-    candidate whose solutions all keep ``joint_margin_rad`` from the arm joint limits (and,
-    if given, pass ``accept(solutions) -> bool``, e.g. a collision check) wins; otherwise a
-    clear failure (unreachable / too close to limits / rejected) is returned.
+
+def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
+                    cfg: BasePlacementConfig = BasePlacementConfig()) -> list[np.ndarray]:
+    """Base poses to try for a grasp at ``target_xy``, cheapest travel first.
+
+    The start pose itself comes first when it stands behind the table edge (no base motion:
+    the arm alone reaches), then the grid behind the table edge (``standoffs_m`` back,
+    ``lateral_offsets_m`` sideways from the target, facing it plus ``yaw_offsets_rad``), ordered
+    by the PMB2's rest-to-rest travel time (the dofs move synchronised: the slowest counts).
     """
-    start = np.zeros(3) if start_xyyaw is None else np.asarray(start_xyyaw, float)
-    target = poses[0].translation
+    start = np.asarray(start_xyyaw, float)
     x_max = cfg.table_front_x_m - cfg.base_radius_m - cfg.table_margin_m
-    cands = []
+    target = np.asarray(target_xy, float)[:2]
+    out: list[tuple[float, np.ndarray]] = []
+    if start[0] <= x_max + 1e-9:
+        out.append((-1.0, start.copy()))
     for lat in cfg.lateral_offsets_m:
         for back in cfg.standoffs_m:
             xy = np.array([x_max - back, target[1] + lat])
-            d = target[:2] - xy
+            d = target - xy
             for dyaw in cfg.yaw_offsets_rad:
                 yaw = float(np.arctan2(d[1], d[0])) + dyaw
-                cost = float(np.linalg.norm(xy - start[:2])) + 0.3 * abs(dyaw)
-                cands.append((cost, xy, yaw))
-    cands.sort(key=lambda c: c[0])
+                dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
+                t = max(travel_time_s(xy[0] - start[0], BASE_LINEAR_LIMITS[0] / np.sqrt(2), BASE_LINEAR_LIMITS[1] / np.sqrt(2)),
+                        travel_time_s(xy[1] - start[1], BASE_LINEAR_LIMITS[0] / np.sqrt(2), BASE_LINEAR_LIMITS[1] / np.sqrt(2)),
+                        travel_time_s(dy, BASE_ANGULAR_LIMITS[0], BASE_ANGULAR_LIMITS[1]))
+                out.append((t + 0.05 * abs(dyaw), np.array([xy[0], xy[1], start[2] + dy])))
+    out.sort(key=lambda c: c[0])
+    return [b for _, b in out]
+
+
+def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
+               cfg: BasePlacementConfig = BasePlacementConfig(),
+               start_xyyaw: np.ndarray | None = None, accept=None, *,
+               bases: list[np.ndarray] | None = None, torso_m: float | None = None,
+               seeds: list[np.ndarray] | None = None) -> ReachPlan:
+    """Where the base must stand so every pose in ``poses`` is reachable with joint margin.
+
+    Candidate base poses: ``bases`` if given, else :func:`base_candidates` (the start pose
+    first, then the grid behind the table edge in order of travel time). For each candidate
+    and arm seed (``seeds``, default :data:`READY_POSTURES`; IK seed and null-space posture),
+    the arm IK (base fixed; the torso fixed at ``torso_m`` when given) is solved for every pose
+    in turn, each seeded by the previous solution. The first candidate whose solutions all
+    keep ``joint_margin_rad`` from the arm joint limits (and, if given, pass
+    ``accept(solutions) -> bool``, e.g. a collision check) wins; otherwise a clear failure
+    (unreachable / too close to limits / rejected) is returned.
+    """
+    start = np.zeros(3) if start_xyyaw is None else np.asarray(start_xyyaw, float)
+    target = poses[0].translation
+    cands = bases if bases is not None else base_candidates(target[:2], start, cfg)
+    seeds = list(READY_POSTURES) if seeds is None else list(seeds)
+    move_torso = torso_m is None
     best = None
     rejected = 0
-    for _, xy, yaw in cands:
-        for ready in READY_POSTURES:
-            seed = np.concatenate([xy, [yaw], ready])
-            r = kin.ik(poses[0], seed, max_iterations=60)
+    calls = 0
+    for base in cands:
+        for ready in seeds:
+            seed = np.concatenate([np.asarray(base, float)[:3], ready])
+            if not move_torso:
+                seed[3] = torso_m
+            calls += 1
+            r = kin.ik(poses[0], seed, move_torso=move_torso, max_iterations=cfg.ik_iterations)
             if not r.success:
                 continue
             sols, results = [r.dofs], [r]
             for pose in poses[1:]:
-                rr = kin.ik(pose, sols[-1], max_iterations=60)
+                calls += 1
+                rr = kin.ik(pose, sols[-1], move_torso=move_torso, max_iterations=cfg.ik_iterations)
                 if not rr.success:
                     break
                 sols.append(rr.dofs)
@@ -316,7 +357,8 @@ def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
             arm_m = min(_arm_margin(kin, s)[0] for s in sols)
             if arm_m >= cfg.joint_margin_rad:
                 if accept is None or accept(sols):
-                    return ReachPlan(True, np.array([xy[0], xy[1], yaw]), sols, results, arm_m, "reachable")
+                    return ReachPlan(True, np.asarray(base, float)[:3].copy(), sols, results, arm_m, "reachable",
+                                     ik_calls=calls)
                 rejected += 1
                 continue
             if best is None or arm_m > best:
@@ -329,5 +371,5 @@ def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
                f"(< {cfg.joint_margin_rad} rad margin) from every base placement tried")
     else:
         msg = (f"target at {np.round(target, 3).tolist()} unreachable: IK failed from all "
-               f"{len(cands)} base placements x {len(READY_POSTURES)} postures tried")
-    return ReachPlan(False, None, [], [], float("nan"), msg)
+               f"{len(cands)} base placements x {len(seeds)} postures tried")
+    return ReachPlan(False, None, [], [], float("nan"), msg, ik_calls=calls)

@@ -300,6 +300,13 @@ class OnlineTrajectory:
         return samples
 
 
+def blend_due(traj: OnlineTrajectory, blend_rad: float) -> bool:
+    """True when a moving trajectory is within ``blend_rad`` (max-abs over dofs) of its target:
+    the moment to hand it the next via target so that it passes the via without stopping."""
+    return bool(blend_rad > 0 and not traj.finished
+                and np.max(np.abs(traj.target - traj.position)) < blend_rad)
+
+
 # ---------------------------------------------------------------- collision-free joint paths
 def rrt_connect(start, goal, segment_free, lower, upper, rng: np.random.Generator,
                 max_iterations: int = 400, step: float = 0.4) -> list[np.ndarray] | None:
@@ -356,8 +363,17 @@ def rrt_connect(start, goal, segment_free, lower, upper, rng: np.random.Generato
 
 
 def shortcut(path: list[np.ndarray], segment_free, rng: np.random.Generator, tries: int = 60) -> list[np.ndarray]:
-    """Random shortcutting: drop corners whose neighbours see each other."""
+    """Shorten a joint path: greedy (from each corner, jump to the farthest corner it sees),
+    then random shortcutting (drop corners whose neighbours see each other)."""
     path = list(path)
+    out, i = [path[0]], 0
+    while i < len(path) - 1:
+        for j in range(len(path) - 1, i, -1):
+            if j == i + 1 or segment_free(path[i], path[j]):
+                out.append(path[j])
+                i = j
+                break
+    path = out
     for _ in range(tries):
         if len(path) <= 2:
             break

@@ -86,6 +86,24 @@ def trial_files(data_dir: str | Path) -> list[Path]:
     return files
 
 
+def dataset_info(data_dir: str | Path) -> dict:
+    """What a data folder is, for metrics files: its path, number of trial files and, when
+    ``sim.record`` wrote an ``index.json``, the dataset seed and recorder flags."""
+    d = Path(data_dir)
+    info: dict = {"folder": str(d), "n_trials": len(trial_files(d))}
+    index = d / "index.json"
+    if index.is_file():
+        raw = json.loads(index.read_text())
+        if isinstance(raw, dict):
+            info.update({k: raw[k] for k in ("seed", "config") if k in raw})
+            entries = raw.get("entries")
+            if isinstance(entries, list):
+                users = sorted({e.get("user") for e in entries if isinstance(e, dict)
+                                and isinstance(e.get("user"), str)})
+                info["users"] = users
+    return info
+
+
 def _extractor():
     try:
         from sim.hand_extraction import extract_hand
@@ -201,12 +219,19 @@ class WindowDataset:
     the target is the hand."""
 
     def __init__(self, trials: list[Trial], config: IENConfig, window_frames: int = 10,
-                 mix_prob: float = 0.0, shift_px: int = 0):
+                 mix_prob: float = 0.0, shift_px: int = 0, time_stretch: float = 0.0,
+                 zoom: float = 0.0):
         if not trials:
             raise DataError("no trials to cut windows from")
+        if time_stretch < 0:
+            raise ValueError("time_stretch must be >= 0")
+        if not 0 <= zoom < 1:
+            raise ValueError("zoom must be in [0, 1)")
+        self.zoom = zoom
         self.trials, self.config, self.window_frames = trials, config, window_frames
         self.mix_prob = mix_prob
         self.shift_px = shift_px
+        self.time_stretch = time_stretch
         self.index: list[tuple[int, int]] = []
         for i, tr in enumerate(trials):
             if tr.n_frames < window_frames:
@@ -252,8 +277,26 @@ class WindowDataset:
         return scene_inputs(aff, np.stack([boxes[o] for o in order]), self.config)
 
     def early_ids(self, max_start: int) -> np.ndarray:
-        """Windows that start within the first ``max_start`` frames (from rest)."""
+        """Windows that start within the first ``max_start`` frames (near the recording start)."""
         return np.array([j for j, (_, s) in enumerate(self.index) if s < max_start], dtype=np.int64)
+
+    def stretched_window(self, tr: Trial, start: int, rng: np.random.Generator) -> torch.Tensor:
+        """A window played at a random speed: frame j is the trial at time start + rate * j
+        (frames), linearly interpolated, with log(rate) uniform in +-log(1 + time_stretch).
+        People reach at different speeds (movement time 1.3-2.0 s); a slow held-out user
+        at frame k looks like a training user at frame rate * k. The window is moved
+        earlier if it would run past the trial's end."""
+        w = self.window_frames
+        rate = float(np.exp(rng.uniform(-1.0, 1.0) * np.log1p(self.time_stretch)))
+        span = rate * (w - 1)
+        start = int(min(start, max(np.floor(tr.n_frames - 1 - span), 0)))
+        stop = min(tr.n_frames, start + int(np.ceil(span)) + 1)
+        frames = trial_hand_inputs(tr, self.config, start, stop)
+        pos = np.minimum(rate * np.arange(w), len(frames) - 1)
+        i0 = np.floor(pos).astype(np.int64)
+        i1 = np.minimum(i0 + 1, len(frames) - 1)
+        frac = torch.from_numpy((pos - i0).astype(np.float32))[:, None, None, None]
+        return frames[i0] * (1 - frac) + frames[i1] * frac
 
     def batch(self, ids, seed: tuple | None = None
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -264,8 +307,13 @@ class WindowDataset:
         for j in ids:
             i, s = self.index[int(j)]
             tr = self.trials[i]
-            hand = trial_hand_inputs(tr, self.config, s, s + w)
             rng = np.random.default_rng([*seed, int(j)]) if seed is not None else None
+            if rng is not None and self.time_stretch > 0:
+                hand = self.stretched_window(tr, s, rng)
+            else:
+                hand = trial_hand_inputs(tr, self.config, s, s + w)
+            if rng is not None and self.zoom > 0:
+                hand = zoom_frames(hand, float(np.exp(rng.uniform(-1, 1) * np.log1p(self.zoom))))
             if rng is not None and self.shift_px > 0:
                 hand = shift_frames(hand, *rng.integers(-self.shift_px, self.shift_px + 1, 2))
             hands.append(hand)
@@ -285,6 +333,19 @@ def shift_frames(hand: torch.Tensor, dx: int, dy: int) -> torch.Tensor:
     h, w = hand.shape[-2:]
     padded = torch.nn.functional.pad(hand, (p, p, p, p), mode="replicate")
     return padded[..., p - dy:p - dy + h, p - dx:p - dx + w]
+
+
+def zoom_frames(hand: torch.Tensor, factor: float) -> torch.Tensor:
+    """Scale a window (T, C, H, W) about the image centre by ``factor`` (> 1 enlarges),
+    bilinear, edges replicated; the same for every frame. Hands differ in size between
+    people (hand_scale 0.9-1.1) and reach at different distances from the camera."""
+    if factor == 1.0:
+        return hand
+    theta = torch.tensor([[1.0 / factor, 0.0, 0.0], [0.0, 1.0 / factor, 0.0]],
+                         dtype=hand.dtype)[None].expand(hand.shape[0], -1, -1)
+    grid = torch.nn.functional.affine_grid(theta, list(hand.shape), align_corners=False)
+    return torch.nn.functional.grid_sample(hand, grid, mode="bilinear", padding_mode="border",
+                                           align_corners=False)
 
 
 def _boxes_near(a, b, margin: int) -> bool:

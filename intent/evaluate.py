@@ -29,13 +29,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from intent.data import Trial, load_trials, trial_hand_inputs
+from intent.data import Trial, dataset_info, load_trials, trial_hand_inputs
 from intent.ien import IEN, CheckpointError, cup_probabilities, scene_inputs
 
 TH_TARGETS = (0.6, 0.8)
 N_EVAL_FRAMES = 15
 TABLE_FRAMES = (2, 4, 6, 8, 10, 12)
 SCENE_BASELINE_NAME = "scene_baseline.json"
+TRAINING_NAME = "training.json"  # intent.train's record of the run (config, data, step)
 DEFAULT_AFFORDANCE_CHECKPOINT = "checkpoints/affordance"
 
 # Kojima & Miura, Table 1 (f-values at frames 2, 4, 6, 8, 10, 12). The paper's RGB rows use
@@ -447,6 +448,14 @@ def main(argv=None) -> list[dict]:
                 raise SystemExit(f"error: {e}") from e
         r = evaluate_model(model, trials_cache[key], cfg.affordance, aff_net, baseline)
         r["checkpoint"] = str(d)
+        r["model_config"] = model.config.to_dict()
+        r["data"] = dataset_info(cfg.data)
+        training = d / TRAINING_NAME  # written by intent.train beside the best model
+        if training.is_file():
+            try:
+                r["training"] = json.loads(training.read_text())
+            except json.JSONDecodeError as e:
+                raise SystemExit(f"error: {training} is not valid JSON: {e}") from e
         results.append(r)
         f6 = r["th_target"]["0.6"]["f"]
         print(f"{r['case']:<12s} {d}: f(th 0.6) at frames 2..12: "

@@ -32,8 +32,8 @@ import torch.distributed as dist
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from intent.data import WindowDataset, load_trials, split_trials
-from intent.evaluate import SceneOnlyBaseline, evaluate_model
+from intent.data import WindowDataset, dataset_info, load_trials, split_trials
+from intent.evaluate import TRAINING_NAME, SceneOnlyBaseline, evaluate_model
 from intent.ien import IEN, IENConfig, kl_loss
 
 
@@ -60,13 +60,20 @@ class TrainConfig:
         "help": "chance a window's non-target cups are swapped for other trials' cups "
                 "(stops layout memorisation)"})
     early_fraction: float = field(default=0.5, metadata={
-        "help": "share of each batch drawn from windows starting at rest (the test feeds "
-                "frames 1..15 from the trial start)"})
-    early_max_start: int = field(default=10, metadata={
-        "help": "a window 'starts at rest' if it starts before this frame"})
-    shift_px: int = field(default=0, metadata={
+        "help": "share of each batch drawn from early windows (the test feeds frames "
+                "1..15 from the trial start)"})
+    early_max_start: int = field(default=3, metadata={
+        "help": "a window is 'early' if it starts before this frame (recordings start at "
+                "movement onset, so frames 0-2 are where the test's sequences start)"})
+    shift_px: int = field(default=3, metadata={
         "help": "random translation of each training window's hand frames, pixels "
                 "(the same for all its frames)"})
+    time_stretch: float = field(default=0.0, metadata={
+        "help": "play each training window at a random speed, rate in [1/(1+x), 1+x] "
+                "(users reach at different speeds)"})
+    zoom: float = field(default=0.0, metadata={
+        "help": "scale each training window's hand frames about the centre by a factor in "
+                "[1/(1+x), 1+x] (hand sizes and reach distances differ between people)"})
     max_depth_mm: float = field(default=650.0, metadata={
         "help": "depth modality: farther is background (IENConfig.max_depth_mm)"})
     depth_near_mm: float = field(default=250.0, metadata={
@@ -177,8 +184,9 @@ def main(argv=None) -> dict:
     except ValueError as e:
         raise SystemExit(f"error: {e}") from e
     train_trials, val_trials = split_trials(trials, cfg.val_fraction, cfg.seed)
+    data_info = dataset_info(cfg.data)
     data = WindowDataset(train_trials, model_config, cfg.window_frames, cfg.mix_prob,
-                         cfg.shift_px)
+                         cfg.shift_px, cfg.time_stretch, cfg.zoom)
     early = data.early_ids(cfg.early_max_start)
     steps_per_epoch = max(len(data) // cfg.batch_size, 1)
     total_steps = cfg.epochs * steps_per_epoch
@@ -220,6 +228,11 @@ def main(argv=None) -> dict:
             best = {"val_f06_mean": val["val_f06_mean"], "step": step}
             model.save_pretrained(out / "best")
             baseline.save(out / "best")
+            (out / "best" / TRAINING_NAME).write_text(json.dumps(
+                {"train_config": dataclasses.asdict(cfg), "step": step,
+                 "total_steps": total_steps, "world_size": world, "validation": val,
+                 "data": data_info, "train_trials": len(train_trials),
+                 "val_trials": len(val_trials)}, indent=2) + "\n")
         d = out / "checkpoints" / f"{step}"
         tmp = out / "checkpoints" / f".{step}.tmp"
         shutil.rmtree(tmp, ignore_errors=True)

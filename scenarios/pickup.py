@@ -45,6 +45,7 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_IEN = REPO / "checkpoints" / "depth-ao"
 DEFAULT_AFFORDANCE = REPO / "checkpoints" / "affordance"
 LIFT_DONE_M = 0.05  # the confirmed cup lifted this much = task complete
+HELD_GRACE_TICKS = 120  # 0.5 s at 240 Hz after the lift ends for the cup to reach LIFT_DONE_M
 REACH_END_SPEED_FRACTION = 0.05  # reach ends when the grip speed drops below 5 % of its peak
 
 
@@ -226,8 +227,16 @@ class Models:
 
 
 def load_models(cfg: PickupConfig) -> Models:
+    import torch
+
     from intent.ien import IEN
     from intent.streaming import StreamingEstimator
+
+    # The IEN runs at batch 1, one frame at a time, beside the physics in this process: one
+    # intra-op thread is as fast as two on a quiet machine (~5 ms per step) and stays so when
+    # the cores are busy, where two threads spin against each other (measured 5 ms vs 176 ms
+    # per step with other jobs running on this 2-core machine).
+    torch.set_num_threads(1)
 
     try:
         estimator = StreamingEstimator(IEN.from_pretrained(cfg.checkpoint))
@@ -308,6 +317,7 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
         last_base = np.array(scene.robot.base_xy_yaw[:2])
         hand0 = scene.robot.link_pose("hand_palm_link")[:3, 3]
         n_ticks = int(cfg.max_episode_s * 240)
+        held_ticks = 0
         for _ in range(n_ticks):
             t = scene.t_s
             for arrival, msg in channel.receive(t):
@@ -367,6 +377,12 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
             if phase == "failed":
                 ep["reason"] = session.message
                 break
+            if phase == "held":  # the lift is over: the cup had its chance to rise
+                held_ticks += 1
+                if held_ticks > HELD_GRACE_TICKS:
+                    ep["reason"] = (f"lift finished but the cup rose {float(np.max(z - z0)) * 100:.1f} cm "
+                                    f"(needs {LIFT_DONE_M * 100:.0f}); the hand did not hold it")
+                    break
         else:
             ep["reason"] = f"not done after {cfg.max_episode_s:.0f} s ({session.phase}: {session.message})"
         ep["hand_path_m"] = float(np.linalg.norm(scene.robot.link_pose("hand_palm_link")[:3, 3] - hand0))

@@ -35,7 +35,9 @@ class UserStyle:
     tail_share: float = 0.79  # share of the distance covered by the homing component
     path_curvature: float = 0.22  # max deviation from the straight line / reach length
     curvature_angle_rad: float = 0.0  # bow direction, rotated about the reach axis from "up"
-    onset_delay_s: float = 0.15  # from the start of the recording to movement onset
+    # from the start of the recording to movement onset: the recording is motion-triggered (it
+    # starts when the hand starts moving), so this is only the recorder's small pre-trigger lead
+    onset_delay_s: float = 0.025
     speed_variation: float = 0.08  # trial-to-trial sd of log movement time
     endpoint_scatter_m: float = 0.010  # sd of the endpoint per axis
     tremor_m: float = 0.0007  # physiological tremor amplitude (8-12 Hz)
@@ -94,7 +96,7 @@ def sample_user_style(seed: int, name: str | None = None) -> UserStyle:
         tail_share=float(rng.uniform(0.75, 0.83)),
         path_curvature=float(rng.uniform(0.14, 0.30)),
         curvature_angle_rad=float(rng.uniform(-0.6, 0.6)),
-        onset_delay_s=float(rng.uniform(0.06, 0.25)),
+        onset_delay_s=float(rng.uniform(0.0, 0.05)),  # pre-trigger lead, 0-1.5 frames at 30 fps
         speed_variation=float(rng.uniform(0.05, 0.12)),
         endpoint_scatter_m=float(rng.uniform(0.005, 0.015)),
         tremor_m=float(rng.uniform(0.0003, 0.0015)),

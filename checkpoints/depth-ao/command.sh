@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # Reproduces this checkpoint (CPU, 1 thread; deterministic for the same data and seed).
+# Data: motion-triggered recordings (sim/user.py onset_delay_s 0-0.05 s), 156 training trials of the
+# 6 training users, 50 test trials of the held-out user gus.
 set -euo pipefail
-python -m sim.record --trials 156 --seed 1 --out /tmp/data/train --workers 2
-python -m sim.record --trials 50 --seed 2 --user gus --out /tmp/data/test --workers 2
-python -m intent.train --modality depth --scene ao --data /tmp/data/train --out runs/depth-ao --epochs 3 --seed 0 --checkpoint-every 100 
-cp runs/depth-ao/best/{config.json,model.safetensors,scene_baseline.json} checkpoints/depth-ao/
-python -m intent.evaluate --checkpoint checkpoints/depth-ao --data /tmp/data/test --json checkpoints/depth-ao/metrics.json --table
+python -m sim.record --trials 156 --seed 1 --out /tmp/data2/train --workers 2
+python -m sim.record --trials 50 --seed 2 --user gus --out /tmp/data2/test --workers 2
+python -m intent.train --modality depth --scene ao --data /tmp/data2/train --out runs/depth-ao --epochs 6 --seed 0 --checkpoint-every 100 --early-max-start 3 --shift-px 3
+cp runs/depth-ao/best/{config.json,model.safetensors,scene_baseline.json,training.json} checkpoints/depth-ao/
+cp runs/depth-ao/train_log.txt checkpoints/depth-ao/
+python -m intent.evaluate --checkpoint checkpoints/depth-ao --data /tmp/data2/test --json checkpoints/depth-ao/metrics.json --table

@@ -72,8 +72,9 @@ def test_planned_trajectory_within_all_limits(kin, u0, v0, a0, u1):
 def test_unstoppable_start_is_a_clear_failure(kin):
     L = _limits(kin)
     start = _inside(L, np.zeros(N_DOF), 0.2)
+    start[7] = L.min_position[7] + 0.1  # arm_4 0.1 rad above its lower limit ...
     vel = np.zeros(N_DOF)
-    vel[7] = -0.3 * L.max_velocity[7]  # arm_4 at 1.37 rad/s toward its lower limit, 0.55 rad away
+    vel[7] = -0.8 * L.max_velocity[7]  # ... at 3.7 rad/s toward it: braking needs > 1 rad
     with pytest.raises(PlanningError, match="cannot be stopped within the position limits"):
         plan(L, start, _inside(L, np.zeros(N_DOF)), vel, np.zeros(N_DOF))
 

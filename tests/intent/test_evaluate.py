@@ -59,6 +59,8 @@ def test_evaluation_json_layout_table_and_plot(trial_dir, tmp_path, capsys):
     np.testing.assert_allclose(np.sum(row["probabilities"], 1), 1, atol=1e-3)
     assert r["baselines"]["chance"]["f"] == pytest.approx(0.5)  # 2 cups everywhere
     assert "scene_only" in r["baselines"]
+    assert r["data"]["n_trials"] == 6 and r["model_config"]["modality"] == "depth"
+    assert "training" not in r  # no training.json beside this model
     text = capsys.readouterr().out
     assert "paper Depth-AO" in text and "0.405" in text and "chance" in text
     assert png.stat().st_size > 1000

@@ -118,3 +118,61 @@ def test_shift_frames_translates_every_frame_alike():
     assert y.shape == x.shape
     assert all(float(y[t, 0, 28, 43]) == 1.0 and float(y[t].sum()) == 1.0 for t in range(3))
     assert torch.equal(shift_frames(x, 0, 0), x)
+
+
+def test_time_stretch_plays_windows_at_other_speeds(trial_dir):
+    import torch
+
+    from intent.data import trial_hand_inputs
+
+    cfg = IENConfig()
+    trials = load_trials(trial_dir, cfg)
+    tr = trials[0]  # 16 frames
+    ds = WindowDataset(trials, cfg, window_frames=4, time_stretch=0.5)
+    full = trial_hand_inputs(tr, cfg)
+    rates = set()
+    for k in range(20):
+        rng = np.random.default_rng(k)
+        rate = float(np.exp(np.random.default_rng(k).uniform(-1, 1) * np.log1p(0.5)))
+        start = 10
+        w = ds.stretched_window(tr, start, rng)
+        assert w.shape == (4, *full.shape[1:])
+        # frame j = the trial at time s + rate * j, linearly interpolated; never past the end
+        s = int(min(start, max(np.floor(tr.n_frames - 1 - 3 * rate), 0)))
+        assert s + 3 * rate <= tr.n_frames - 1 + 1e-9
+        for j in range(4):
+            p = s + rate * j
+            i0 = int(np.floor(p))
+            i1 = min(i0 + 1, tr.n_frames - 1)
+            want = full[i0] * (1 - (p - i0)) + full[i1] * (p - i0)
+            torch.testing.assert_close(w[j], want, atol=1e-5, rtol=0)
+        rates.add(round(rate, 3))
+    assert min(rates) < 0.8 and max(rates) > 1.25  # both slower and faster playback
+    # no stretch: the plain window
+    plain = WindowDataset(trials, cfg, window_frames=4)
+    h, _, _ = plain.batch([0], seed=(0, 0))
+    torch.testing.assert_close(h[0], full[0:4])
+    with pytest.raises(ValueError, match="time_stretch"):
+        WindowDataset(trials, cfg, window_frames=4, time_stretch=-0.1)
+
+
+def test_zoom_frames_scales_about_the_centre(trial_dir):
+    import torch
+
+    from intent.data import zoom_frames
+
+    x = torch.zeros(3, 1, 60, 80)
+    x[:, :, 26:34, 36:44] = 1.0  # an 8x8 blob at the centre
+    big, small = zoom_frames(x, 1.25), zoom_frames(x, 0.8)
+    assert float(big.sum()) == pytest.approx(float(x.sum()) * 1.25 ** 2, rel=0.05)
+    assert float(small.sum()) == pytest.approx(float(x.sum()) * 0.8 ** 2, rel=0.1)
+    torch.testing.assert_close(big[0], big[2])  # the same zoom for every frame
+    # the centre stays put: the blob's centroid does not move
+    ys, xs = torch.meshgrid(torch.arange(60.0), torch.arange(80.0), indexing="ij")
+    for im in (x[0, 0], big[0, 0], small[0, 0]):
+        assert float((im * xs).sum() / im.sum()) == pytest.approx(39.5, abs=0.05)
+        assert float((im * ys).sum() / im.sum()) == pytest.approx(29.5, abs=0.05)
+    assert zoom_frames(x, 1.0) is x
+    cfg = IENConfig()
+    with pytest.raises(ValueError, match="zoom"):
+        WindowDataset(load_trials(trial_dir, cfg), cfg, window_frames=4, zoom=1.5)

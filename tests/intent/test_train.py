@@ -50,6 +50,9 @@ def test_training_writes_checkpoints_and_logs(trial_dir, tmp_path, capsys):
     assert not model.training
     assert (out / "best" / "config.json").is_file()
     assert (out / "best" / "scene_baseline.json").is_file()
+    record = json.loads((out / "best" / "training.json").read_text())
+    assert record["train_config"]["seed"] == 0 and record["data"]["n_trials"] == 6
+    assert record["train_trials"] + record["val_trials"] == 6
     log = (out / "train_log.txt").read_text()
     assert "step 2/" in log and "loss" in log and "val f(th 0.6)" in log
     # same --out without --resume is refused

@@ -19,10 +19,13 @@ from sim.user import (
     kinematics_reach,
     minimum_jerk,
     perceived_target_m,
+    reach_trajectory,
     rest_grip_m,
     room_T_eye,
+    sample_reach,
     sample_user_style,
     user_style,
+    with_overrides,
 )
 
 
@@ -66,6 +69,42 @@ def test_preshape_depends_on_grasp_and_part_size():
     # maximum aperture comes after onset and before the end of the movement
     i = int(np.argmax(wrap["aperture_m"]))
     assert wrap["onset_s"] < wrap["t_s"][i] < wrap["onset_s"] + wrap["movement_time_s"]
+
+
+def _onset_end_s(style, goal, rng):
+    """Movement onset and end by the human data's rule (speed above 5 % of its peak), on the
+    tremor-free trajectory at 200 Hz."""
+    style = with_overrides(style, tremor_m=0.0)
+    start = rest_grip_m(style)
+    sample = sample_reach(style, goal, start, rng)
+    t = np.arange(0.0, 3.5, 0.005)
+    pos = reach_trajectory(style, goal, start, sample, t)["grip_center_m"]
+    speed = np.linalg.norm(np.gradient(pos, t, axis=0), axis=1)
+    peak = int(np.argmax(speed))
+    moving = np.flatnonzero(speed > 0.05 * speed[peak])
+    return t[moving[0]], t[moving[-1]]
+
+
+@pytest.mark.parametrize("name", TRAIN_USERS + HELD_OUT_USERS)
+def test_recordings_are_motion_triggered_and_hold_the_whole_reach(name):
+    # frame 0 is (about) the movement onset: a short pre-trigger lead only (docs/user-model.md)
+    style = user_style(name)
+    assert 0.0 <= style.onset_delay_s <= 0.05
+    goal = _goal(style)
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        onset_s, end_s = _onset_end_s(style, goal, rng)
+        assert onset_s < 0.15, (name, onset_s)  # under 4.5 frames at 30 fps
+        assert end_s < 2.0, (name, end_s)  # the reach ends inside the 60-frame recording
+    reach = generate_reach(style, goal, np.random.default_rng(0))
+    moved_cm = 100 * np.linalg.norm(reach["grip_center_m"] - reach["grip_center_m"][0], axis=1)
+    assert moved_cm[8] > 1.5  # the early frames the IEN is scored on carry motion
+
+
+def test_population_onset_is_a_short_pre_trigger_lead():
+    delays = [sample_user_style(k).onset_delay_s for k in range(200)]
+    assert 0.0 <= min(delays) and max(delays) <= 0.05
+    assert UserStyle().onset_delay_s <= 0.05
 
 
 def test_styles_round_trip_and_train_test_users_differ():

@@ -1,0 +1,101 @@
+"""The planner's collision model and its shortcuts agree with plain PyBullet queries."""
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from control.executor import PickExecutor, _bisection_order
+from control.perception import estimate_cups
+from sim.scene import SceneConfig, TableScene
+
+
+@pytest.fixture(scope="module")
+def scene():
+    s = TableScene(SceneConfig(n_cups=2))
+    yield s
+    s.close()
+
+
+@pytest.mark.parametrize("n", [2, 3, 5, 10, 17, 64])
+def test_bisection_order_visits_every_sample_once(n):
+    order = _bisection_order(n)
+    assert sorted(order) == list(range(n)) and order[:2] == [0, n - 1]
+
+
+def test_clearance_in_the_base_frame_matches_moving_the_robot(scene):
+    """The checker keeps TIAGo at its origin and moves the obstacles by the inverse base pose,
+    and tests the floor with per-link bounding spheres; the distances must be those of the
+    plain layout (robot base moved, every robot link queried against floor and obstacles)."""
+    est = estimate_cups(scene.reset(1004))
+    ex = PickExecutor(scene)
+    ch = ex.checker_for(est)
+    ch.set_target(1)
+    ch.target_slack_m = 0.015
+    rng = np.random.default_rng(0)
+    kin = ex.kin
+    env_pos, env_orn = ch._env_pose
+    worst = 0.0
+    for _ in range(60):
+        d = np.concatenate([rng.uniform(-0.2, 0.2, 2), rng.uniform(-0.5, 0.5, 1),
+                            rng.uniform(kin.lower[3:], kin.upper[3:])])
+        got = ch.clearance(d, query_m=0.05)
+        # reference: the robot's base moved, the obstacles where they are in the world
+        ch.robot.set_base_pose(*d[:3])
+        p.resetBasePositionAndOrientation(ch.body, env_pos, env_orn, physicsClientId=ch.client)
+        p.resetJointStatesMultiDof(ch.robot.body_id, ch.joint_ids, [[float(v)] for v in d[3:]],
+                                   physicsClientId=ch.client)
+        ref = 0.05
+        for q in p.getClosestPoints(ch.robot.body_id, ch.body, 0.05, physicsClientId=ch.client):
+            ref = min(ref, q[8] + (ch.target_slack_m if ch.roles[q[4]] == "cup1" else 0.0))
+        for q in p.getClosestPoints(ch.robot.body_id, ch.floor, 0.05, physicsClientId=ch.client):
+            if q[3] in ch.arm_links:
+                ref = min(ref, q[8])
+        ch.robot.set_base_pose(0.0, 0.0, 0.0)
+        ch._base = None  # the next query re-places the obstacles
+        worst = max(worst, abs(got - ref))
+    assert worst < 1e-4
+    ch.close()
+
+
+def test_fingers_close_until_contact_and_hold(scene):
+    """A finger touching the cup keeps its reference (where it touched + the squeeze) instead of
+    ratcheting on; the others keep closing."""
+    scene.reset(1005)
+    ex = PickExecutor(scene)
+    ex.reset_close()
+    name = next(n for n in ex.finger_names if "little" in n)
+    refs = ex.close_fingers(dict(ex.finger_open), 0.5, None)  # no cup: plain ramp
+    assert refs[name] == pytest.approx(0.5 * (ex.finger_open[name] + ex.finger_closed[name]))
+    ex._held[name] = 0.1  # as if the little finger had touched at 0.07 rad
+    refs = ex.close_fingers(refs, 0.9, None)
+    assert refs[name] == pytest.approx(0.1)
+    other = next(n for n in ex.finger_names if "index" in n)
+    assert refs[other] == pytest.approx(0.1 * ex.finger_open[other] + 0.9 * ex.finger_closed[other])
+
+
+def test_excluded_approach_is_not_planned_again(scene):
+    est = estimate_cups(scene.reset(1006))
+    ex = PickExecutor(scene)
+    start = ex.current_dofs()
+    first = ex.plan_pick(est[1], "wrap", start, 1, est)
+    assert first.success
+    again = ex.plan_pick(est[1], "wrap", start, 1, est, exclude_approach=[first.grasp.approach_dir])
+    if again.success:  # another approach, at least regrasp_exclude_rad away
+        cos = float(again.grasp.approach_dir @ first.grasp.approach_dir)
+        assert cos < np.cos(ex.cfg.regrasp_exclude_rad) + 1e-9
+    else:
+        assert "no reachable" in again.message
+
+
+def test_unseen_handle_is_assumed_behind_the_cup(scene):
+    from control.grasps import handle_in_the_way, wrap_grasp
+
+    est = estimate_cups(scene.reset(1006))[1]
+    hidden = type(est)(**{**est.__dict__, "has_handle": False, "handle_yaw_rad": None, "handle_center_m": None})
+    robot_xy = np.zeros(2)
+    d = hidden.position_m[:2] - robot_xy
+    y0 = float(np.arctan2(d[1], d[0]))
+    # approaching from the far side puts the palm on the hidden handle; from the front it is
+    # on the far side of the cup, away from palm and fingers
+    assert handle_in_the_way(hidden, wrap_grasp(hidden, y0 + np.pi), robot_xy)
+    assert not handle_in_the_way(hidden, wrap_grasp(hidden, y0), robot_xy)
