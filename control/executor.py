@@ -1138,6 +1138,24 @@ class PickSession:
                 self.phase = "reach"
         elif self.phase == "lift":
             self._try_attach()
+            if s.finished and self.helper is None and self.plan.affordance == "handle" \
+                    and self.regrasps < ex.cfg.max_regrasps:
+                # the handle hook caught nothing, not even while lifting: go back down the lift
+                # and out along the approach, then wrap the same cup's body instead
+                t0 = time.perf_counter()
+                new = ex.plan_pick(self.estimates[self.plan.cup_index], "wrap", self.plan.dofs_pregrasp,
+                                   self.plan.cup_index, self.estimates)
+                self.plan_wall_s += time.perf_counter() - t0
+                self.n_plans += 1
+                if new.success:
+                    self.regrasps += 1
+                    self.fallbacks += 1
+                    self._closed_refs, self._open_ticks = dict(self.fingers), 0
+                    self.traj.set_target(self.plan.dofs_grasp)
+                    self.queue, self._blend = [self.plan.dofs_pregrasp, *new.reach_targets()], 0.0
+                    self.plan = new
+                    self.phase = "regrasp"
+                    return self.phase
             if s.finished:
                 self.phase = "held"
         return self.phase
