@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 
 from sim import labels
@@ -31,6 +32,7 @@ MIN_HANDLE_PIXELS = 4
 RADIUS_RANGE_M = (0.025, 0.06)
 # from the farthest seen handle points to the outer arc's tube centre (one tube radius)
 HANDLE_RADIAL_OFFSET_M = 0.005
+TABLE_MARGIN_M = 0.004  # body points this close to the table plane are table, not cup
 
 
 @dataclasses.dataclass
@@ -78,6 +80,19 @@ def fit_vertical_circle(xy: np.ndarray) -> tuple[np.ndarray, float]:
     return c, r
 
 
+def robust_circle_fit(xy: np.ndarray, iterations: int = 2) -> tuple[np.ndarray, float]:
+    """Kasa fit, then refits on the points within max(4 mm, 2.5 MAD) of the circle (mask
+    pixels that belong to something else lie off the cup's wall)."""
+    center, radius = fit_vertical_circle(xy)
+    for _ in range(iterations):
+        res = np.abs(np.linalg.norm(xy - center, axis=1) - radius)
+        keep = res < max(0.004, 2.5 * float(np.median(res)) * 1.4826)
+        if keep.sum() < max(MIN_BODY_PIXELS, len(xy) // 2):
+            break
+        center, radius = fit_vertical_circle(xy[keep])
+    return center, radius
+
+
 def _depth_m(obs: dict) -> np.ndarray:
     if "depth_m" in obs:
         return np.asarray(obs["depth_m"], dtype=np.float64)
@@ -101,10 +116,17 @@ def estimate_cups(obs: dict) -> list[CupEstimate | None]:
         in_box = np.zeros((h, w), bool)
         in_box[y0:y1 + 1, x0:x1 + 1] = True
         member = in_box & (np.asarray(inst) == i) if inst is not None else in_box
-        body_pts = backproject(depth, K, T, member & (aff == labels.WRAP_GRASP))
+        body_mask = member & (aff == labels.WRAP_GRASP)
+        body_pts = backproject(depth, K, T, body_mask)
         if len(body_pts) < MIN_BODY_PIXELS:
             out.append(None)
             continue
+        # The mask's outline is where a learned mask bleeds onto the table behind the cup and
+        # where depth mixes cup and background: fit the inner pixels when enough remain.
+        inner = cv2.erode(body_mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        inner_pts = backproject(depth, K, T, inner)
+        if len(inner_pts) >= MIN_BODY_PIXELS:
+            body_pts = inner_pts
         # table plane: background pixels in a band just below / around the box
         band = np.zeros((h, w), bool)
         band[y1 + 1:min(h, y1 + 6), max(0, x0 - 3):min(w, x1 + 4)] = True
@@ -117,7 +139,10 @@ def estimate_cups(obs: dict) -> list[CupEstimate | None]:
             table_z = float(np.median(near[:, 2])) if len(near) >= 3 else zmin
         else:
             table_z = zmin
-        center, radius = fit_vertical_circle(body_pts[:, :2])
+        above = body_pts[body_pts[:, 2] > table_z + TABLE_MARGIN_M]  # points on the table are not the cup
+        if len(above) >= MIN_BODY_PIXELS:
+            body_pts = above
+        center, radius = robust_circle_fit(body_pts[:, :2])
         mean_xy = body_pts[:, :2].mean(axis=0)
         if not (RADIUS_RANGE_M[0] <= radius <= RADIUS_RANGE_M[1]):
             # arc too short or noisy: push the visible surface's centroid back by a prior radius
