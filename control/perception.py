@@ -123,6 +123,7 @@ def estimate_cups(obs: dict) -> list[CupEstimate | None]:
             continue
         # The mask's outline is where a learned mask bleeds onto the table behind the cup and
         # where depth mixes cup and background: fit the inner pixels when enough remain.
+        rim_z = float(np.percentile(body_pts[:, 2], 98))  # the whole mask: erosion would lower the rim
         inner = cv2.erode(body_mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         inner_pts = backproject(depth, K, T, inner)
         if len(inner_pts) >= MIN_BODY_PIXELS:
@@ -150,7 +151,6 @@ def estimate_cups(obs: dict) -> list[CupEstimate | None]:
             view = mean_xy - T[:2, 3]
             view /= np.linalg.norm(view)
             center = mean_xy + view * radius * 0.8
-        rim_z = float(np.percentile(body_pts[:, 2], 98))
         # the rim (labelled wrap-grasp) may be seen from above: a contain pixel raises it
         est = CupEstimate(index=i, position_m=np.array([center[0], center[1], table_z]), radius_m=radius,
                           height_m=max(rim_z - table_z, 0.0), table_z_m=table_z,
