@@ -1120,12 +1120,7 @@ class PickSession:
                     self.plan_wall_s += time.perf_counter() - t0
                     self.n_plans += 1
                     if new is not None:  # open while backing out, then reach and approach anew
-                        self.regrasps += 1
-                        self._closed_refs, self._open_ticks = dict(self.fingers), 0
-                        self.traj.set_target(self.plan.dofs_pregrasp)
-                        self.plan, self.queue, self._blend = new, new.reach_targets(), 0.0
-                        self.phase = "regrasp"
-                        return self.phase
+                        return self._begin_regrasp(new, [self.plan.dofs_pregrasp])
                 self.traj.set_target(self.plan.dofs_lift)
                 self.phase = "lift"
         elif self.phase == "regrasp":
@@ -1148,16 +1143,20 @@ class PickSession:
                 self.plan_wall_s += time.perf_counter() - t0
                 self.n_plans += 1
                 if new.success:
-                    self.regrasps += 1
                     self.fallbacks += 1
-                    self._closed_refs, self._open_ticks = dict(self.fingers), 0
-                    self.traj.set_target(self.plan.dofs_grasp)
-                    self.queue, self._blend = [self.plan.dofs_pregrasp, *new.reach_targets()], 0.0
-                    self.plan = new
-                    self.phase = "regrasp"
-                    return self.phase
+                    return self._begin_regrasp(new, [self.plan.dofs_grasp, self.plan.dofs_pregrasp])
             if s.finished:
                 self.phase = "held"
+        return self.phase
+
+    def _begin_regrasp(self, new: PickPlan, back_out: list[np.ndarray]) -> str:
+        """Open the hand while moving back through ``back_out`` (the old plan's poses), then
+        reach and approach ``new``."""
+        self.regrasps += 1
+        self._closed_refs, self._open_ticks = dict(self.fingers), 0
+        self.traj.set_target(back_out[0])
+        self.plan, self.queue, self._blend = new, [*back_out[1:], *new.reach_targets()], 0.0
+        self.phase = "regrasp"
         return self.phase
 
     def summary(self) -> dict:
