@@ -38,7 +38,7 @@ def synthetic_frames(cfg: IENConfig, n: int, rng) -> tuple[list, list]:
     return frames, masks
 
 
-def bench_stream(model: IEN, n_frames: int) -> dict:
+def bench_stream(model: IEN, n_frames: int, horizon_frames: int | None = None) -> dict:
     cfg = model.config
     rng = np.random.default_rng(0)
     frames, masks = synthetic_frames(cfg, n_frames, rng)
@@ -46,13 +46,13 @@ def bench_stream(model: IEN, n_frames: int) -> dict:
     aff[40:80, 30:60] = 2
     aff[40:80, 100:130] = 2
     boxes = np.array([[30, 40, 59, 79], [100, 40, 129, 79]])
-    est = StreamingEstimator(model)
+    est = StreamingEstimator(model, horizon_frames=horizon_frames)
     est.reset(affordance=aff, cup_bboxes_px=boxes)
     for f, m in zip(frames[:10], masks[:10]):  # warm-up
         est.step(f, m if cfg.modality == "rgb-hand" else None)
     times = []
     for i, (f, m) in enumerate(zip(frames, masks)):
-        if i % 30 == 0:
+        if i % 60 == 0:  # a 60-frame reach
             est.reset(affordance=aff, cup_bboxes_px=boxes)
         t0 = time.perf_counter()
         hm = est.step(f, m if cfg.modality == "rgb-hand" else None)
@@ -107,9 +107,11 @@ def main(argv=None) -> int:
         if model.config.case != case:
             continue
         r = bench_stream(model, args.frames)
-        ok &= r["median_ms"] <= TARGET_MS
+        rh = bench_stream(model, args.frames, horizon_frames=10)  # as the pickup scenario runs it
+        ok &= max(r["median_ms"], rh["median_ms"]) <= TARGET_MS
         src = str(folder) if folder is not None else "fresh weights"
         line = (f"  {case:<12s} median {r['median_ms']:5.2f} ms  p90 {r['p90_ms']:5.2f} ms  "
+                f"| horizon 10: median {rh['median_ms']:5.2f} ms  p90 {rh['p90_ms']:5.2f} ms  "
                 f"({model.n_parameters():,} params, {src})")
         if args.train_step:
             line += f"  train step (batch 32, 3 of 10 steps decoded) {bench_train_step(model):.2f} s"

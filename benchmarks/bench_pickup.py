@@ -5,7 +5,9 @@ and th_target.
 
 Runs reactive, proactive and oracle on the same fresh reaches of the held-out simulated user
 (plus hedge with ``--hedge``) at the default settings, then the latency / threshold sweep
-(reactive, proactive, oracle), and prints one line per setting. Targets (issue 7): proactive
+(reactive, proactive and oracle at the first threshold; at the other thresholds only
+proactive runs, compared with the same trials' reactive and oracle episodes, which do not
+depend on th_target), and prints one line per setting. Targets (issue 7): proactive
 >= 25 % shorter than reactive on average, >= 80 % of the oracle's saving, success >= 95 %,
 zero wrong-cup grasps, <= 3 s wall per episode.
 """
@@ -18,6 +20,7 @@ import time
 from pathlib import Path
 
 from scenarios.pickup import PickupConfig, run
+from scenarios.report import aggregate
 
 
 def main() -> None:
@@ -30,21 +33,27 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     rows = []
+    baselines: dict[float, list[dict]] = {}  # latency -> reactive and oracle episodes
     for th in args.th:
         for latency in args.latencies:
             t0 = time.perf_counter()
-            cfg = PickupConfig(compare=True, reactive=True, proactive=True, oracle=True,
+            first = latency not in baselines
+            cfg = PickupConfig(compare=True, reactive=first, proactive=True, oracle=first,
                                hedge=args.hedge and th == args.th[0] and latency == 150.0,
                                trials=args.trials, seed=args.seed, th_target=th, latency_ms=latency)
             result = run(cfg)
+            if first:
+                baselines[latency] = [e for e in result["episodes"] if e["mode"] in ("reactive", "oracle")]
+            episodes = [*baselines[latency], *(e for e in result["episodes"] if e["mode"] not in ("reactive", "oracle"))]
             wall = [e["wall_s"] for e in result["episodes"]]
-            m = result["modes"]
+            m = aggregate(episodes)
             row = {"th_target": th, "latency_ms": latency, "modes": m,
                    "wall_s_per_episode": sum(wall) / len(wall), "sweep_wall_s": time.perf_counter() - t0}
             rows.append(row)
             pro = m.get("proactive", {})
-            print(f"th {th:.1f} latency {latency:5.0f} ms | reactive {m['reactive']['completion_s']['mean']} s | "
-                  f"proactive saved {pro.get('time_saved_vs_reactive_pct')} % "
+            print(f"th {th:.1f} latency {latency:5.0f} ms | reactive {m['reactive']['completion_s']['mean']:.2f} s | "
+                  f"oracle {m['oracle']['completion_s']['mean']:.2f} s | proactive "
+                  f"{pro['completion_s']['mean']:.2f} s saved {pro.get('time_saved_vs_reactive_pct')} % "
                   f"(oracle share {pro.get('oracle_share')}) success {pro.get('success_rate')} "
                   f"wrong cup {pro.get('wrong_cup_grasps')} | wall {row['wall_s_per_episode']:.1f} s/episode",
                   flush=True)

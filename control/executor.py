@@ -43,6 +43,7 @@ import numpy as np
 import pinocchio as pin
 import pybullet as p
 
+from control.experience import shipped_experience
 from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, grasp_candidates, handle_in_the_way
 from control.kinematics import (
     ARM_JOINT_NAMES,
@@ -56,10 +57,21 @@ from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, Plannin
 from control.perception import CupEstimate, estimate_cups, estimation_errors
 
 PART_LINK = {"handle": 1, "wrap": -1}  # cup multibody link of each graspable affordance
-# Via chains of earlier RRT-Connect paths in this process (most recent first): a later plan
-# tries them (re-checked against its own obstacles) before searching anew. Experience only
-# speeds planning up; every path that is used is collision-checked for the current scene.
-_VIA_LIBRARY: list[list[np.ndarray]] = []
+# Via chains of RRT-Connect paths: the package's shipped experience (control.experience,
+# found in scenes never used for evaluation), then the chains of this process's own RRT paths
+# (most recent first). A plan tries them (re-checked against its own obstacles) before
+# searching anew. Experience only changes which valid path is found first and how fast:
+# every path that is used is collision-checked for the current scene.
+_VIA_LIBRARY: list[list[np.ndarray]] = shipped_experience()
+
+
+def via_library_snapshot() -> list[list[np.ndarray]]:
+    """A copy of the remembered via chains (restore it to give several runs the same experience)."""
+    return [[v.copy() for v in chain] for chain in _VIA_LIBRARY]
+
+
+def restore_via_library(snapshot: list[list[np.ndarray]]) -> None:
+    _VIA_LIBRARY[:] = [[v.copy() for v in chain] for chain in snapshot]
 
 
 @dataclasses.dataclass
@@ -915,6 +927,13 @@ class PickSession:
       a wrap-grasp of the same cup (noted in ``fallbacks``); that cup's handle is then not
       searched again in this session (it failed for its orientation, not for the start). A failed plan keeps the current
       motion; it fails the session only for the confirmed goal.
+    * Each goal is planned once from where the session started, at rest (:meth:`rest_plan`;
+      :meth:`prepare` does it ahead for candidate goals). :meth:`set_goal` from a moving robot
+      joins that plan's collision-checked path where a straight (and previewed) segment from
+      the current reference reaches it -- a wrong early commit then costs the detour, not a
+      search from a moving state, and the path is the one a robot that knew the goal at rest
+      would take -- and plans from the current state only when no junction is clear
+      (``join_rest_plans=False``: always plan from the current state).
     * :meth:`set_hedge` (probabilities per cup), before any commit: the robot moves along the
       first (checked) segment of the most probable cup's reach -- typically the arm leaving
       its tucked pose, which the cups' paths share --, or, for a direct reach, base and torso
@@ -933,7 +952,7 @@ class PickSession:
     """
 
     def __init__(self, executor: PickExecutor, estimates: list[CupEstimate | None],
-                 approach_before_confirmation: bool = True):
+                 approach_before_confirmation: bool = True, join_rest_plans: bool = True):
         self.ex = executor
         self.estimates = estimates
         self.approach_early = approach_before_confirmation
@@ -958,22 +977,34 @@ class PickSession:
         self._handle_unplannable: dict[int, str] = {}  # cup -> why its handle-grasp failed to plan
         self._closed_refs: dict[str, float] = {}
         self._open_ticks = 0
+        self._rest_dofs = self.traj.position.copy()  # where the session started, at rest
+        self._rest_plans: dict[tuple[int, str], PickPlan] = {}  # goals planned from there
+        # the planner's experience at the start: remembered via chains and IK seeds
+        self._rest_experience = (via_library_snapshot(), [d.copy() for d in executor._seed_cache])
+        self.join_rest_plans = join_rest_plans
+        self.joined_plans = 0  # set_goal calls served by joining a rest plan's path
 
     # ------------------------------------------------------------------ goals
-    def _plan(self, cup: int, affordance: str) -> PickPlan:
+    def _plan(self, cup: int, affordance: str, from_rest: bool = False) -> PickPlan:
+        """Plan (cup, affordance) from the current reference (position, velocity, acceleration),
+        or with ``from_rest`` from where the session started, at rest."""
         est = self.estimates[cup] if 0 <= cup < len(self.estimates) else None
         t0 = time.perf_counter()
-        moving = (self.traj.velocity, self.traj.acceleration) if not self.traj.finished else (None, None)
+        if from_rest:
+            start, moving = self._rest_dofs, (None, None)
+        else:
+            start = self.traj.position
+            moving = (self.traj.velocity, self.traj.acceleration) if not self.traj.finished else (None, None)
         if affordance == "handle" and cup in self._handle_unplannable:
             # a handle that could not be planned for once (it points to the side the wrist
             # cannot come from, or at the other cup) is not searched again in this session
             plan = PickPlan(False, self._handle_unplannable[cup], cup, affordance)
         else:
-            plan = self.ex.plan_pick(est, affordance, self.traj.position, cup, self.estimates, *moving)
+            plan = self.ex.plan_pick(est, affordance, start, cup, self.estimates, *moving)
             if not plan.success and affordance == "handle":
                 self._handle_unplannable[cup] = plan.message
         if not plan.success and affordance == "handle":
-            wrap = self.ex.plan_pick(est, "wrap", self.traj.position, cup, self.estimates, *moving)
+            wrap = self.ex.plan_pick(est, "wrap", start, cup, self.estimates, *moving)
             if wrap.success:
                 self.fallbacks += 1
                 plan = wrap
@@ -981,13 +1012,84 @@ class PickSession:
         self.plan_wall_s += time.perf_counter() - t0
         return plan
 
+    def rest_plan(self, cup: int, affordance: str) -> PickPlan:
+        """The plan for (cup, affordance) from the robot at rest where the session started
+        (planned once, on first use or by :meth:`prepare`)."""
+        key = (cup, affordance)
+        if key not in self._rest_plans:
+            # with the experience the planner had at the start: the plan is the one a robot
+            # that knew this goal at rest would make, whatever other goals were planned since
+            live = (via_library_snapshot(), self.ex._seed_cache)
+            restore_via_library(self._rest_experience[0])
+            self.ex._seed_cache = [d.copy() for d in self._rest_experience[1]]
+            try:
+                self._rest_plans[key] = self._plan(cup, affordance, from_rest=True)
+            finally:
+                restore_via_library(live[0])
+                self.ex._seed_cache = live[1]
+        return self._rest_plans[key]
+
+    def prepare(self, goals: dict[int, str]) -> None:
+        """Plan each candidate (cup -> affordance) from the robot at rest now, before the reach
+        starts (the scene is static while the user looks at it); otherwise :meth:`set_goal`
+        plans a goal from rest when it first needs it."""
+        for cup, affordance in goals.items():
+            self.rest_plan(cup, affordance)
+
+    def _join_rest_plan(self, cup: int, affordance: str) -> PickPlan | None:
+        """The rest plan for (cup, affordance), entered from the current reference at the
+        furthest point of its path that a clear straight segment reaches (from a moving state
+        the executed curve is previewed and checked too); the start configuration itself is
+        the last junction tried (the robot left it along a checked segment). None if no
+        junction is clear."""
+        sp = self.rest_plan(cup, affordance)
+        if not sp.success:
+            return None
+        pos = self.traj.position
+        if self.traj.finished and np.allclose(pos, self._rest_dofs, atol=1e-9):
+            return sp  # still at rest where it was planned
+        t0 = time.perf_counter()
+        ex, cfg = self.ex, self.ex.cfg
+        checker = ex.checker_for(self.estimates)
+        checker.set_target(sp.cup_index)
+        checker.target_slack_m = max(0.0, cfg.min_reach_clearance_m - cfg.target_clearance_m)
+        m = cfg.min_reach_clearance_m
+        moving = not self.traj.finished and bool(np.any(np.abs(self.traj.velocity) > 1e-9))
+        chain = [self._rest_dofs, *sp.reach_targets()]
+        found = None
+        for j in range(len(chain) - 1, -1, -1):  # the furthest junction first
+            if not checker.segment_free(pos, chain[j], m):
+                continue
+            rest = chain[j:]
+            blend = sp.blend_rad if len(rest) > 1 else 0.0
+            if moving or len(rest) > 1:  # the executed path leaves the straight segments: preview it
+                ok = False
+                for b in ((blend, 0.0) if blend > 0 else (0.0,)):
+                    if ex._preview_clear(checker, pos, self.traj.velocity if moving else None,
+                                         self.traj.acceleration if moving else None, rest, b,
+                                         cfg.min_plan_clearance_m):
+                        ok, blend = True, b
+                        break
+                if not ok:
+                    continue
+            found = dataclasses.replace(sp, dofs_via=[d.copy() for d in rest[:-1]], blend_rad=blend)
+            break
+        self.plan_wall_s += time.perf_counter() - t0
+        if found is not None:
+            self.joined_plans += 1
+        return found
+
     def set_goal(self, cup: int, affordance: str) -> bool:
         """Head for (cup, affordance); True when a plan was found."""
         if self.phase in ("close", "lift", "held"):
             return False  # the hand is closing or holding: too late to change
         if self.goal == (cup, affordance) and self.plan is not None:
             return True
-        plan = self._plan(cup, affordance)
+        plan = None
+        if self.join_rest_plans and self.phase not in ("approach", "wait"):  # (beside another cup: back out, plan anew)
+            plan = self._join_rest_plan(cup, affordance)
+        if plan is None:
+            plan = self._plan(cup, affordance)
         old = self.plan
         if not plan.success:
             self.message = plan.message
@@ -1163,5 +1265,7 @@ class PickSession:
         return {"phase": self.phase, "message": self.message, "plans": self.n_plans,
                 "plan_wall_s": round(self.plan_wall_s, 3), "handle_to_wrap_fallbacks": self.fallbacks,
                 "limit_violation_ticks": self.violation_ticks, "grasp_helper_engaged": self.helper is not None,
-                "regrasps": self.regrasps,
+                "regrasps": self.regrasps, "joined_rest_plans": self.joined_plans,
+                "reach_vias": len(self.plan.dofs_via) if self.plan is not None else None,
+                "blend_rad": self.plan.blend_rad if self.plan is not None else None,
                 "goal": list(self.goal) if self.goal else None}

@@ -72,7 +72,9 @@ class PickupConfig:
     jitter_ms: float = 20.0
     recordings: Path | None = None  # a trial .npz or a folder of them; else fresh reaches
     user: str = "gus"  # simulated user for fresh reaches (held out from the shipped IEN's training)
-    ien_frames: int = 60  # frames the IEN reads, from the first (the streaming state is never reset); the estimate then holds
+    ien_frames: int = 60  # frames the IEN reads, from the first; the estimate then holds
+    ien_horizon_frames: int = 10  # history the streaming IEN rests on at most (its training window, the paper's 10 frames); 0 = unbounded
+    commit_frames: int = 2  # consecutive frames a cup must exceed th_target before the robot commits / re-targets to it (1 = at the first crossing)
     max_episode_s: float = 25.0
     json: Path | None = None
     video: Path | None = None
@@ -98,6 +100,10 @@ class PickupConfig:
             raise PickupError("--affordance must be learned or oracle")
         if self.ien_frames < 1:
             raise PickupError("--ien-frames must be >= 1")
+        if self.ien_horizon_frames < 0 or self.ien_horizon_frames == 1:
+            raise PickupError("--ien-horizon-frames must be 0 (unbounded) or >= 2")
+        if self.commit_frames < 1:
+            raise PickupError("--commit-frames must be >= 1")
         if len(self.modes()) > 1 and not self.compare:
             raise PickupError("several modes given: add --compare to run them side by side")
         if self.gui:
@@ -239,7 +245,8 @@ def load_models(cfg: PickupConfig) -> Models:
     torch.set_num_threads(1)
 
     try:
-        estimator = StreamingEstimator(IEN.from_pretrained(cfg.checkpoint))
+        estimator = StreamingEstimator(IEN.from_pretrained(cfg.checkpoint),
+                                       horizon_frames=cfg.ien_horizon_frames or None)
     except (OSError, ValueError) as exc:
         raise PickupError(f"--checkpoint {cfg.checkpoint}: {exc}") from None
     net = None
@@ -309,9 +316,12 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
             estimator = models.estimator
             estimator.reset(affordance=percept.affordance, cup_bboxes_px=percept.cup_bboxes_px)
         executor = PickExecutor(scene)
+        # each goal is planned once from the resting robot; a re-target joins that path
+        # (control.executor.PickSession) instead of searching anew from a moving robot
         session = PickSession(executor, percept.estimates)
         z0 = np.array([c["position_m"][2] for c in scene.cup_poses()])
         committed: int | None = None
+        above = np.zeros(len(percept.cup_bboxes_px), int)  # consecutive frames each cup exceeded th_target
         confirmed = False
         latest_heat = None
         last_base = np.array(scene.robot.base_xy_yaw[:2])
@@ -336,7 +346,8 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
                     if confirmed:
                         continue
                     best = int(np.argmax(probs))
-                    if probs[best] > cfg.th_target and percept.estimates[best] is not None:
+                    above = np.where(probs > cfg.th_target, above + 1, 0)
+                    if above[best] >= cfg.commit_frames and percept.estimates[best] is not None:
                         if committed != best:
                             if committed is None:
                                 ep["commit_s"], ep["commit_frame"] = float(t), k + 1
@@ -494,6 +505,10 @@ def parse_args(argv: list[str] | None = None) -> PickupConfig:
     ap.add_argument("--recordings", type=Path, default=None, help="a trial .npz or a folder of them")
     ap.add_argument("--user", default=d.user, help="simulated user for fresh reaches")
     ap.add_argument("--ien-frames", type=int, default=d.ien_frames)
+    ap.add_argument("--ien-horizon-frames", type=int, default=d.ien_horizon_frames,
+                    help="at most this many past frames behind each estimate (IEN training window); 0 = unbounded")
+    ap.add_argument("--commit-frames", type=int, default=d.commit_frames,
+                    help="consecutive frames above th_target before committing or re-targeting")
     ap.add_argument("--max-episode-s", type=float, default=d.max_episode_s)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--video", type=Path, default=None)
@@ -522,11 +537,19 @@ def run(cfg: PickupConfig) -> dict:
         _check_writable(path, flag)
     models = load_models(cfg)
     trials = load_trials(cfg)
+    from control.executor import restore_via_library  # (imports pybullet: after the input checks)
+    from control.experience import shipped_experience
+
     modes = cfg.modes()
     shown_mode = "proactive" if "proactive" in modes else modes[-1]  # the episode --plot/--video show
     episodes = []
+    experience = shipped_experience()
     for i, trial in enumerate(trials):
         for mode in modes:
+            # the planner remembers via chains of its own paths (control.executor); every
+            # episode starts from the shipped experience alone, so no episode gains from the
+            # ones before it: a trial's result does not depend on the order or on the others
+            restore_via_library(experience)
             first = i == 0 and mode == shown_mode
             log = EpisodeLog() if first and cfg.plot else None
             video = VideoWriter(cfg.video, trial) if first and cfg.video else None

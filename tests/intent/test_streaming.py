@@ -69,3 +69,33 @@ def test_rgb_hand_uses_the_extractor_when_no_mask_is_given():
     est.reset(affordance=t["affordance"], cup_bboxes_px=t["cup_bboxes_px"])
     hm = est.step(t["hand_rgb"][0])
     assert calls == [(60, 80, 3)] and abs(float(hm.sum()) - 1) < 1e-5
+
+
+def test_horizon_keeps_the_history_within_the_training_window():
+    """With horizon_frames=H the first H heatmaps are the unbounded stream's; after that each
+    heatmap equals IEN.forward over the frames since the oldest live state started (a state
+    starts every H/2 frames and is dropped after H frames), so the history is H/2+1 .. H."""
+    torch.manual_seed(2)
+    model = IEN(IENConfig()).eval()
+    H, n = 4, 11
+    t = make_trial(5, n_frames=n, n_cups=2)
+    unbounded, windowed = StreamingEstimator(model), StreamingEstimator(model, horizon_frames=H)
+    for est in (unbounded, windowed):
+        est.reset(affordance=t["affordance"], cup_bboxes_px=t["cup_bboxes_px"])
+    scene = scene_inputs(t["affordance"], t["cup_bboxes_px"], model.config)[None]
+    histories = []
+    for k in range(n):
+        a = unbounded.step(t["hand_depth_mm"][k])
+        b = windowed.step(t["hand_depth_mm"][k])
+        histories.append(windowed.history_frames)
+        if k < H:
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-9)
+        start = k + 1 - windowed.history_frames
+        with torch.no_grad():
+            logits, _ = model(hand_inputs(t["hand_depth_mm"][start:k + 1], model.config)[None], scene,
+                              decode_steps=[k - start])
+        np.testing.assert_allclose(b, model.heatmap(logits)[0, 0].numpy(), rtol=1e-4, atol=1e-8)
+    assert histories == [1, 2, 3, 4, 3, 4, 3, 4, 3, 4, 3]
+    assert not np.allclose(a, b)  # the unbounded stream has drifted elsewhere
+    with pytest.raises(ValueError, match="horizon_frames"):
+        StreamingEstimator(model, horizon_frames=1)

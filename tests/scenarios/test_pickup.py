@@ -45,21 +45,16 @@ def test_robot_picks_the_confirmed_cup(compared):
 
 def test_proactive_and_oracle_never_slower_than_reactive(compared):
     """In simulated time (deterministic), on these episodes with the shipped checkpoint.
-
-    The oracle is never slower; proactive is never slower where it made no wrong commit, and
-    not slower on average. (A wrong early commit can cost more than it saves: 5 of 36 trials
-    of the 40-trial benchmark, docs/results.md; the issue's "never slower" is not met there.)"""
+    At least one proactive episode made a wrong early commit, so the check covers the cost
+    of re-targeting too."""
     result, _ = compared
     by_trial = {}
     for e in result["episodes"]:
         by_trial.setdefault(e["trial"], {})[e["mode"]] = e
-    assert any(t["proactive"]["wrong_commits"] == 0 for t in by_trial.values())  # the check below bites
+    assert any(t["proactive"]["wrong_commits"] > 0 for t in by_trial.values())
     for trial, t in by_trial.items():
         assert t["oracle"]["completion_s"] <= t["reactive"]["completion_s"] + 1e-9, trial
-        if t["proactive"]["wrong_commits"] == 0:
-            assert t["proactive"]["completion_s"] <= t["reactive"]["completion_s"] + 1e-9, trial
-    mean = {m: np.mean([t[m]["completion_s"] for t in by_trial.values()]) for m in ("reactive", "proactive")}
-    assert mean["proactive"] <= mean["reactive"]
+        assert t["proactive"]["completion_s"] <= t["reactive"]["completion_s"] + 1e-9, trial
     # the reactive robot starts only after the confirmation has crossed the channel
     for reactive in (e for e in result["episodes"] if e["mode"] == "reactive"):
         assert reactive["confirmation_arrived_s"] >= reactive["confirmation_sent_s"] + 0.13

@@ -1,0 +1,56 @@
+"""PickSession: a re-target from a moving robot joins the new goal's plan from rest."""
+
+import numpy as np
+import pytest
+
+from control.executor import PickExecutor, PickSession, restore_via_library
+from control.perception import estimate_cups
+from sim.scene import SceneConfig, TableScene
+
+
+@pytest.fixture(scope="module")
+def scene():
+    with TableScene(SceneConfig(n_cups=2)) as s:
+        yield s
+
+
+def _start(scene, join: bool) -> tuple[PickSession, list]:
+    restore_via_library([])
+    obs = scene.reset(1001)
+    est = estimate_cups(obs)
+    return PickSession(PickExecutor(scene), est, join_rest_plans=join), est
+
+
+def test_retarget_from_a_moving_robot_joins_the_rest_plan_and_picks(scene):
+    session, _ = _start(scene, join=True)
+    assert session.set_goal(1, "wrap")  # at rest: the rest plan itself
+    assert session.plan is session.rest_plan(1, "wrap")
+    for _ in range(72):  # 0.3 s on the way to cup 1
+        session.tick()
+    assert not session.traj.finished and np.any(np.abs(session.traj.velocity) > 1e-3)
+    plans_before = session.n_plans
+    assert session.set_goal(0, "wrap")
+    rest0 = session.rest_plan(0, "wrap")
+    assert session.joined_plans == 1
+    assert session.n_plans == plans_before + 1  # cup 0 planned once, from rest; no search from the moving state
+    np.testing.assert_allclose(session.plan.dofs_pregrasp, rest0.dofs_pregrasp)
+    path = [session.traj.target, *session.queue]
+    chain = [session._rest_dofs, *rest0.reach_targets()]
+    assert all(any(np.allclose(q, c) for c in chain) for q in path)  # a suffix of the rest plan's path
+    session.confirm(0, "wrap")
+    z0 = scene.cup_poses()[0]["position_m"][2]
+    for _ in range(240 * 15):
+        if session.tick() in ("held", "failed"):
+            break
+    assert session.phase == "held", session.message
+    assert scene.cup_poses()[0]["position_m"][2] - z0 > 0.05
+    assert session.violation_ticks == 0
+
+
+def test_without_joining_a_retarget_plans_from_the_moving_state(scene):
+    session, _ = _start(scene, join=False)
+    assert session.set_goal(1, "wrap")
+    for _ in range(72):
+        session.tick()
+    assert session.set_goal(0, "wrap")
+    assert session.joined_plans == 0 and session.n_plans == 2 and not session._rest_plans
