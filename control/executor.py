@@ -526,7 +526,7 @@ class PickExecutor:
                     break
                 if checker.segment_free(c, d_pre, m):
                     self.stats["library_paths"] += 1
-                    return chain[:j + 1]
+                    return self._skip_corners(checker, [start, *chain[:j + 1], d_pre], m)[1:-1]
         self.stats["rrt_paths"] += 1
         lo, hi = self.kin.lower.copy(), self.kin.upper.copy()
         same_base = np.allclose(start[:3], d_pre[:3], atol=1e-6)
@@ -557,6 +557,20 @@ class PickExecutor:
             _VIA_LIBRARY.insert(0, [v.copy() for v in via])
             del _VIA_LIBRARY[self.cfg.via_library_size:]
         return via
+
+    @staticmethod
+    def _skip_corners(checker: ClearanceChecker, path: list[np.ndarray], m: float) -> list[np.ndarray]:
+        """Greedy shortcut of a remembered chain in this scene: from each corner, straight to
+        the furthest corner it sees (a chain found elsewhere often has corners this scene
+        does not need; each one dropped saves a stop or a blend)."""
+        out, i = [path[0]], 0
+        while i < len(path) - 1:
+            for k in range(len(path) - 1, i, -1):
+                if k == i + 1 or checker.segment_free(path[i], path[k], m):
+                    out.append(path[k])
+                    i = k
+                    break
+        return out
 
     # ------------------------------------------------------------------ hand
     def close_fingers(self, refs: dict[str, float], a: float, cup_body: int | None) -> dict[str, float]:
