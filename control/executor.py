@@ -54,6 +54,7 @@ from control.kinematics import (
     place_base,
 )
 from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, blend_due, rrt_connect
+from control.motion import plan as ruckig_plan
 from control.perception import CupEstimate, estimate_cups, estimation_errors
 
 PART_LINK = {"handle": 1, "wrap": -1}  # cup multibody link of each graspable affordance
@@ -517,6 +518,9 @@ class PickExecutor:
                         self.stats["via_paths"] += 1
                         return [lift0, up]
         # experience: via chains of earlier RRT paths (this process), re-validated here
+        # (every chain that works here is a candidate; the one whose stop-at-every-via
+        # execution is shortest wins -- the first that works is often a long detour)
+        best, best_s = None, np.inf
         for chain in list(_VIA_LIBRARY):
             chain = [np.concatenate([d_pre[:3], c[3:]]) for c in chain]
             if not checker.segment_free(start, chain[0], m):
@@ -525,8 +529,14 @@ class PickExecutor:
                 if j > 0 and not checker.segment_free(chain[j - 1], c, m):
                     break
                 if checker.segment_free(c, d_pre, m):
-                    self.stats["library_paths"] += 1
-                    return self._skip_corners(checker, [start, *chain[:j + 1], d_pre], m)[1:-1]
+                    path = self._skip_corners(checker, [start, *chain[:j + 1], d_pre], m)
+                    t = self.path_duration_s(path)
+                    if t < best_s:
+                        best, best_s = path[1:-1], t
+                    break
+        if best is not None:
+            self.stats["library_paths"] += 1
+            return best
         self.stats["rrt_paths"] += 1
         lo, hi = self.kin.lower.copy(), self.kin.upper.copy()
         same_base = np.allclose(start[:3], d_pre[:3], atol=1e-6)
@@ -557,6 +567,20 @@ class PickExecutor:
             _VIA_LIBRARY.insert(0, [v.copy() for v in via])
             del _VIA_LIBRARY[self.cfg.via_library_size:]
         return via
+
+    def path_duration_s(self, path: list[np.ndarray], start_velocity: np.ndarray | None = None,
+                        start_acceleration: np.ndarray | None = None) -> float:
+        """Execution time of a joint path stopping at every corner (Ruckig, this robot's
+        limits; the first segment from the given motion state): an upper bound that ranks
+        candidate paths (blending through the vias only shortens it). inf if unplannable."""
+        total = 0.0
+        try:
+            for k, (a, b) in enumerate(zip(path[:-1], path[1:])):
+                v, acc = (start_velocity, start_acceleration) if k == 0 else (None, None)
+                total += ruckig_plan(self.limits, a, b, v, acc).duration_s
+        except PlanningError:
+            return float("inf")
+        return total
 
     @staticmethod
     def _skip_corners(checker: ClearanceChecker, path: list[np.ndarray], m: float) -> list[np.ndarray]:
@@ -1070,10 +1094,13 @@ class PickSession:
         m = cfg.min_reach_clearance_m
         moving = not self.traj.finished and bool(np.any(np.abs(self.traj.velocity) > 1e-9))
         chain = [self._rest_dofs, *sp.reach_targets()]
+        v0 = self.traj.velocity if moving else None
+        a0 = self.traj.acceleration if moving else None
+        clear = [j for j in range(len(chain)) if checker.segment_free(pos, chain[j], m)]
+        # the junction whose path (from the current motion state) is shortest first
+        clear.sort(key=lambda j: ex.path_duration_s([pos, *chain[j:]], v0, a0))
         found = None
-        for j in range(len(chain) - 1, -1, -1):  # the furthest junction first
-            if not checker.segment_free(pos, chain[j], m):
-                continue
+        for j in clear:
             rest = chain[j:]
             blend = sp.blend_rad if len(rest) > 1 else 0.0
             if moving or len(rest) > 1:  # the executed path leaves the straight segments: preview it
