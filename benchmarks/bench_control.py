@@ -8,8 +8,8 @@ presents them (handle-grasp pixels seen for "handle"); zero limit violations and
 collisions at every control tick; Ruckig planning <= 100 us and IK <= 2 ms.
 
 Picks: for each seed, a cup drawn from the seed; "wrap" always, "handle" when the robot's
-perception sees the handle. A handle that points to the side the hey5 hook cannot reach
-(the wrist would have to come from behind the cup) is still counted, as a failure.
+perception sees the handle. A handle that cannot be planned (e.g. pointing at the other cup,
+too close for the hand to fit between them) is still counted, as a failure.
 """
 
 from __future__ import annotations

@@ -97,8 +97,17 @@ class ExecutorConfig:
     target_clearance_m: float = 0.01  # reach path vs the target cup itself (the pre-grasp is next to it)
     planner_seed: int = 0
     planner_iterations: int = 1500
+    max_plan_wall_s: float = 15.0  # a pick plan gives up after this much wall time (as MoveIt's allowed_planning_time): a hopeless search took up to 175 s
     grid_seeds: int = 4  # IK seeds per grid base (the last grasp posture, then the ready postures)
-    handle_grid_bases: int = 15  # base placements tried for a handle-grasp (nearest first)
+    handle_grid_bases: int = 20  # base placements tried for a handle-grasp (nearest first)
+    handle_torso_free_bases: int = 10  # of those, tried again with the torso free (after all with it kept)
+    # a handle hook whose forearm (hand -x) points more than ~117 deg away from the base is not
+    # tried there (the wrist would come from beyond the cup; planned hooks measured >= -0.24)
+    handle_min_forearm_cos: float = -0.45
+    # handle hooks turned further than this about the vertical are tried only after every
+    # placement failed for the others (tried among them, a 1.2 rad hook won for seed 1000 and
+    # closed on the body, where a less turned hook from a farther placement picks the cup)
+    handle_late_yaw_offset_rad: float = 1.0
     preferred_grid_bases: int = 6  # base grid size for the preferred grasps before the others are tried
     keep_torso: bool = True  # try torso-fixed reaches first (the torso lifts at only 0.07 m/s)
     max_reach_m: float = 1.04  # base centre -> grasp point, horizontal (sampled FK maximum)
@@ -362,6 +371,7 @@ class PickExecutor:
         candidate the arm IK is seeded by the last successful grasp posture, then the ready
         postures. The first candidate whose poses clear the obstacles and that has a
         collision-free reach path (direct, via a raised pre-grasp, or RRT-Connect) wins."""
+        t_plan0 = time.perf_counter()
         if affordance not in AFFORDANCES:
             return PickPlan(False, f"affordance must be one of {AFFORDANCES}", cup_index, affordance)
         if est is None:
@@ -392,7 +402,10 @@ class PickExecutor:
             t = g.grasp_pose.translation[:2]
             return [b for b in bases if np.linalg.norm(t - b[:2]) <= self.cfg.max_reach_m]
 
+        from control.kinematics import INVERTED_HAND_READY_POSTURES  # (here: keeps this change inside plan_pick)
+
         seeds = [*self._seed_cache, *READY_POSTURES]
+        inverted_seeds = [*self._seed_cache, *INVERTED_HAND_READY_POSTURES]  # hand upside down (inverted hook)
         # tiers: (base poses, torso fixed?); within a tier bases outer (cheapest travel first),
         # grasp candidates inner
         grid = [b for b in base_candidates(est.position_m[:2], start[:3], bc) if not np.allclose(b, start[:3])]
@@ -403,12 +416,17 @@ class PickExecutor:
             tiers.append(([start[:3].copy()], self.cfg.keep_torso))
         tiers.append((grid, self.cfg.keep_torso))
         if self.cfg.keep_torso:
-            tiers.append(([start[:3].copy()] + grid if start[0] <= x_max + 1e-9 else grid, False))
+            free = grid[:self.cfg.handle_torso_free_bases] if affordance == "handle" else grid
+            tiers.append(([start[:3].copy()] + free if start[0] <= x_max + 1e-9 else free, False))
         # grasps whose approach has a seen handle in the way (wrap) are tried only after every
         # tier failed for the others (those get the nearer part of the base grid)
         clean = [g for g in cands if not handle_in_the_way(est, g, start[:2])] if affordance == "wrap" else cands
         rest = [g for g in cands if g not in clean]
         stages = [(clean, tiers)]
+        if affordance == "handle":
+            late = [g for g in cands if abs(g.yaw_offset_rad) > self.cfg.handle_late_yaw_offset_rad]
+            first = [g for g in cands if abs(g.yaw_offset_rad) <= self.cfg.handle_late_yaw_offset_rad]
+            stages = [(first, tiers)] + ([(late, tiers)] if late else [])
         if rest:  # near bases for the clean grasps, then for the others, then the far bases
             k = self.cfg.preferred_grid_bases
             near = [(b if len(b) == 1 else b[:k], t) for b, t in tiers]
@@ -423,10 +441,21 @@ class PickExecutor:
                             msg = msg or (f"target at {np.round(g.grasp_pose.translation, 3).tolist()} unreachable: "
                                           f"out of reach (> {self.cfg.max_reach_m} m from the base placements)")
                             continue
+                        if g.affordance == "handle":
+                            to_base = base[:2] - g.grasp_pose.translation[:2]
+                            if -g.grasp_pose.rotation[:2, 0] @ to_base < self.cfg.handle_min_forearm_cos * np.linalg.norm(to_base):
+                                msg = msg or ("every handle hook would need the wrist beyond the cup "
+                                              "(forearm pointing away from the base)")
+                                continue
+                        if time.perf_counter() - t_plan0 > self.cfg.max_plan_wall_s:
+                            return PickPlan(False, f"no {affordance} grasp for cup {cup_index} found within the "
+                                            f"{self.cfg.max_plan_wall_s:.0f} s planning time limit"
+                                            + (f" ({msg})" if msg else ""), cup_index, affordance)
+                        form_seeds = inverted_seeds if g.hook == "inverted" else seeds
                         rp = place_base(self.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], bc,
                                         start_xyyaw=start[:3], accept=accept, bases=[base],
                                         torso_m=float(start[3]) if keep_torso else None,
-                                        seeds=seeds if len(bases) == 1 else seeds[:self.cfg.grid_seeds])
+                                        seeds=form_seeds if len(bases) == 1 else form_seeds[:self.cfg.grid_seeds])
                         self.stats["ik_calls"] += rp.ik_calls
                         if not rp.success:
                             if "out of reach" in msg or not msg or ("unreachable" in msg and "unreachable" not in rp.message):

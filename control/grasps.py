@@ -13,10 +13,14 @@ Both grasps keep the frame's z axis vertical (fingers curl about a vertical axis
   ``a`` (frame y = a), the fingers wrap around the body; the frame stands ``radius + gap``
   from the axis.
 * **handle-grasp** (affordance 3): a hook around the handle's outer (vertical) bar. The palm
-  faces the cup from outside the handle (frame y = -handle direction), the fingers point
-  along ``z x handle direction`` and curl behind the bar into the handle's opening. The
-  wrist therefore lies on one side of the handle: a handle that points away from the arm's
-  reachable side gives an IK failure, reported as such.
+  faces the cup from outside the handle (frame y = -handle direction) and the bar lies
+  between the palm and the curling fingers. Two hooks of opposite chirality:
+  ``upright`` (hand z up, thumb above; fingers along ``z x handle``) and ``inverted`` (hand
+  upside down, thumb below, frame raised so the open thumb clears the table; fingers along
+  ``handle x z``). The wrist (hand -x) lies on opposite sides of the handle, so the hook whose
+  forearm points more toward the robot is tried first (:func:`forearm_toward_robot`): the
+  upright hook for handles pointing to the robot's right, the inverted one for handles
+  pointing to its left.
 * **contain** (affordance 1) is never grasped.
 
 The pre-grasp is the grasp backed off along the approach direction (and raised a little);
@@ -33,6 +37,7 @@ import pinocchio as pin
 from control.perception import CupEstimate
 
 AFFORDANCES = ("handle", "wrap")
+HANDLE_HOOKS = ("upright", "inverted")
 UNSEEN_HANDLE_CONE_RAD = 0.7  # an unseen handle points away from the camera, within this of the view line
 
 
@@ -45,8 +50,12 @@ class GraspConfig:
     wrap_center_x_m: float = -0.01  # cup axis position along the hand x (palm side < 0)
     handle_bar_in_hand_m: tuple[float, float] = (0.045, 0.02)  # bar centre in the hand frame (x, y)
     handle_yaw_offset_rad: float = 0.0  # hand turned about the vertical (see handle_grasp)
-    handle_yaw_offsets_rad: tuple[float, ...] = (0.0, -0.3, 0.3, -0.6, 0.6, -0.9, 0.9)  # candidates, best first
+    handle_yaw_offsets_rad: tuple[float, ...] = (0.0, -0.3, 0.3, -0.6, 0.6, -0.9, 0.9, -1.2, 1.2)  # candidates, best first
+    handle_hook: str = "upright"  # "upright" (thumb up) | "inverted" (hand upside down, thumb down)
+    handle_hooks: tuple[str, ...] = ("upright", "inverted")  # hook forms tried (the wrist-side one first)
+    inverted_bar_below_frame_m: float = 0.045  # inverted hook: bar this far below the frame (index finger's middle)
     hand_low_extent_m: float = 0.085  # lowest hand point (little fingertip) below the frame (z up)
+    hand_high_extent_m: float = 0.115  # highest hand point (open thumb) above the frame (z up; closest-point probe)
     table_clearance_m: float = 0.02  # kept between the lowest hand point and the table
 
 
@@ -58,12 +67,14 @@ class GraspPlan:
     pregrasp_pose: pin.SE3
     lift_pose: pin.SE3
     approach_dir: np.ndarray  # unit, horizontal: the hand moves along it from pre-grasp to grasp
+    hook: str = ""  # handle grasps: "upright" | "inverted" (HANDLE_HOOKS)
+    yaw_offset_rad: float = 0.0  # handle grasps: the hand's turn about the vertical (handle_yaw_offset_rad)
 
     def to_json(self) -> dict:
         return {"cup_index": self.cup_index, "affordance": self.affordance,
                 "grasp_position_m": [float(v) for v in self.grasp_pose.translation],
                 "pregrasp_position_m": [float(v) for v in self.pregrasp_pose.translation],
-                "approach_dir": [float(v) for v in self.approach_dir]}
+                "approach_dir": [float(v) for v in self.approach_dir]} | ({"hook": self.hook} if self.hook else {})
 
 
 class GraspError(ValueError):
@@ -103,14 +114,32 @@ def handle_grasp(cup: CupEstimate, cfg: GraspConfig = GraspConfig()) -> GraspPla
         raise GraspError(f"cup {cup.index} presents no handle-grasp affordance (no handle pixels seen)")
     # the palm faces the cup from outside the handle, turned by handle_yaw_offset_rad about the
     # vertical so the closing fingertips land on the bar rather than on the cup wall behind it
+    if cfg.handle_hook not in HANDLE_HOOKS:
+        raise GraspError(f"handle_hook must be one of {HANDLE_HOOKS}, got {cfg.handle_hook!r}")
     yaw = cup.handle_yaw_rad + np.pi + cfg.handle_yaw_offset_rad
     a = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-    R = hand_rotation(a)
+    inverted = cfg.handle_hook == "inverted"
+    R = hand_rotation(a, np.array([0.0, 0.0, -1.0 if inverted else 1.0]))
     bx, by = cfg.handle_bar_in_hand_m
     p = cup.handle_center_m - bx * R[:, 0] - by * R[:, 1]
-    p[2] = max(cup.handle_center_m[2], cup.table_z_m + cfg.hand_low_extent_m + cfg.table_clearance_m)
+    if inverted:  # the open thumb is the lowest point; the index finger meets the bar
+        p[2] = max(cup.handle_center_m[2] + cfg.inverted_bar_below_frame_m,
+                   cup.table_z_m + cfg.hand_high_extent_m + cfg.table_clearance_m)
+    else:
+        p[2] = max(cup.handle_center_m[2], cup.table_z_m + cfg.hand_low_extent_m + cfg.table_clearance_m)
     grasp, pre, lift = _poses(cfg, R, p, a)
-    return GraspPlan(cup.index, "handle", grasp, pre, lift, a)
+    return GraspPlan(cup.index, "handle", grasp, pre, lift, a, hook=cfg.handle_hook,
+                     yaw_offset_rad=cfg.handle_yaw_offset_rad)
+
+
+def forearm_toward_robot(cup: CupEstimate, hook: str, robot_xy: np.ndarray) -> float:
+    """Cosine between the forearm (hand -x, at yaw offset 0) of a handle hook and the
+    direction from the cup to the robot: the hook's fingers point along ``z x handle`` when
+    upright and the other way when inverted, so the wrist lies on opposite sides."""
+    u = np.array([np.cos(cup.handle_yaw_rad), np.sin(cup.handle_yaw_rad)])
+    fingers = np.array([-u[1], u[0]]) * (1.0 if hook == "upright" else -1.0)
+    to_robot = np.asarray(robot_xy, float)[:2] - cup.position_m[:2]
+    return float(-fingers @ to_robot / max(np.linalg.norm(to_robot), 1e-9))
 
 
 def _segment_point_distance_xy(p0: np.ndarray, p1: np.ndarray, q: np.ndarray) -> float:
@@ -150,8 +179,9 @@ def grasp_candidates(cup: CupEstimate, affordance: str, robot_xy: np.ndarray,
         raise GraspError(f"affordance must be one of {AFFORDANCES} (contain is never grasped), got {affordance!r}")
     others = [o for o in (others or []) if o is not None and o.index != cup.index]
     if affordance == "handle":
-        return [handle_grasp(cup, dataclasses.replace(cfg, handle_yaw_offset_rad=o))
-                for o in cfg.handle_yaw_offsets_rad]
+        hooks = sorted(cfg.handle_hooks, key=lambda h: -forearm_toward_robot(cup, h, robot_xy))
+        return [handle_grasp(cup, dataclasses.replace(cfg, handle_hook=h, handle_yaw_offset_rad=o))
+                for h in hooks for o in cfg.handle_yaw_offsets_rad]
     d = cup.position_m[:2] - np.asarray(robot_xy, float)[:2]
     yaw0 = float(np.arctan2(d[1], d[0]))
     plans = [wrap_grasp(cup, yaw0 + o, cfg) for o in np.radians(np.arange(-90, 181, 15))]

@@ -169,6 +169,7 @@ class TiagoKinematics:
         fid = m.getFrameId(frame)
         dofs0 = np.clip(np.asarray(dofs_init, float), self.lower, self.upper)
         q = self.q_from_dofs(dofs0)
+        q_start = q.copy()
         if posture_dofs is not None:
             dofs0 = np.asarray(posture_dofs, float)
         sel = np.array(([0, 1, 2] if move_base else []) + ([3] if move_torso else []) + list(range(4, N_DOF)))
@@ -178,6 +179,7 @@ class TiagoKinematics:
         W = np.diag([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])
         best = (np.inf, q.copy(), np.inf, np.inf)
         it = best_it = 0
+        halved = False
         for it in range(1, max_iterations + 1):
             pin.forwardKinematics(m, data, q)
             pin.updateFramePlacement(m, data, fid)
@@ -190,8 +192,16 @@ class TiagoKinematics:
             if res < best[0]:
                 best = (res, q.copy(), pe, re)
             if pe < eps_pos_m and re < eps_rot_rad:
+                best = (res, q.copy(), pe, re)  # converged (an earlier iterate may have a smaller mixed residual)
                 break
             if it - best_it > 20:
+                if step > 0.25 and not halved:
+                    # stalled (seen with a seed on several joint limits at once, where full
+                    # steps pin the joints back onto their limits): start once more from the
+                    # seed with half the step before reporting a failure
+                    halved, step, best_it = True, 0.5 * step, it
+                    q = q_start.copy()
+                    continue
                 break  # no progress for 20 iterations (limit or singularity): report failure
             J = pin.computeFrameJacobian(m, data, q, fid, pin.ReferenceFrame.LOCAL)
             J = -pin.Jlog6(iMd.inverse()) @ J
@@ -241,6 +251,15 @@ READY_POSTURES = (
     np.array([0.25, 1.6, -0.2, -1.6, 1.6, 1.6, -0.9, -0.6]),
     np.array([0.25, 2.3, 0.3, 0.8, 2.0, 0.8, -0.9, 1.3]),
     np.array([0.25, 0.6, -0.4, -1.6, 1.5, -1.4, 0.9, 0.0]),
+)
+# The same for the inverted handle hook (hand z down, thumb below; control.grasps): found by
+# random-restart IK (150 iterations, 30 restarts) for inverted hooks at cups 0.58-0.75 m ahead,
+# +-0.15 m sideways, handles pointing 20-200 deg (world); one per family of solutions
+# (handles pointing left 45-90 deg / 90-120 deg / toward the robot 140-180 deg).
+INVERTED_HAND_READY_POSTURES = (
+    np.array([0.25, 2.44, 0.7, 1.32, 1.95, -1.43, -0.58, -0.85]),
+    np.array([0.25, 0.44, -0.3, -2.05, 1.95, 0.92, -0.89, 0.74]),
+    np.array([0.25, 0.53, 0.66, -1.56, 2.25, 1.54, 0.68, 0.68]),
 )
 
 

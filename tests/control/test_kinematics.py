@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 import pybullet as p
@@ -87,3 +89,43 @@ def test_place_base_reaches_a_cup_pose_and_rejects_far_one(kin):
     bad = place_base(kin, [far], BasePlacementConfig())
     assert not bad.success and "unreachable" in bad.message
     assert bad.base_xyyaw is None and bad.dofs == []
+
+
+def test_inverted_hook_is_reachable_and_its_thumb_clears_the_table(kin, pb_robot):
+    """The inverted handle hook (hand upside down) is reachable from the start pose with joint
+    margin via INVERTED_HAND_READY_POSTURES, and its lowest point -- the open thumb -- lies
+    hand_high_extent_m below the frame (measured with a plane in PyBullet, within 4 mm)."""
+    from control.grasps import GraspConfig, handle_grasp
+    from control.kinematics import INVERTED_HAND_READY_POSTURES
+    from control.perception import CupEstimate
+
+    cfg = GraspConfig(handle_hook="inverted")
+    yaw = np.radians(75.0)  # handle pointing to the robot's left: the upright hook's wrist is beyond the cup
+    pos = np.array([0.69, 0.10, 0.80])
+    u = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    cup = CupEstimate(index=0, position_m=pos, radius_m=0.04, height_m=0.095, table_z_m=0.80, n_body_points=200,
+                      has_handle=True, handle_center_m=pos + 0.06 * u + np.array([0, 0, 0.05]), handle_yaw_rad=yaw)
+    for offset in cfg.handle_yaw_offsets_rad:  # as grasp_candidates orders them
+        g = handle_grasp(cup, dataclasses.replace(cfg, handle_yaw_offset_rad=offset))
+        rp = place_base(kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], BasePlacementConfig(),
+                        bases=[np.zeros(3)], torso_m=0.2, seeds=list(INVERTED_HAND_READY_POSTURES))
+        if rp.success:
+            break
+    assert rp.success, rp.message
+    assert np.allclose(kin.hand_pose(rp.dofs[0]).rotation[:, 2], [0, 0, -1], atol=1e-3)
+    dofs = rp.dofs[0]
+    _set_pb(pb_robot, dofs)
+    c = pb_robot.client
+    frame_z = float(kin.hand_pose(dofs).translation[2])
+    top_z = frame_z - cfg.hand_high_extent_m
+    plane = p.createMultiBody(0, p.createCollisionShape(p.GEOM_BOX, halfExtents=[1, 1, 0.01], physicsClientId=c), -1,
+                              [0.5, 0.0, top_z - 0.01], physicsClientId=c)
+    try:
+        names = {j: n for n, j in pb_robot.link_index.items()}
+        pts = [q for q in p.getClosestPoints(pb_robot.body_id, plane, 0.05, physicsClientId=c)
+               if names.get(q[3], "").startswith("hand_")]
+        lowest = min(pts, key=lambda q: q[8])
+        assert -0.001 <= lowest[8] <= 0.004
+        assert "thumb" in names[lowest[3]]
+    finally:
+        p.removeBody(plane, physicsClientId=c)

@@ -72,3 +72,53 @@ def test_handle_grasp_needs_a_handle_and_contain_is_never_grasped(scene_obs):
     no_handle = type(cup)(**{**cup.__dict__, "has_handle": False, "handle_center_m": None, "handle_yaw_rad": None})
     with pytest.raises(GraspError, match="no handle"):
         handle_grasp(no_handle)
+
+
+def _cup_with_handle(handle_yaw_rad: float):
+    from control.perception import CupEstimate
+
+    pos = np.array([0.65, 0.0, 0.80])
+    u = np.array([np.cos(handle_yaw_rad), np.sin(handle_yaw_rad), 0.0])
+    return CupEstimate(index=0, position_m=pos, radius_m=0.04, height_m=0.095, table_z_m=0.80, n_body_points=200,
+                       has_handle=True, handle_center_m=pos + 0.06 * u + np.array([0, 0, 0.05]),
+                       handle_yaw_rad=handle_yaw_rad)
+
+
+@pytest.mark.parametrize("hook", ["upright", "inverted"])
+@pytest.mark.parametrize("yaw_offset_rad", [0.0, 0.6, -1.2])
+def test_handle_hook_frames(hook, yaw_offset_rad):
+    cfg = GraspConfig(handle_hook=hook, handle_yaw_offset_rad=yaw_offset_rad)
+    cup = _cup_with_handle(1.2)
+    g = handle_grasp(cup, cfg)
+    R, t = g.grasp_pose.rotation, g.grasp_pose.translation
+    # fingers curl about the vertical: hand z up (thumb above) or down (thumb below)
+    np.testing.assert_allclose(R[:, 2], [0, 0, 1 if hook == "upright" else -1], atol=1e-12)
+    # the palm faces the cup from outside the handle (-handle direction), turned by the offset
+    palm = 1.2 + np.pi + yaw_offset_rad
+    np.testing.assert_allclose(R[:, 1], [np.cos(palm), np.sin(palm), 0.0], atol=1e-12)
+    assert g.hook == hook and g.to_json()["hook"] == hook and g.yaw_offset_rad == yaw_offset_rad
+    # the bar sits at handle_bar_in_hand_m in the hand's horizontal plane
+    bar = R.T @ (cup.handle_center_m - t)
+    np.testing.assert_allclose(bar[:2], cfg.handle_bar_in_hand_m, atol=1e-12)
+    low = cfg.hand_low_extent_m if hook == "upright" else cfg.hand_high_extent_m  # little finger / thumb
+    assert t[2] - cup.table_z_m >= low + cfg.table_clearance_m - 1e-12
+    if hook == "inverted":  # the fingers (below the frame) reach down to the bar
+        assert 0.0 < t[2] - cup.handle_center_m[2] < 0.085
+
+
+def test_handle_hooks_have_opposite_chirality_and_the_wrist_side_comes_first():
+    from control.grasps import forearm_toward_robot
+
+    robot_xy = np.zeros(2)
+    for yaw in np.radians([60.0, 90.0, 120.0, -60.0, -90.0, -120.0]):
+        cup = _cup_with_handle(float(yaw))
+        up, inv = (handle_grasp(cup, GraspConfig(handle_hook=h)) for h in ("upright", "inverted"))
+        # same palm direction, fingers (hand x) the other way round: the wrist is on the other side
+        np.testing.assert_allclose(up.grasp_pose.rotation[:, 0], -inv.grasp_pose.rotation[:, 0], atol=1e-12)
+        to_robot = (robot_xy - cup.position_m[:2]) / np.linalg.norm(cup.position_m[:2])
+        for g in (up, inv):
+            assert forearm_toward_robot(cup, g.hook, robot_xy) == pytest.approx(-g.grasp_pose.rotation[:2, 0] @ to_robot)
+        first = grasp_candidates(cup, "handle", robot_xy)[0]
+        # a handle pointing to the robot's left (+y) puts the upright hook's wrist beyond the cup
+        assert first.hook == ("inverted" if yaw > 0 else "upright")
+        assert -first.grasp_pose.rotation[:2, 0] @ to_robot > 0.3
