@@ -41,6 +41,10 @@ class Trial:
     robot_depth_mm: np.ndarray | None
     scene: torch.Tensor  # (Cs, Hr, Wr) scene input
     target: torch.Tensor  # (Hr, Wr) Gaussian heatmap
+    # the AffordanceNet's view of the same robot image (``attach_learned_scenes``): keys
+    # affordance, cup_instance (indices = ground-truth cup rows), cup_bboxes_px (ground-truth
+    # row order, -1 = cup not found), scene; None until attached
+    learned: dict | None = None
 
     @property
     def n_frames(self) -> int:
@@ -198,6 +202,50 @@ def load_trials(data_dir: str | Path, config: IENConfig, *, target_sigma_px: flo
     return trials
 
 
+def learned_scene(trial: Trial, aff_net, config: IENConfig) -> dict | None:
+    """The AffordanceNet's labels, instances and boxes for a trial's robot view, with its
+    cups renumbered to the ground-truth cup rows (greedy IoU >= 0.5, the evaluation's
+    matching rule; a cup it missed gets a -1 box row, a box that is no real cup is dropped
+    from the instances but its labels stay in the label image, as the IEN sees them at run
+    time). None when the network misses the target cup (such a trial has no run-time
+    declaration to learn from)."""
+    from intent.affordance_net import assign_to_cups
+
+    if trial.robot_rgb is None:
+        raise DataError(f"trial {trial.name} has no robot_rgb for the learned affordances")
+    depth_m = None
+    if bool(getattr(getattr(aff_net, "config", None), "use_depth", False)):
+        if trial.robot_depth_mm is None:
+            raise DataError(f"trial {trial.name} has no robot_depth_mm for the affordance net")
+        depth_m = trial.robot_depth_mm.astype(np.float32) / 1000.0
+    pred = aff_net.predict(trial.robot_rgb, depth_m)
+    boxes_pred = np.asarray(pred["cup_bboxes_px"], np.int64).reshape(-1, 4)
+    to_gt = assign_to_cups(boxes_pred, pred["scores"], trial.cup_bboxes_px)
+    if trial.target_index not in to_gt:
+        return None
+    boxes = -np.ones_like(trial.cup_bboxes_px)
+    instance = np.full(pred["cup_instance"].shape, -1, np.int16)
+    for i, j in enumerate(to_gt):
+        if j >= 0:
+            boxes[j] = boxes_pred[i]
+            instance[pred["cup_instance"] == i] = j
+    labels = np.asarray(pred["affordance"])
+    return {"affordance": labels, "cup_instance": instance, "cup_bboxes_px": boxes,
+            "scene_bboxes_px": boxes_pred, "scene": scene_inputs(labels, boxes_pred, config)}
+
+
+def attach_learned_scenes(trials: list[Trial], aff_net, config: IENConfig) -> int:
+    """Run the AffordanceNet once per trial (loaded with ``keep_robot_images``) and keep its
+    view in ``trial.learned``; the robot images are dropped afterwards. Returns how many
+    trials got one."""
+    n = 0
+    for tr in trials:
+        tr.learned = learned_scene(tr, aff_net, config)
+        tr.robot_rgb = tr.robot_depth_mm = None
+        n += tr.learned is not None
+    return n
+
+
 def trial_hand_inputs(trial: Trial, config: IENConfig, start: int = 0,
                       stop: int | None = None) -> torch.Tensor:
     """Hand frames [start, stop) of a trial as the IEN's float input (T, C, H, W)."""
@@ -216,17 +264,49 @@ class WindowDataset:
     scene keeps only its target cup (its pixels, from ``cup_instance``) and gets 1-2
     other cups pasted from random other trials, at their own image positions, never
     overlapping. The hand frames and the target are untouched, so the only way to find
-    the target is the hand."""
+    the target is the hand.
+
+    Learned scenes (``learned_prob`` > 0): with that probability a window's scene is the
+    AffordanceNet's view (``Trial.learned``) instead of the ground truth, mixed the same
+    way from other trials' learned cups: at run time the IEN sees the network's masks and
+    boxes, which differ from the ground truth by a pixel here and there, and an IEN trained
+    on ground truth alone turns those pixels into probability changes of 0.05 (median
+    over test trials).
+
+    Box jitter (``box_jitter_px`` > 0): every edge of every cup box in a window's scene
+    input moves by an integer in [-j, j] (independently; the target stays on the true
+    cup): the AffordanceNet's boxes are a pixel off on some edges, and a one-pixel move of
+    one box edge alone changes a ground-truth-trained IEN's cup probabilities by 0.03
+    (median over trials; 0.09 at p90).
+
+    Label noise (``label_noise`` = q > 0): each pixel on an affordance-label boundary takes
+    the label of a random 4-neighbour with probability q (where that neighbour differs), so
+    cup outlines and the wrap / handle border move by a pixel here and there, as the
+    AffordanceNet's do (about 65 pixels per test view differ from the ground truth, almost
+    all on such boundaries)."""
 
     def __init__(self, trials: list[Trial], config: IENConfig, window_frames: int = 10,
                  mix_prob: float = 0.0, shift_px: int = 0, time_stretch: float = 0.0,
-                 zoom: float = 0.0):
+                 zoom: float = 0.0, learned_prob: float = 0.0, box_jitter_px: int = 0,
+                 label_noise: float = 0.0):
         if not trials:
             raise DataError("no trials to cut windows from")
         if time_stretch < 0:
             raise ValueError("time_stretch must be >= 0")
         if not 0 <= zoom < 1:
             raise ValueError("zoom must be in [0, 1)")
+        if not 0 <= learned_prob <= 1:
+            raise ValueError("learned_prob must be in [0, 1]")
+        if learned_prob > 0 and not any(tr.learned is not None for tr in trials):
+            raise DataError("learned_prob > 0 needs trials with learned scenes "
+                            "(attach_learned_scenes)")
+        if box_jitter_px < 0:
+            raise ValueError("box_jitter_px must be >= 0")
+        if not 0 <= label_noise <= 1:
+            raise ValueError("label_noise must be in [0, 1]")
+        self.learned_prob = learned_prob
+        self.box_jitter_px = box_jitter_px
+        self.label_noise = label_noise
         self.zoom = zoom
         self.trials, self.config, self.window_frames = trials, config, window_frames
         self.mix_prob = mix_prob
@@ -242,30 +322,49 @@ class WindowDataset:
             n = max(tr.n_frames - window_frames, 1)
             self.index += [(i, s) for s in range(n)]
         # per trial and cup: flat pixel indices and their affordance labels (for pasting)
-        self._cups = [[(np.flatnonzero(tr.cup_instance == k), tr.affordance.ravel()[
-            np.flatnonzero(tr.cup_instance == k)]) for k in range(len(tr.cup_bboxes_px))]
-            for tr in trials] if mix_prob > 0 else []
+        self._cups = [_cup_pixels(tr.affordance, tr.cup_instance, len(tr.cup_bboxes_px))
+                      for tr in trials] if mix_prob > 0 else []
+        self._cups_learned = [
+            _cup_pixels(tr.learned["affordance"], tr.learned["cup_instance"],
+                        len(tr.cup_bboxes_px)) if tr.learned is not None else None
+            for tr in trials] if mix_prob > 0 and learned_prob > 0 else []
 
     def __len__(self) -> int:
         return len(self.index)
 
-    def mixed_scene(self, i: int, rng: np.random.Generator) -> torch.Tensor:
-        """Trial i's target cup plus cups pasted from other trials (see the class doc)."""
+    def mixed_scene(self, i: int, rng: np.random.Generator, learned: bool = False
+                    ) -> torch.Tensor:
+        """Trial i's target cup plus cups pasted from other trials (see the class doc);
+        ``learned``: all of them as the AffordanceNet saw them (trials without a learned
+        view give no cups to paste)."""
+        return scene_inputs(*self.mixed_parts(i, rng, learned), self.config)
+
+    def mixed_parts(self, i: int, rng: np.random.Generator, learned: bool = False
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """``mixed_scene`` as (affordance labels, cup boxes)."""
         tr = self.trials[i]
+        cups = self._cups_learned if learned else self._cups
+
+        def cup_box(j: int, k: int) -> np.ndarray:
+            t_ = self.trials[j]
+            return t_.learned["cup_bboxes_px"][k] if learned else t_.cup_bboxes_px[k]
+
         aff = np.zeros(tr.affordance.size, tr.affordance.dtype)
         occupied = np.zeros(tr.affordance.size, bool)
         t = tr.target_index
-        idx, lab = self._cups[i][t]
+        idx, lab = cups[i][t]
         aff[idx], occupied[idx] = lab, True
-        boxes = [tr.cup_bboxes_px[t]]
+        boxes = [cup_box(i, t)]
         n_other = int(rng.integers(1, 3))  # 2 or 3 cups in all, as in the recordings
         for _ in range(12):
             if len(boxes) > n_other:
                 break
             j = int(rng.integers(len(self.trials)))
             k = int(rng.integers(len(self.trials[j].cup_bboxes_px)))
-            box = self.trials[j].cup_bboxes_px[k]
-            idx, lab = self._cups[j][k]
+            if cups[j] is None:
+                continue
+            box = cup_box(j, k)
+            idx, lab = cups[j][k]
             if j == i or box[0] < 0 or len(idx) == 0:
                 continue
             if any(_boxes_near(box, b, 2) for b in boxes) or occupied[idx].any():
@@ -274,7 +373,7 @@ class WindowDataset:
             boxes.append(box)
         aff = aff.reshape(tr.affordance.shape)
         order = rng.permutation(len(boxes))
-        return scene_inputs(aff, np.stack([boxes[o] for o in order]), self.config)
+        return aff, np.stack([boxes[o] for o in order])
 
     def early_ids(self, max_start: int) -> np.ndarray:
         """Windows that start within the first ``max_start`` frames (near the recording start)."""
@@ -318,7 +417,23 @@ class WindowDataset:
                 hand = shift_frames(hand, *rng.integers(-self.shift_px, self.shift_px + 1, 2))
             hands.append(hand)
             mix = rng is not None and self.mix_prob > 0 and rng.random() < self.mix_prob
-            scenes.append(self.mixed_scene(i, rng) if mix else tr.scene)
+            learned = (rng is not None and self.learned_prob > 0
+                       and rng.random() < self.learned_prob and tr.learned is not None)
+            if mix:
+                aff, boxes = self.mixed_parts(i, rng, learned)
+            elif (self.box_jitter_px > 0 or self.label_noise > 0) and rng is not None:
+                aff, boxes = ((tr.learned["affordance"], tr.learned["scene_bboxes_px"]) if learned
+                              else (tr.affordance, tr.cup_bboxes_px))
+            else:
+                scenes.append(tr.learned["scene"] if learned else tr.scene)
+                targets.append(tr.target)
+                continue
+            if self.label_noise > 0 and rng is not None:
+                aff = jitter_labels(aff, rng, self.label_noise)
+            if self.box_jitter_px > 0 and rng is not None:
+                boxes = jitter_boxes(boxes, rng, self.box_jitter_px, self.config.robot_width,
+                                     self.config.robot_height)
+            scenes.append(scene_inputs(aff, boxes, self.config))
             targets.append(tr.target)
         return torch.stack(hands), torch.stack(scenes), torch.stack(targets)
 
@@ -346,6 +461,40 @@ def zoom_frames(hand: torch.Tensor, factor: float) -> torch.Tensor:
     grid = torch.nn.functional.affine_grid(theta, list(hand.shape), align_corners=False)
     return torch.nn.functional.grid_sample(hand, grid, mode="bilinear", padding_mode="border",
                                            align_corners=False)
+
+
+def jitter_boxes(boxes: np.ndarray, rng: np.random.Generator, max_px: int, width: int,
+                 height: int) -> np.ndarray:
+    """Move every edge of every visible box [x0, y0, x1, y1] by an integer in
+    [-max_px, max_px], kept inside the image and non-empty (a box that would turn empty
+    keeps its edges); -1 rows stay."""
+    boxes = np.asarray(boxes)
+    out = boxes + rng.integers(-max_px, max_px + 1, boxes.shape)
+    out = np.clip(out, 0, [width - 1, height - 1, width - 1, height - 1])
+    keep = (boxes[:, 0] < 0) | (out[:, 0] > out[:, 2]) | (out[:, 1] > out[:, 3])
+    out[keep] = boxes[keep]
+    return out.astype(boxes.dtype)
+
+
+def jitter_labels(affordance: np.ndarray, rng: np.random.Generator, q: float) -> np.ndarray:
+    """Each pixel takes the label of a random 4-neighbour (edges replicated) with
+    probability q; only pixels on a label boundary can change."""
+    aff = np.asarray(affordance)
+    pad = np.pad(aff, 1, mode="edge")
+    neighbours = np.stack([pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]])
+    pick = rng.integers(4, size=aff.shape)
+    cand = np.take_along_axis(neighbours, pick[None], 0)[0]
+    return np.where(rng.random(aff.shape) < q, cand, aff)
+
+
+def _cup_pixels(affordance: np.ndarray, cup_instance: np.ndarray, n_cups: int
+                ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per cup: its flat pixel indices and their affordance labels (for pasting)."""
+    out = []
+    for k in range(n_cups):
+        idx = np.flatnonzero(cup_instance == k)
+        out.append((idx, affordance.ravel()[idx]))
+    return out
 
 
 def _boxes_near(a, b, margin: int) -> bool:

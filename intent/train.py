@@ -32,9 +32,9 @@ import torch.distributed as dist
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from intent.data import WindowDataset, dataset_info, load_trials, split_trials
+from intent.data import WindowDataset, attach_learned_scenes, dataset_info, load_trials, split_trials
 from intent.evaluate import TRAINING_NAME, SceneOnlyBaseline, evaluate_model
-from intent.ien import IEN, IENConfig, kl_loss
+from intent.ien import IEN, CheckpointError, IENConfig, kl_loss
 
 
 @dataclass
@@ -74,6 +74,23 @@ class TrainConfig:
     zoom: float = field(default=0.0, metadata={
         "help": "scale each training window's hand frames about the centre by a factor in "
                 "[1/(1+x), 1+x] (hand sizes and reach distances differ between people)"})
+    learned_scene_prob: float = field(default=0.0, metadata={
+        "help": "share of training windows whose scene (masks + boxes) is the AffordanceNet's "
+                "prediction on the trial's robot view instead of the ground truth (run time "
+                "sees the network's output; predicted once per trial)"})
+    box_jitter_px: int = field(default=0, metadata={
+        "help": "move each edge of each cup box in a training window's scene input by up to "
+                "this many pixels (the AffordanceNet's boxes are a pixel off on some edges; "
+                "the target stays on the true cup)"})
+    label_noise: float = field(default=0.0, metadata={
+        "help": "chance that a pixel on an affordance-label boundary of a training window's "
+                "scene takes a neighbour's label (the AffordanceNet's outlines are a pixel "
+                "off here and there)"})
+    init_from: str = field(default="", metadata={
+        "help": "start from this IEN model folder's weights instead of a fresh init "
+                "(same modality and scene), e.g. to fine-tune a shipped checkpoint"})
+    affordance_checkpoint: str = field(default="checkpoints/affordance", metadata={
+        "help": "AffordanceNet folder for --learned-scene-prob"})
     max_depth_mm: float = field(default=650.0, metadata={
         "help": "depth modality: farther is background (IENConfig.max_depth_mm)"})
     depth_near_mm: float = field(default=250.0, metadata={
@@ -178,15 +195,30 @@ def main(argv=None) -> dict:
     # -- data
     model_config = IENConfig(modality=cfg.modality, scene=cfg.scene, max_depth_mm=cfg.max_depth_mm,
                              depth_near_mm=cfg.depth_near_mm)
+    use_learned = cfg.learned_scene_prob > 0
     try:
         trials = load_trials(cfg.data, model_config, target_sigma_px=cfg.target_sigma_px,
-                             hand_mask_source=cfg.hand_mask_source)
+                             hand_mask_source=cfg.hand_mask_source,
+                             keep_robot_images=use_learned)
     except ValueError as e:
         raise SystemExit(f"error: {e}") from e
     train_trials, val_trials = split_trials(trials, cfg.val_fraction, cfg.seed)
     data_info = dataset_info(cfg.data)
+    n_learned = 0
+    if use_learned:  # the AffordanceNet's view of each training trial, predicted once
+        from intent.affordance_net import AffordanceNet
+        try:
+            aff_net = AffordanceNet.from_pretrained(cfg.affordance_checkpoint)
+            n_learned = attach_learned_scenes(train_trials, aff_net, model_config)
+        except ValueError as e:
+            raise SystemExit(f"error: {e}") from e
+        for tr in val_trials:  # validation (model selection) stays on the ground truth
+            tr.robot_rgb = tr.robot_depth_mm = None
+        data_info["learned_scenes"] = {"affordance_checkpoint": cfg.affordance_checkpoint,
+                                       "trials": n_learned}
     data = WindowDataset(train_trials, model_config, cfg.window_frames, cfg.mix_prob,
-                         cfg.shift_px, cfg.time_stretch, cfg.zoom)
+                         cfg.shift_px, cfg.time_stretch, cfg.zoom, cfg.learned_scene_prob,
+                         cfg.box_jitter_px, cfg.label_noise)
     early = data.early_ids(cfg.early_max_start)
     steps_per_epoch = max(len(data) // cfg.batch_size, 1)
     total_steps = cfg.epochs * steps_per_epoch
@@ -196,6 +228,15 @@ def main(argv=None) -> dict:
     # -- model, optimiser
     torch.manual_seed(cfg.seed)
     model = IEN(model_config)
+    if cfg.init_from:
+        try:
+            init = IEN.from_pretrained(cfg.init_from)
+        except CheckpointError as e:
+            raise SystemExit(f"error: --init-from: {e}") from e
+        if init.config.to_dict() != model_config.to_dict():
+            raise SystemExit(f"error: --init-from {cfg.init_from} is a {init.config.case} model "
+                             f"with another config than this {model_config.case} run")
+        model.load_state_dict(init.state_dict())
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, best = 0, {"val_f06_mean": -1.0, "step": -1}
     if cfg.resume:
@@ -211,6 +252,8 @@ def main(argv=None) -> dict:
     log(f"IEN {model_config.case}: {model.n_parameters():,} parameters | "
         f"{len(train_trials)} train trials -> {len(data)} windows | {len(val_trials)} val "
         f"trials | {world} process(es) | {total_steps} steps ({steps_per_epoch}/epoch)"
+        + (f" | learned scenes for {n_learned} trials, p {cfg.learned_scene_prob}"
+           if use_learned else "")
         + (f" | resumed at step {step}" if step else ""))
 
     def validate() -> dict:

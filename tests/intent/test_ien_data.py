@@ -176,3 +176,154 @@ def test_zoom_frames_scales_about_the_centre(trial_dir):
     cfg = IENConfig()
     with pytest.raises(ValueError, match="zoom"):
         WindowDataset(load_trials(trial_dir, cfg), cfg, window_frames=4, zoom=1.5)
+
+
+class _FakeAffordanceNet:
+    """Stands in for AffordanceNet.predict: the ground truth seen through a net that lists
+    the cups in reverse order, grows every box and cup by one pixel to the right, and
+    (``miss``) does not find cup ``miss``."""
+
+    class config:  # noqa: N801 - mirrors AffordanceNet.config.use_depth
+        use_depth = True
+
+    def __init__(self, trials, miss=None):
+        self.by_image = {id(t.robot_rgb): t for t in trials}
+        self.miss = miss
+        self.calls = 0
+
+    def predict(self, rgb, depth_m=None):
+        assert depth_m is not None and depth_m.dtype == np.float32
+        self.calls += 1
+        tr = self.by_image[id(rgb)]
+        aff = tr.affordance.copy()
+        inst = -np.ones_like(tr.cup_instance)
+        boxes, scores = [], []
+        for n, k in enumerate(reversed(range(len(tr.cup_bboxes_px)))):
+            if k == self.miss:
+                continue
+            x0, y0, x1, y1 = tr.cup_bboxes_px[k]
+            aff[y0:y1 + 1, x1 + 1] = 2
+            inst[tr.cup_instance == k] = len(boxes)
+            inst[y0:y1 + 1, x1 + 1] = len(boxes)
+            boxes.append([x0, y0, x1 + 1, y1])
+            scores.append(1.0 - 0.1 * n)
+        return {"affordance": aff, "cup_instance": inst,
+                "cup_bboxes_px": np.array(boxes, np.int32).reshape(-1, 4),
+                "scores": np.array(scores, np.float32)}
+
+
+def test_learned_scenes_are_renumbered_to_the_true_cups(tmp_path):
+    from intent.data import attach_learned_scenes, learned_scene
+    from intent.ien import scene_inputs
+
+    d = write_trials(tmp_path / "learned", 4, n_cups=3)
+    cfg = IENConfig()
+    trials = load_trials(d, cfg, keep_robot_images=True)
+    net = _FakeAffordanceNet(trials)
+    lv = learned_scene(trials[0], net, cfg)
+    tr = trials[0]
+    for k, (x0, y0, x1, y1) in enumerate(tr.cup_bboxes_px):
+        assert lv["cup_bboxes_px"][k].tolist() == [x0, y0, x1 + 1, y1]  # ground-truth order
+        assert (lv["cup_instance"][y0:y1 + 1, x1 + 1] == k).all()
+    assert lv["scene"][4].sum() > tr.scene[4].sum()  # the scene carries the net's boxes
+    np.testing.assert_array_equal(lv["scene"].numpy(),
+                                  scene_inputs(lv["affordance"], lv["cup_bboxes_px"], cfg).numpy())
+    # a missed cup gets a -1 row; a missed target means no learned view
+    t = tr.target_index
+    other = (t + 1) % 3
+    assert learned_scene(tr, _FakeAffordanceNet(trials, miss=other), cfg)[
+        "cup_bboxes_px"][other].tolist() == [-1] * 4
+    assert learned_scene(tr, _FakeAffordanceNet(trials, miss=t), cfg) is None
+    assert attach_learned_scenes(trials, net, cfg) == 4 and net.calls == 5
+    assert all(x.robot_rgb is None and x.robot_depth_mm is None for x in trials)
+    with pytest.raises(DataError, match="robot_rgb"):
+        learned_scene(trials[0], net, cfg)
+
+
+def test_windows_with_learned_scenes(tmp_path):
+    from intent.data import attach_learned_scenes
+
+    d = write_trials(tmp_path / "lw", 8, n_cups=2)
+    cfg = IENConfig()
+    plain = load_trials(d, cfg)
+    trials = load_trials(d, cfg, keep_robot_images=True)
+    attach_learned_scenes(trials, _FakeAffordanceNet(trials), cfg)
+    ids = list(range(0, 48, 3))
+    # learned_prob 0 (the default): the very same batches as without learned views
+    a = WindowDataset(plain, cfg, 10, mix_prob=0.5, shift_px=2).batch(ids, seed=(0, 1))
+    b = WindowDataset(trials, cfg, 10, mix_prob=0.5, shift_px=2).batch(ids, seed=(0, 1))
+    assert all(np.array_equal(x.numpy(), y.numpy()) for x, y in zip(a, b))
+    # learned_prob 1, no mixing: every scene is the net's view of the window's own trial
+    ds = WindowDataset(trials, cfg, 10, learned_prob=1.0)
+    _, scenes, _ = ds.batch(ids, seed=(0, 1))
+    for j, s in zip(ids, scenes):
+        assert np.array_equal(s.numpy(), trials[ds.index[j][0]].learned["scene"].numpy())
+    # learned_prob 1 with mixing: the target cup is the net's, pasted cups are the nets' too
+    ds = WindowDataset(trials, cfg, 10, mix_prob=1.0, learned_prob=1.0)
+    for i, tr in enumerate(trials):
+        s = ds.mixed_scene(i, np.random.default_rng(i), learned=True).numpy()
+        x0, y0, x1, y1 = tr.learned["cup_bboxes_px"][tr.target_index]
+        assert s[4, y0:y1 + 1, x0:x1 + 1].min() == 1.0 and s[2, y0:y1 + 1, x1].all()
+        # every box in the scene is a learned one: 22 columns wide (the ground truth: 21)
+        widths = [int(r.sum()) for r in s[4].T if r.any()]
+        assert s[4].sum() > 0 and len(widths) % 22 == 0, widths
+    # about half of the windows get the learned view at learned_prob 0.5
+    ds = WindowDataset(trials, cfg, 10, learned_prob=0.5)
+    _, scenes, _ = ds.batch(range(48), seed=(3, 4))
+    n = sum(np.array_equal(s.numpy(), trials[ds.index[j][0]].learned["scene"].numpy())
+            for j, s in enumerate(scenes))
+    assert 12 <= n <= 36
+    with pytest.raises(DataError, match="learned"):
+        WindowDataset(plain, cfg, 10, learned_prob=0.5)
+    with pytest.raises(ValueError, match="learned_prob"):
+        WindowDataset(trials, cfg, 10, learned_prob=1.5)
+
+
+def test_box_jitter_moves_box_edges_only(tmp_path):
+    from intent.data import jitter_boxes
+
+    rng = np.random.default_rng(0)
+    boxes = np.array([[0, 10, 20, 30], [-1, -1, -1, -1], [150, 100, 159, 119], [5, 5, 5, 5]])
+    moved = np.stack([jitter_boxes(boxes, rng, 1, 160, 120) for _ in range(200)])
+    assert (moved[:, 1] == -1).all()  # unseen cups stay unseen
+    assert np.abs(moved - boxes).max() == 1 and (moved[:, [0, 2, 3]] >= 0).all()
+    assert (moved[:, :, 2] <= 159).all() and (moved[:, :, 3] <= 119).all()
+    assert (moved[:, :, 0] <= moved[:, :, 2]).all() and (moved[:, :, 1] <= moved[:, :, 3]).all()
+    assert len({tuple(m[0]) for m in moved}) > 10  # edges move independently
+    d = write_trials(tmp_path / "bj", 6, n_cups=2)
+    cfg = IENConfig()
+    trials = load_trials(d, cfg)
+    ids = list(range(0, 36, 2))
+    h0, s0, t0 = WindowDataset(trials, cfg, 10).batch(ids, seed=(0, 1))
+    h1, s1, t1 = WindowDataset(trials, cfg, 10, box_jitter_px=1).batch(ids, seed=(0, 1))
+    assert np.array_equal(h0.numpy(), h1.numpy()) and np.array_equal(t0.numpy(), t1.numpy())
+    assert np.array_equal(s0[:, :4].numpy(), s1[:, :4].numpy())  # the masks are untouched
+    assert not np.array_equal(s0[:, 4].numpy(), s1[:, 4].numpy())
+    assert np.abs(s1[:, 4].sum((1, 2)) - s0[:, 4].sum((1, 2))).max() <= 2 * (2 * 32 + 2 * 22)
+    with pytest.raises(ValueError, match="box_jitter_px"):
+        WindowDataset(trials, cfg, 10, box_jitter_px=-1)
+
+
+def test_label_noise_moves_boundaries_by_one_pixel(trial_dir):
+    from intent.data import jitter_labels
+
+    tr = load_trials(trial_dir, IENConfig())[0]
+    aff = tr.affordance
+    out = jitter_labels(aff, np.random.default_rng(0), 0.5)
+    changed = out != aff
+    assert changed.any() and out.dtype == aff.dtype
+    # only boundary pixels change, and only to a label found next to them
+    pad = np.pad(aff, 1, mode="edge")
+    nb = np.stack([pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]])
+    assert ((nb == out[None]).any(0) | ~changed).all()
+    assert (nb[:, changed] != aff[changed]).any(0).all()
+    interior = (nb == aff[None]).all(0)
+    assert not changed[interior].any()
+    np.testing.assert_array_equal(jitter_labels(aff, np.random.default_rng(0), 0.0), aff)
+    cfg = IENConfig()
+    trials = load_trials(trial_dir, cfg)
+    h0, s0, _ = WindowDataset(trials, cfg, 10).batch([0, 7], seed=(0, 1))
+    h1, s1, _ = WindowDataset(trials, cfg, 10, label_noise=0.3).batch([0, 7], seed=(0, 1))
+    assert np.array_equal(s0[:, 4].numpy(), s1[:, 4].numpy())  # the boxes are untouched
+    assert not np.array_equal(s0[:, :4].numpy(), s1[:, :4].numpy())
+    np.testing.assert_allclose(s1[:, :4].sum(1).numpy(), 1)  # still one label per pixel

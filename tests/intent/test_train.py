@@ -116,3 +116,58 @@ def test_bad_flags_and_data(tmp_path, trial_dir):
     (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit, match="no trial files"):
         train.main(_args(tmp_path / "empty", tmp_path / "y"))
+
+
+def test_learned_scene_windows(trial_dir, tmp_path, monkeypatch):
+    """--learned-scene-prob runs the AffordanceNet once per training trial and records it;
+    the synthetic trials' robot images are black, so a stand-in net returns the truth."""
+    import numpy as np
+
+    import intent.affordance_net as an
+
+    seen = []
+
+    class Net:
+        class config:  # noqa: N801 - mirrors AffordanceNetConfig.use_depth
+            use_depth = True
+
+        def predict(self, rgb, depth_m=None):
+            assert rgb.shape == (120, 160, 3) and depth_m.dtype == np.float32
+            tr = next(t for t in seen if t.robot_rgb is rgb)
+            return {"affordance": tr.affordance, "cup_instance": tr.cup_instance,
+                    "cup_bboxes_px": tr.cup_bboxes_px,
+                    "scores": np.ones(len(tr.cup_bboxes_px), np.float32)}
+
+    real_attach = train.attach_learned_scenes
+
+    def attach(trials, net, cfg):
+        seen.extend(trials)
+        return real_attach(trials, net, cfg)
+
+    monkeypatch.setattr(an.AffordanceNet, "from_pretrained", classmethod(lambda cls, d: Net()))
+    monkeypatch.setattr(train, "attach_learned_scenes", attach)
+    out = tmp_path / "learned"
+    train.main(_args(trial_dir, out, "--max-steps", "4", "--learned-scene-prob", "0.5"))
+    record = json.loads((out / "best" / "training.json").read_text())
+    assert record["train_config"]["learned_scene_prob"] == 0.5
+    assert record["data"]["learned_scenes"]["trials"] == record["train_trials"] == len(seen) == 5
+    assert all(t.learned is not None and t.robot_rgb is None for t in seen)
+    assert "learned scenes for 5 trials" in (out / "train_log.txt").read_text()
+
+
+def test_init_from_starts_at_the_given_weights(trial_dir, tmp_path):
+    first = tmp_path / "first"
+    train.main(_args(trial_dir, first, "--max-steps", "4"))
+    # zero learning rate: the fine-tuned run keeps the weights it started from
+    out = tmp_path / "ft"
+    train.main(_args(trial_dir, out, "--max-steps", "4", "--lr", "0", "--checkpoint-every", "4",
+                     "--init-from", str(first / "best")))
+    assert _same(_weights(out / "best"), _weights(first / "best"))
+    assert json.loads((out / "best" / "training.json").read_text())[
+        "train_config"]["init_from"] == str(first / "best")
+    with pytest.raises(SystemExit, match="init-from"):
+        train.main(_args(trial_dir, tmp_path / "x", "--max-steps", "2", "--init-from",
+                         str(tmp_path / "missing")))
+    with pytest.raises(SystemExit, match="another config"):
+        train.main(["--modality", "depth", "--scene", "o", "--data", str(trial_dir), "--out",
+                    str(tmp_path / "y"), "--max-steps", "2", "--init-from", str(first / "best")])
