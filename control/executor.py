@@ -482,10 +482,11 @@ class PickExecutor:
                         cup_index, affordance)
 
     def _preview_clear(self, checker: ClearanceChecker, start, velocity, acceleration, targets, blend_rad: float,
-                       m: float) -> bool:
+                       m: float) -> int:
         """Run the reach as it will be executed (same Ruckig loop, via targets switched
         ``blend_rad`` early) and check the clearance wherever it leaves the checked straight
-        segments (every ``blend_check_every`` ticks)."""
+        segments (every ``blend_check_every`` ticks). Returns the reach's duration in control
+        ticks if it stays clear, else 0."""
         traj = OnlineTrajectory(self.limits, start)
         if velocity is not None and np.any(np.abs(velocity) > 1e-9):
             traj.velocity = np.asarray(velocity, float).copy()
@@ -499,14 +500,14 @@ class PickExecutor:
             k += 1
             if traj.mode == "free" and k % self.cfg.blend_check_every == 0 and checker.clearance(
                     s.position, query_m=m + 0.01) < m:
-                return False
+                return 0
             if queue and blend_due(traj, blend_rad):
                 traj.set_target(queue.pop(0))
             elif s.finished:
                 if not queue:
-                    return True
+                    return k  # clear: the number of control ticks the reach takes (> 0)
                 traj.set_target(queue.pop(0))
-        return False
+        return 0
 
     def _via_path(self, checker: ClearanceChecker, g: GraspPlan, start: np.ndarray, d_pre: np.ndarray,
                   m: float) -> list[np.ndarray] | None:
@@ -1128,22 +1129,26 @@ class PickSession:
         clear = [j for j in range(len(chain)) if checker.segment_free(pos, chain[j], m)]
         # the junction whose path (from the current motion state) is shortest first
         clear.sort(key=lambda j: ex.path_duration_s([pos, *chain[j:]], v0, a0))
-        found = None
+        # each junction is previewed as executed (the largest blend that stays clear, as in
+        # plan_pick); of the first few that work, the one whose reach is shortest is taken
+        blends = (cfg.blend_rad, 0.6 * cfg.blend_rad, 0.3 * cfg.blend_rad, 0.0)
+        options: list[tuple[int, int, float]] = []  # (ticks, junction, blend)
         for j in clear:
             rest = chain[j:]
-            blend = sp.blend_rad if len(rest) > 1 else 0.0
-            if moving or len(rest) > 1:  # the executed path leaves the straight segments: preview it
-                ok = False
-                for b in ((blend, 0.0) if blend > 0 else (0.0,)):
-                    if ex._preview_clear(checker, pos, self.traj.velocity if moving else None,
-                                         self.traj.acceleration if moving else None, rest, b,
-                                         cfg.min_plan_clearance_m):
-                        ok, blend = True, b
+            if not moving and len(rest) == 1:  # a checked straight segment from rest
+                options.append((int(ex.path_duration_s([pos, *rest]) / CONTROL_DT_S), j, 0.0))
+            else:
+                for b in (blends if len(rest) > 1 else (0.0,)):
+                    ticks = ex._preview_clear(checker, pos, v0, a0, rest, b, cfg.min_plan_clearance_m)
+                    if ticks:
+                        options.append((ticks, j, b))
                         break
-                if not ok:
-                    continue
-            found = dataclasses.replace(sp, dofs_via=[d.copy() for d in rest[:-1]], blend_rad=blend)
-            break
+            if len(options) >= 3:
+                break
+        found = None
+        if options:
+            _, j, blend = min(options)
+            found = dataclasses.replace(sp, dofs_via=[d.copy() for d in chain[j:-1]], blend_rad=blend)
         self.plan_wall_s += time.perf_counter() - t0
         if found is not None:
             self.joined_plans += 1
@@ -1158,6 +1163,8 @@ class PickSession:
         plan = None
         if self.join_rest_plans and self.phase not in ("approach", "wait"):  # (beside another cup: back out, plan anew)
             plan = self._join_rest_plan(cup, affordance)
+            if plan is None and self.traj.finished and np.allclose(self.traj.position, self._rest_dofs, atol=1e-9):
+                plan = self._rest_plans[(cup, affordance)]  # failed from here already: the same search again would too
         if plan is None:
             plan = self._plan(cup, affordance)
         old = self.plan
