@@ -11,9 +11,11 @@ Modes (``--reactive`` / ``--proactive`` / ``--oracle`` / ``--hedge``; ``--compar
 several on the same trials):
 
 * reactive: the robot waits for the confirmation, then plans and moves.
-* proactive: once a cup's probability exceeds ``th_target`` the robot starts toward that
-  cup's predicted grasp (pre-grasp, then grasp pose); when the estimate changes it re-targets
-  online (Ruckig, from the current position, velocity and acceleration). The hand closes
+* proactive: once a cup's probability exceeds ``th_target`` (on ``commit_frames``
+  consecutive frames, default 2) the robot starts toward that cup's predicted grasp
+  (pre-grasp, then grasp pose); when the estimate changes it re-targets online (Ruckig, from
+  the current position, velocity and acceleration, joining the new cup's path planned from
+  rest). The hand closes
   only after the confirmation has arrived, and only on the confirmed cup: a wrong early
   commit costs time, never a wrong grasp.
 * oracle: the target is known at t = 0 (the message still has the channel's latency): the

@@ -82,6 +82,8 @@ def test_confirmed_point_maps_to_the_box_holding_it():
     (["--proactive", "--checkpoint", "/nonexistent/ckpt"], "--checkpoint"),
     (["--proactive", "--recordings", "/nonexistent/dir"], "--recordings"),
     (["--reactive", "--proactive"], "--compare"),
+    (["--proactive", "--commit-frames", "0"], "--commit-frames"),
+    (["--proactive", "--ien-horizon-frames", "1"], "--ien-horizon-frames"),
 ])
 def test_bad_options_one_line(args, needle):
     r = subprocess.run([sys.executable, "-m", "scenarios.pickup", *args], cwd=REPO, capture_output=True, text=True,
