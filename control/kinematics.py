@@ -195,10 +195,11 @@ class TiagoKinematics:
                 best = (res, q.copy(), pe, re)  # converged (an earlier iterate may have a smaller mixed residual)
                 break
             if it - best_it > 20:
-                if step > 0.25 and not halved:
-                    # stalled (seen with a seed on several joint limits at once, where full
-                    # steps pin the joints back onto their limits): start once more from the
-                    # seed with half the step before reporting a failure
+                if step > 0.25 and not halved and best[2] < 0.02 and best[3] < 0.2:
+                    # stalled close to the target (seen with a seed on several joint limits at
+                    # once, where full steps pin the joints back onto their limits; 7 mm short):
+                    # start once more from the seed with half the step before reporting a
+                    # failure (far-off stalls, e.g. unreachable targets, fail at once as before)
                     halved, step, best_it = True, 0.5 * step, it
                     q = q_start.copy()
                     continue
