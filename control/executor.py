@@ -1105,11 +1105,12 @@ class PickSession:
             self.rest_plan(cup, affordance)
 
     def _join_rest_plan(self, cup: int, affordance: str) -> PickPlan | None:
-        """The rest plan for (cup, affordance), entered from the current reference at the
-        furthest point of its path that a clear straight segment reaches (from a moving state
-        the executed curve is previewed and checked too); the start configuration itself is
-        the last junction tried (the robot left it along a checked segment). None if no
-        junction is clear."""
+        """The rest plan for (cup, affordance), entered from the current reference at one of
+        its corners (the start configuration included: the robot left it along a checked
+        segment) that a clear straight segment reaches. Junctions are taken in order of their
+        stop-at-every-corner Ruckig duration from the current motion state; each is previewed
+        as executed with the largest blend whose curve stays clear, and of the first three
+        that work the shortest previewed reach wins. None if no junction is clear."""
         sp = self.rest_plan(cup, affordance)
         if not sp.success:
             return None
