@@ -53,7 +53,15 @@ from control.kinematics import (
     base_candidates,
     place_base,
 )
-from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, blend_due, rrt_connect
+from control.motion import (
+    CONTROL_DT_S,
+    MotionLimits,
+    OnlineTrajectory,
+    PlanningError,
+    blend_due,
+    greedy_shortcut,
+    rrt_connect,
+)
 from control.motion import plan as ruckig_plan
 from control.perception import CupEstimate, estimate_cups, estimation_errors
 
@@ -116,6 +124,11 @@ class ExecutorConfig:
     rrt_resolution: float = 0.1  # RRT tree edges sampled this coarsely; the final path is re-checked finely
     blend_rad: float = 0.5  # pass via configurations without stopping (checked by a preview, else 0)
     blend_check_every: int = 3  # preview ticks between clearance checks where the path leaves the segments
+
+    @property
+    def blend_candidates_rad(self) -> tuple[float, float, float]:
+        """Blends a previewed reach tries, largest first (then 0: stop at every via)."""
+        return (self.blend_rad, 0.6 * self.blend_rad, 0.3 * self.blend_rad)
 
 
 @dataclasses.dataclass
@@ -358,6 +371,14 @@ class PickExecutor:
             self._checker_key, self._checker_estimates = key, estimates  # (keep the list alive: its id is the key)
         return self._checker
 
+    def reach_checker(self, estimates: list[CupEstimate | None], cup_index: int) -> ClearanceChecker:
+        """The collision model set up for reaching cup ``cup_index``: keep
+        ``min_reach_clearance_m`` from everything, but only ``target_clearance_m`` from the target."""
+        checker = self.checker_for(estimates)
+        checker.set_target(cup_index)
+        checker.target_slack_m = max(0.0, self.cfg.min_reach_clearance_m - self.cfg.target_clearance_m)
+        return checker
+
     def plan_pick(self, est: CupEstimate | None, affordance: str, start_dofs: np.ndarray,
                   cup_index: int, estimates: list[CupEstimate | None],
                   start_velocity: np.ndarray | None = None,
@@ -384,10 +405,7 @@ class PickExecutor:
             cos = np.cos(self.cfg.regrasp_exclude_rad)
             cands = [g for g in cands if all(float(g.approach_dir @ np.asarray(a)) < cos for a in exclude_approach)]
         m = self.cfg.min_plan_clearance_m
-        checker = self.checker_for(estimates)
-        checker.set_target(cup_index)
-        # reach: keep min_reach_clearance_m from everything, but only target_clearance_m from the target
-        checker.target_slack_m = max(0.0, self.cfg.min_reach_clearance_m - self.cfg.target_clearance_m)
+        checker = self.reach_checker(estimates, cup_index)
         start = np.asarray(start_dofs, float).copy()
         bc = self.base_cfg
         x_max = bc.table_front_x_m - bc.base_radius_m - bc.table_margin_m
@@ -471,7 +489,7 @@ class PickExecutor:
                             continue
                         self._seed_cache = [d_grasp[3:].copy()]
                         blend = 0.0
-                        for b in (self.cfg.blend_rad, 0.6 * self.cfg.blend_rad, 0.3 * self.cfg.blend_rad) if via else ():
+                        for b in self.cfg.blend_candidates_rad if via else ():
                             if b > 0 and self._preview_clear(checker, start, start_velocity, start_acceleration,
                                                              [*via, d_pre], b, self.cfg.min_plan_clearance_m):
                                 blend = b
@@ -559,7 +577,10 @@ class PickExecutor:
                 if j > 0 and not checker.segment_free(chain[j - 1], c, m):
                     break
                 if checker.segment_free(c, d_pre, m):
-                    path = self._skip_corners(checker, [start, *chain[:j + 1], d_pre], m)
+                    # (a chain found elsewhere often has corners this scene does not need;
+                    # each one dropped saves a stop or a blend)
+                    path = greedy_shortcut([start, *chain[:j + 1], d_pre],
+                                           lambda a, b: checker.segment_free(a, b, m))
                     t = self.path_duration_s(path)
                     if t < best_s:
                         best, best_s = path[1:-1], t
@@ -611,20 +632,6 @@ class PickExecutor:
         except PlanningError:
             return float("inf")
         return total
-
-    @staticmethod
-    def _skip_corners(checker: ClearanceChecker, path: list[np.ndarray], m: float) -> list[np.ndarray]:
-        """Greedy shortcut of a remembered chain in this scene: from each corner, straight to
-        the furthest corner it sees (a chain found elsewhere often has corners this scene
-        does not need; each one dropped saves a stop or a blend)."""
-        out, i = [path[0]], 0
-        while i < len(path) - 1:
-            for k in range(len(path) - 1, i, -1):
-                if k == i + 1 or checker.segment_free(path[i], path[k], m):
-                    out.append(path[k])
-                    i = k
-                    break
-        return out
 
     # ------------------------------------------------------------------ hand
     def close_fingers(self, refs: dict[str, float], a: float, cup_body: int | None) -> dict[str, float]:
@@ -995,8 +1002,8 @@ class PickSession:
       a wrap-grasp of the same cup (noted in ``fallbacks``); that cup's handle is then not
       searched again in this session (it failed for its orientation, not for the start). A failed plan keeps the current
       motion; it fails the session only for the confirmed goal.
-    * Each goal is planned once from where the session started, at rest (:meth:`rest_plan`;
-      :meth:`prepare` does it ahead for candidate goals). :meth:`set_goal` from a moving robot
+    * Each goal is planned once from where the session started, at rest (:meth:`rest_plan`,
+      on first use). :meth:`set_goal` from a moving robot
       joins that plan's collision-checked path where a straight (and previewed) segment from
       the current reference reaches it -- a wrong early commit then costs the detour, not a
       search from a moving state, and the path is the one a robot that knew the goal at rest
@@ -1082,7 +1089,7 @@ class PickSession:
 
     def rest_plan(self, cup: int, affordance: str) -> PickPlan:
         """The plan for (cup, affordance) from the robot at rest where the session started
-        (planned once, on first use or by :meth:`prepare`)."""
+        (planned once, on first use)."""
         key = (cup, affordance)
         if key not in self._rest_plans:
             # with the experience the planner had at the start: the plan is the one a robot
@@ -1096,13 +1103,6 @@ class PickSession:
                 restore_via_library(live[0])
                 self.ex._seed_cache = live[1]
         return self._rest_plans[key]
-
-    def prepare(self, goals: dict[int, str]) -> None:
-        """Plan each candidate (cup -> affordance) from the robot at rest now, before the reach
-        starts (the scene is static while the user looks at it); otherwise :meth:`set_goal`
-        plans a goal from rest when it first needs it."""
-        for cup, affordance in goals.items():
-            self.rest_plan(cup, affordance)
 
     def _join_rest_plan(self, cup: int, affordance: str) -> PickPlan | None:
         """The rest plan for (cup, affordance), entered from the current reference at one of
@@ -1119,9 +1119,7 @@ class PickSession:
             return sp  # still at rest where it was planned
         t0 = time.perf_counter()
         ex, cfg = self.ex, self.ex.cfg
-        checker = ex.checker_for(self.estimates)
-        checker.set_target(sp.cup_index)
-        checker.target_slack_m = max(0.0, cfg.min_reach_clearance_m - cfg.target_clearance_m)
+        checker = ex.reach_checker(self.estimates, sp.cup_index)
         m = cfg.min_reach_clearance_m
         moving = not self.traj.finished and bool(np.any(np.abs(self.traj.velocity) > 1e-9))
         chain = [self._rest_dofs, *sp.reach_targets()]
@@ -1132,7 +1130,7 @@ class PickSession:
         clear.sort(key=lambda j: ex.path_duration_s([pos, *chain[j:]], v0, a0))
         # each junction is previewed as executed (the largest blend that stays clear, as in
         # plan_pick); of the first few that work, the one whose reach is shortest is taken
-        blends = (cfg.blend_rad, 0.6 * cfg.blend_rad, 0.3 * cfg.blend_rad, 0.0)
+        blends = (*cfg.blend_candidates_rad, 0.0)
         options: list[tuple[int, int, float]] = []  # (ticks, junction, blend)
         for j in clear:
             rest = chain[j:]

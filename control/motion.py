@@ -362,9 +362,8 @@ def rrt_connect(start, goal, segment_free, lower, upper, rng: np.random.Generato
     return None
 
 
-def shortcut(path: list[np.ndarray], segment_free, rng: np.random.Generator, tries: int = 60) -> list[np.ndarray]:
-    """Shorten a joint path: greedy (from each corner, jump to the farthest corner it sees),
-    then random shortcutting (drop corners whose neighbours see each other)."""
+def greedy_shortcut(path: list[np.ndarray], segment_free) -> list[np.ndarray]:
+    """From each corner of a joint path, straight to the farthest corner it sees."""
     path = list(path)
     out, i = [path[0]], 0
     while i < len(path) - 1:
@@ -373,7 +372,13 @@ def shortcut(path: list[np.ndarray], segment_free, rng: np.random.Generator, tri
                 out.append(path[j])
                 i = j
                 break
-    path = out
+    return out
+
+
+def shortcut(path: list[np.ndarray], segment_free, rng: np.random.Generator, tries: int = 60) -> list[np.ndarray]:
+    """Shorten a joint path: greedy (:func:`greedy_shortcut`), then random shortcutting
+    (drop corners whose neighbours see each other)."""
+    path = greedy_shortcut(path, segment_free)
     for _ in range(tries):
         if len(path) <= 2:
             break
