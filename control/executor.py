@@ -47,6 +47,7 @@ from control.experience import shipped_experience
 from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, grasp_candidates, handle_in_the_way
 from control.kinematics import (
     ARM_JOINT_NAMES,
+    DOF_NAMES,
     READY_POSTURES,
     BasePlacementConfig,
     TiagoKinematics,
@@ -61,10 +62,12 @@ from control.motion import (
     blend_due,
     greedy_shortcut,
     rrt_connect,
+    straighten_dof,
 )
 from control.motion import plan as ruckig_plan
 from control.perception import CupEstimate, estimate_cups, estimation_errors
 
+TORSO_DOF = DOF_NAMES.index("torso_lift_joint")  # in the 11 planned dofs (x, y, yaw, torso, 7 arm joints)
 PART_LINK = {"handle": 1, "wrap": -1}  # cup multibody link of each graspable affordance
 # Via chains of RRT-Connect paths: the package's shipped experience (control.experience,
 # found in scenes never used for evaluation), then the chains of this process's own RRT paths
@@ -144,7 +147,8 @@ class PickPlan:
     dofs_lift: np.ndarray | None = None
     ik_iterations: list[int] = dataclasses.field(default_factory=list)
     dofs_via: list[np.ndarray] = dataclasses.field(default_factory=list)  # before the pre-grasp
-    blend_rad: float = 0.0  # via targets are switched this far (max-abs, rad/m) before reaching them
+    # per via: its target is switched to the next one this far (max-abs, rad/m) before reaching it
+    blend_rad: tuple[float, ...] = ()
 
     def reach_targets(self) -> list[np.ndarray]:
         return [*self.dofs_via, self.dofs_pregrasp]
@@ -488,23 +492,38 @@ class PickExecutor:
                             msg = "no collision-free joint path to the pre-grasp found (direct, raised via, RRT-Connect)"
                             continue
                         self._seed_cache = [d_grasp[3:].copy()]
-                        blend = 0.0
-                        for b in self.cfg.blend_candidates_rad if via else ():
-                            if b > 0 and self._preview_clear(checker, start, start_velocity, start_acceleration,
-                                                             [*via, d_pre], b, self.cfg.min_plan_clearance_m):
-                                blend = b
-                                break
+                        blend = self._via_blends(checker, start, start_velocity, start_acceleration,
+                                                 [*via, d_pre])[1] if via else ()
                         return PickPlan(True, "planned", cup_index, affordance, g, rp.base_xyyaw, d_pre, d_grasp, d_lift,
                                         [r.iterations for r in rp.ik], dofs_via=via, blend_rad=blend)
         return PickPlan(False, f"no reachable, collision-free {affordance} grasp for cup {cup_index}: {msg}",
                         cup_index, affordance)
 
-    def _preview_clear(self, checker: ClearanceChecker, start, velocity, acceleration, targets, blend_rad: float,
-                       m: float) -> int:
-        """Run the reach as it will be executed (same Ruckig loop, via targets switched
-        ``blend_rad`` early) and check the clearance wherever it leaves the checked straight
-        segments (every ``blend_check_every`` ticks). Returns the reach's duration in control
-        ticks if it stays clear, else 0."""
+    def _via_blends(self, checker: ClearanceChecker, start, velocity, acceleration, targets
+                    ) -> tuple[int, tuple[float, ...]]:
+        """The blend of each via of a reach: all start at the largest candidate; wherever the
+        previewed execution comes too close to an obstacle, the blend of the via being passed
+        there is lowered one step (candidates, then 0: stop at it), and the preview runs again.
+        Returns (the reach's duration in control ticks, 0 if not even stopping at every via
+        stays clear from this motion state; the blends). Each via gets what its own corner
+        allows (one blend for all lost ~0.1-0.5 s per reach where one corner was tight)."""
+        levels = (*self.cfg.blend_candidates_rad, 0.0)
+        step = [0] * (len(targets) - 1)
+        while True:
+            blends = tuple(levels[k] for k in step)
+            ticks, passing = self._preview_clear(checker, start, velocity, acceleration, targets, blends,
+                                                 self.cfg.min_plan_clearance_m)
+            if ticks or passing is None or step[passing] == len(levels) - 1:
+                return ticks, (blends if ticks else tuple(0.0 for _ in step))
+            step[passing] += 1
+
+    def _preview_clear(self, checker: ClearanceChecker, start, velocity, acceleration, targets,
+                       blend_rad: tuple[float, ...], m: float) -> tuple[int, int | None]:
+        """Run the reach as it will be executed (same Ruckig loop, via target k switched
+        ``blend_rad[k]`` early) and check the clearance wherever it leaves the checked straight
+        segments (every ``blend_check_every`` ticks). Returns (the reach's duration in control
+        ticks if it stays clear, else 0; the via whose blend was being passed where it did not,
+        None when none was: a curve from the start's motion)."""
         traj = OnlineTrajectory(self.limits, start)
         if velocity is not None and np.any(np.abs(velocity) > 1e-9):
             traj.velocity = np.asarray(velocity, float).copy()
@@ -512,20 +531,22 @@ class PickExecutor:
             traj.finished = False
         queue = [np.asarray(t, float) for t in targets]
         traj.set_target(queue.pop(0))
-        k = 0
+        k, current, passing = 0, 0, None  # current: index of the target; passing: the via being blended
         for _ in range(int(3 * self.cfg.max_phase_s / CONTROL_DT_S)):
             s = traj.step()
             k += 1
             if traj.mode == "free" and k % self.cfg.blend_check_every == 0 and checker.clearance(
                     s.position, query_m=m + 0.01) < m:
-                return 0
-            if queue and blend_due(traj, blend_rad):
+                return 0, passing
+            if queue and blend_due(traj, blend_rad[current]):
                 traj.set_target(queue.pop(0))
+                passing, current = current, current + 1
             elif s.finished:
                 if not queue:
-                    return k  # clear: the number of control ticks the reach takes (> 0)
+                    return k, None  # clear: the number of control ticks the reach takes (> 0)
                 traj.set_target(queue.pop(0))
-        return 0
+                passing, current = None, current + 1
+        return 0, None
 
     def _via_path(self, checker: ClearanceChecker, g: GraspPlan, start: np.ndarray, d_pre: np.ndarray,
                   m: float) -> list[np.ndarray] | None:
@@ -568,6 +589,9 @@ class PickExecutor:
         # experience: via chains of earlier RRT paths (this process), re-validated here
         # (every chain that works here is a candidate; the one whose stop-at-every-via
         # execution is shortest wins -- the first that works is often a long detour)
+        def free(a, b):
+            return checker.segment_free(a, b, m)
+
         best, best_s = None, np.inf
         for chain in list(_VIA_LIBRARY):
             chain = [np.concatenate([d_pre[:3], c[3:]]) for c in chain]
@@ -577,10 +601,7 @@ class PickExecutor:
                 if j > 0 and not checker.segment_free(chain[j - 1], c, m):
                     break
                 if checker.segment_free(c, d_pre, m):
-                    # (a chain found elsewhere often has corners this scene does not need;
-                    # each one dropped saves a stop or a blend)
-                    path = greedy_shortcut([start, *chain[:j + 1], d_pre],
-                                           lambda a, b: checker.segment_free(a, b, m))
+                    path = self._fastest_variant([start, *chain[:j + 1], d_pre], free)
                     t = self.path_duration_s(path)
                     if t < best_s:
                         best, best_s = path[1:-1], t
@@ -613,11 +634,30 @@ class PickExecutor:
                 path = None
         if path is None:
             return None
+        if abs(start[3] - d_pre[3]) >= 1e-6:
+            path = self._fastest_variant([np.asarray(d) for d in path], fine_ok=fine_ok)
         via = [np.asarray(d) for d in path[1:-1]]
         if via:
             _VIA_LIBRARY.insert(0, [v.copy() for v in via])
             del _VIA_LIBRARY[self.cfg.via_library_size:]
         return via
+
+    def _fastest_variant(self, path: list[np.ndarray], free=None, fine_ok=None) -> list[np.ndarray]:
+        """The faster of a valid joint path and its torso-straightened variant
+        (:func:`control.motion.straighten_dof`), each with the corners it does not need dropped
+        (a chain found elsewhere often has some; each one saves a stop or a blend). The variant
+        is used only if every segment clears: ``free(a, b)`` per segment (then shortcut with it)
+        or ``fine_ok(path)`` for the whole path (kept as it is)."""
+        candidates = [path]
+        straight = straighten_dof(path, TORSO_DOF)
+        if not np.allclose(np.asarray(straight)[:, TORSO_DOF], np.asarray(path)[:, TORSO_DOF], atol=1e-4):
+            if free is not None and all(free(a, b) for a, b in zip(straight[:-1], straight[1:])):
+                candidates.append(straight)
+            elif free is None and fine_ok(straight):
+                candidates.append(straight)
+        if free is not None:
+            candidates = [greedy_shortcut(c, free) for c in candidates]
+        return min(candidates, key=self.path_duration_s)
 
     def path_duration_s(self, path: list[np.ndarray], start_velocity: np.ndarray | None = None,
                         start_acceleration: np.ndarray | None = None) -> float:
@@ -741,7 +781,7 @@ class PickExecutor:
             return report
         report["plan"] = plan.grasp.to_json() | {"base_xyyaw": [float(v) for v in plan.base_xyyaw]}
         traj = OnlineTrajectory(self.limits, start)
-        queue = plan.reach_targets()
+        queue, blends = plan.reach_targets(), list(plan.blend_rad)  # blends[0]: at the current target
         traj.set_target(queue.pop(0))
         report["via_configurations"] = len(plan.dofs_via)
         fingers = dict(self.finger_open)
@@ -838,18 +878,21 @@ class PickExecutor:
                 if phase == "approach":
                     phase = "backout"
                     queue = [old.dofs_pregrasp] + new.reach_targets()
+                    blends = [0.0] * (len(queue) - 1)  # (the preview did not include the back-out)
                 else:
                     phase = "reach"
-                    queue = new.reach_targets()
+                    queue, blends = new.reach_targets(), list(new.blend_rad)
                 traj.set_target(queue.pop(0))
                 report["phase_reached"] = phase
             s = traj.step()
             tick(s)
-            if phase == "reach" and queue and blend_due(traj, state["plan"].blend_rad):
+            if phase == "reach" and queue and blend_due(traj, blends[0]):
                 traj.set_target(queue.pop(0))  # pass the via configuration without stopping
+                blends.pop(0)
             elif s.finished:
                 if queue:
                     traj.set_target(queue.pop(0))
+                    blends.pop(0)
                 elif phase in ("reach", "backout"):
                     phase = "approach"
                     traj.set_target(state["plan"].dofs_grasp)
@@ -1047,7 +1090,7 @@ class PickSession:
         self._close_ticks = 0
         self._hedge_plans: dict[int, PickPlan | None] = {}
         self._hedge_cup: int | None = None
-        self._blend = 0.0
+        self._blends: list[float] = []  # per queued target: the blend at the target before it
         self.regrasps = 0
         self._handle_unplannable: dict[int, str] = {}  # cup -> why its handle-grasp failed to plan
         self._closed_refs: dict[str, float] = {}
@@ -1128,20 +1171,17 @@ class PickSession:
         clear = [j for j in range(len(chain)) if checker.segment_free(pos, chain[j], m)]
         # the junction whose path (from the current motion state) is shortest first
         clear.sort(key=lambda j: ex.path_duration_s([pos, *chain[j:]], v0, a0))
-        # each junction is previewed as executed (the largest blend that stays clear, as in
-        # plan_pick); of the first few that work, the one whose reach is shortest is taken
-        blends = (*cfg.blend_candidates_rad, 0.0)
-        options: list[tuple[int, int, float]] = []  # (ticks, junction, blend)
+        # each junction is previewed as executed (each via with the largest blend that stays
+        # clear, as in plan_pick); of the first few that work, the one whose reach is shortest
+        options: list[tuple[int, int, tuple[float, ...]]] = []  # (ticks, junction, blends)
         for j in clear:
             rest = chain[j:]
             if not moving and len(rest) == 1:  # a checked straight segment from rest
-                options.append((int(ex.path_duration_s([pos, *rest]) / CONTROL_DT_S), j, 0.0))
+                options.append((int(ex.path_duration_s([pos, *rest]) / CONTROL_DT_S), j, ()))
             else:
-                for b in (blends if len(rest) > 1 else (0.0,)):
-                    ticks = ex._preview_clear(checker, pos, v0, a0, rest, b, cfg.min_plan_clearance_m)
-                    if ticks:
-                        options.append((ticks, j, b))
-                        break
+                ticks, blends = ex._via_blends(checker, pos, v0, a0, rest)
+                if ticks:
+                    options.append((ticks, j, blends))
             if len(options) >= 3:
                 break
         found = None
@@ -1172,11 +1212,10 @@ class PickSession:
             if self.confirmed:
                 self.phase = "failed"
             return False
-        queue = plan.reach_targets()
-        self._blend = plan.blend_rad
+        queue, blends = plan.reach_targets(), list(plan.blend_rad)
         if old is not None and self.phase in ("approach", "wait"):
             queue = [old.dofs_pregrasp, *queue]  # back out to the old pre-grasp first
-            self._blend = 0.0  # (the preview did not include the back-out)
+            blends = [0.0] * (len(queue) - 1)  # (the preview did not include the back-out)
         try:
             self.traj.set_target(queue[0])
         except PlanningError as exc:  # keep the current motion
@@ -1184,7 +1223,7 @@ class PickSession:
             if self.confirmed:
                 self.phase = "failed"
             return False
-        self.goal, self.plan, self.queue = (cup, affordance), plan, queue[1:]
+        self.goal, self.plan, self.queue, self._blends = (cup, affordance), plan, queue[1:], blends
         self.phase = "reach"
         return True
 
@@ -1271,11 +1310,11 @@ class PickSession:
         ex.scene.step(1)
         if ex.limits.violations(s.position, s.velocity, s.acceleration, s.jerk):
             self.violation_ticks += 1
-        if self.phase == "reach" and self.queue and blend_due(self.traj, self._blend):
-            self.traj.set_target(self.queue.pop(0))  # pass the via configuration without stopping
+        if self.phase == "reach" and self.queue and blend_due(self.traj, self._blends[0]):
+            self._next_target()  # pass the via configuration without stopping
         elif self.phase == "reach" and s.finished:
             if self.queue:
-                self.traj.set_target(self.queue.pop(0))
+                self._next_target()
             elif self.confirmed or self.approach_early:
                 self.traj.set_target(self.plan.dofs_grasp)
                 self.phase = "approach"
@@ -1307,7 +1346,7 @@ class PickSession:
             a = min(1.0, self._open_ticks / n_open)
             self.fingers = {n: (1 - a) * self._closed_refs[n] + a * ex.finger_open[n] for n in self._closed_refs}
             if s.finished and self._open_ticks >= n_open:
-                self.traj.set_target(self.queue.pop(0))
+                self._next_target()
                 self.phase = "reach"
         elif self.phase == "lift":
             self._try_attach()
@@ -1333,9 +1372,14 @@ class PickSession:
         self.regrasps += 1
         self._closed_refs, self._open_ticks = dict(self.fingers), 0
         self.traj.set_target(back_out[0])
-        self.plan, self.queue, self._blend = new, [*back_out[1:], *new.reach_targets()], 0.0
+        self.plan, self.queue = new, [*back_out[1:], *new.reach_targets()]
+        self._blends = [0.0] * len(self.queue)
         self.phase = "regrasp"
         return self.phase
+
+    def _next_target(self) -> None:
+        self.traj.set_target(self.queue.pop(0))
+        self._blends.pop(0)
 
     def summary(self) -> dict:
         return {"phase": self.phase, "message": self.message, "plans": self.n_plans,
@@ -1343,5 +1387,5 @@ class PickSession:
                 "limit_violation_ticks": self.violation_ticks, "grasp_helper_engaged": self.helper is not None,
                 "regrasps": self.regrasps, "joined_rest_plans": self.joined_plans,
                 "reach_vias": len(self.plan.dofs_via) if self.plan is not None else None,
-                "blend_rad": self.plan.blend_rad if self.plan is not None else None,
+                "blend_rad": list(self.plan.blend_rad) if self.plan is not None else None,
                 "goal": list(self.goal) if self.goal else None}

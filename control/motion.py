@@ -113,13 +113,14 @@ class PlannedTrajectory:
         return np.array(p), np.array(v), np.array(a)
 
 
-def _position_limit_violations(limits: MotionLimits, traj: Trajectory, tol: float = 1e-9) -> list[int]:
+def _position_limit_violations(limits: MotionLimits, traj: Trajectory, tol: float = 1e-9,
+                               sample: bool = True) -> list[int]:
     """Dofs that leave their position limits anywhere on the trajectory (Ruckig's position
-    extrema, and samples every 2 ms: the extrema of unsynchronised re-plans were seen to
-    miss the sampled minimum by ~2 cm)."""
+    extrema, and with ``sample`` samples every 2 ms: the extrema of unsynchronised re-plans
+    from a moving start were seen to miss the sampled minimum by ~2 cm)."""
     lo, hi = limits.min_position - tol, limits.max_position + tol
     bad = {i for i, e in enumerate(traj.position_extrema) if e.min < lo[i] or e.max > hi[i]}
-    for t in np.linspace(0.0, traj.duration, max(50, int(traj.duration / 0.002))):
+    for t in np.linspace(0.0, traj.duration, max(50, int(traj.duration / 0.002))) if sample else ():
         p = np.asarray(traj.at_time(float(t))[0])
         bad |= set(np.flatnonzero((p < lo) | (p > hi)).tolist())
     return sorted(bad)
@@ -149,7 +150,10 @@ def plan(limits: MotionLimits, start_position, target_position, start_velocity=N
     result = otg.calculate(inp, traj)
     dt_us = (time.perf_counter() - t0) * 1e6
     if result in (Result.Working, Result.Finished):
-        bad = _position_limit_violations(limits, traj)
+        # (from rest, the time-synchronised profiles were never seen to leave the extrema:
+        # sampling them cost ~4 ms per plan, most of the ranking of candidate paths)
+        moving = bool(np.any(np.abs(vel) > 0) or np.any(np.abs(acc) > 0))
+        bad = _position_limit_violations(limits, traj, sample=moving)
         if bad:
             inp.per_dof_synchronization = [Synchronization.No if i in bad else Synchronization.Time for i in range(n)]
             result = otg.calculate(inp, traj)
@@ -373,6 +377,22 @@ def greedy_shortcut(path: list[np.ndarray], segment_free) -> list[np.ndarray]:
                 i = j
                 break
     return out
+
+
+def straighten_dof(path: list[np.ndarray], dof: int) -> list[np.ndarray]:
+    """The same joint path with one dof moving monotonically from its start to its goal value,
+    each corner's share in proportion to the other dofs' travel up to it.
+
+    For the torso (0.07 m/s, by far the slowest dof): a via chain found in another scene keeps
+    that scene's torso heights, and every 0.1 m down and up again costs ~1.5 s of reach. The
+    result still has to be collision-checked by the caller."""
+    a = np.asarray(path, float)
+    others = np.delete(a, dof, axis=1)
+    travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(others, axis=0), axis=1))])
+    share = travel / travel[-1] if travel[-1] > 1e-12 else np.linspace(0.0, 1.0, len(a))
+    out = a.copy()
+    out[:, dof] = a[0, dof] + share * (a[-1, dof] - a[0, dof])
+    return list(out)
 
 
 def shortcut(path: list[np.ndarray], segment_free, rng: np.random.Generator, tries: int = 60) -> list[np.ndarray]:

@@ -149,3 +149,32 @@ def test_chained_segments_follow_straight_joint_lines(kin, u0, u1, u2):
             x = s.position - a
             t = x @ d / (d @ d)
             assert np.abs(x - t * d).max() < 1e-4  # round-off ~1e-6; the bug this guards against gave 5e-2
+
+
+def test_straighten_dof_moves_one_dof_monotonically_and_keeps_the_others():
+    from control.motion import straighten_dof
+
+    path = [np.array([0.0, 0.3, 0.0]), np.array([1.0, 0.1, 0.0]), np.array([1.0, 0.4, 2.0]), np.array([3.0, 0.3, 2.0])]
+    out = straighten_dof(path, 1)
+    np.testing.assert_allclose(np.delete(np.array(out), 1, axis=1), np.delete(np.array(path), 1, axis=1))
+    np.testing.assert_allclose(out[1][1], 0.3)  # start and goal equal: the dof stays put
+    path[-1][1] = 0.5
+    out = np.array(straighten_dof(path, 1))[:, 1]
+    assert out[0] == 0.3 and out[-1] == 0.5 and np.all(np.diff(out) >= 0)
+    # shares follow the other dofs' travel: 1, 2, 2 of 5
+    np.testing.assert_allclose(out, 0.3 + 0.2 * np.array([0.0, 1.0, 3.0, 5.0]) / 5.0)
+
+
+def test_rest_to_rest_plans_never_leave_the_position_limits(kin):
+    """plan() trusts Ruckig's position extrema from rest (it samples only from a moving start)."""
+    from control.motion import _position_limit_violations
+
+    lim = MotionLimits.from_kinematics(kin)
+    lo, hi = lim.min_position.copy(), lim.max_position.copy()
+    lo[:3], hi[:3] = -1.0, 1.0
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        a, b = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        a = np.where(rng.random(len(a)) < 0.5, lo + 1e-3, a)  # many dofs next to a limit
+        b = np.where(rng.random(len(b)) < 0.5, hi - 1e-3, b)
+        assert _position_limit_violations(lim, plan(lim, a, b).trajectory, sample=True) == []

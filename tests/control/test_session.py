@@ -54,3 +54,23 @@ def test_without_joining_a_retarget_plans_from_the_moving_state(scene):
         session.tick()
     assert session.set_goal(0, "wrap")
     assert session.joined_plans == 0 and session.n_plans == 2 and not session._rest_plans
+
+
+def test_each_via_gets_its_own_blend_and_the_previewed_reach_stays_clear(scene):
+    session, est = _start(scene, join=True)
+    plan = session.rest_plan(1, "wrap")
+    assert plan.success and len(plan.blend_rad) == len(plan.dofs_via) >= 1
+    ex = session.ex
+    levels = (*ex.cfg.blend_candidates_rad, 0.0)
+    assert all(b in levels for b in plan.blend_rad)
+    checker = ex.reach_checker(est, 1)
+    start, targets = session._rest_dofs, plan.reach_targets()
+    ticks, _ = ex._preview_clear(checker, start, None, None, targets, plan.blend_rad, ex.cfg.min_plan_clearance_m)
+    assert ticks > 0
+    # no slower than one blend for every via (the largest that stays clear)
+    for b in levels:
+        uniform, _ = ex._preview_clear(checker, start, None, None, targets, (b,) * len(plan.dofs_via),
+                                       ex.cfg.min_plan_clearance_m)
+        if uniform or b == 0.0:
+            assert ticks <= uniform
+            break
