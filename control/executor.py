@@ -124,6 +124,13 @@ class ExecutorConfig:
     max_reach_m: float = 1.04  # base centre -> grasp point, horizontal (sampled FK maximum)
     via_raise_m: tuple[float, ...] = (0.10, 0.18)  # raised pre-grasps tried as the one via configuration
     via_library_size: int = 24  # RRT via chains remembered for later plans
+    # a remembered chain whose stop-at-every-corner execution takes this much longer than the
+    # straight segment is raced against a fresh RRT-Connect path (the faster one is used):
+    # three held-out trials' best chains took 6-7 s where a new search found 2-4 s
+    library_rrt_extra_s: float = 3.0
+    # ... and a plan whose reach is still that slow is kept while this many further grasp
+    # candidates / placements are tried for a faster one (two of those trials: 6-7 s -> 2-3 s)
+    slow_reach_more_candidates: int = 3
     rrt_resolution: float = 0.1  # RRT tree edges sampled this coarsely; the final path is re-checked finely
     blend_rad: float = 0.5  # pass via configurations without stopping (checked by a preview, else 0)
     blend_check_every: int = 3  # preview ticks between clearance checks where the path leaves the segments
@@ -455,6 +462,18 @@ class PickExecutor:
             far = [(b[k:], t) for b, t in tiers if len(b) > 1]
             stages = [(clean, near), (rest, near), (clean, far), (rest, far)]
         msg = ""
+        # a candidate whose reach path is slow (library_rrt_extra_s over the straight segment)
+        # is kept while up to slow_reach_more_candidates further candidates are tried
+        slow: tuple[float, PickPlan] | None = None
+        n_slow = 0
+
+        def finish(plan: PickPlan) -> PickPlan:
+            self._seed_cache = [plan.dofs_grasp[3:].copy()]
+            if plan.dofs_via:
+                plan.blend_rad = self._via_blends(checker, start, start_velocity, start_acceleration,
+                                                  plan.reach_targets())[1]
+            return plan
+
         for group, group_tiers in stages:
             for bases, keep_torso in group_tiers:
                 for base in bases:
@@ -470,6 +489,8 @@ class PickExecutor:
                                               "(forearm pointing away from the base)")
                                 continue
                         if time.perf_counter() - t_plan0 > self.cfg.max_plan_wall_s:
+                            if slow is not None:
+                                return finish(slow[1])
                             return PickPlan(False, f"no {affordance} grasp for cup {cup_index} found within the "
                                             f"{self.cfg.max_plan_wall_s:.0f} s planning time limit"
                                             + (f" ({msg})" if msg else ""), cup_index, affordance)
@@ -491,11 +512,18 @@ class PickExecutor:
                         if via is None:
                             msg = "no collision-free joint path to the pre-grasp found (direct, raised via, RRT-Connect)"
                             continue
-                        self._seed_cache = [d_grasp[3:].copy()]
-                        blend = self._via_blends(checker, start, start_velocity, start_acceleration,
-                                                 [*via, d_pre])[1] if via else ()
-                        return PickPlan(True, "planned", cup_index, affordance, g, rp.base_xyyaw, d_pre, d_grasp, d_lift,
-                                        [r.iterations for r in rp.ik], dofs_via=via, blend_rad=blend)
+                        plan = PickPlan(True, "planned", cup_index, affordance, g, rp.base_xyyaw, d_pre, d_grasp,
+                                        d_lift, [r.iterations for r in rp.ik], dofs_via=via)
+                        reach_s = self.path_duration_s([start, *via, d_pre])
+                        if slow is not None and slow[0] < reach_s:
+                            reach_s, plan = slow
+                        if reach_s > self.path_duration_s([start, d_pre]) + self.cfg.library_rrt_extra_s \
+                                and n_slow < self.cfg.slow_reach_more_candidates:
+                            slow, n_slow = (reach_s, plan), n_slow + 1
+                            continue
+                        return finish(plan)
+        if slow is not None:
+            return finish(slow[1])
         return PickPlan(False, f"no reachable, collision-free {affordance} grasp for cup {cup_index}: {msg}",
                         cup_index, affordance)
 
@@ -606,9 +634,19 @@ class PickExecutor:
                     if t < best_s:
                         best, best_s = path[1:-1], t
                     break
-        if best is not None:
+        if best is not None and best_s <= self.path_duration_s([start, d_pre]) + self.cfg.library_rrt_extra_s:
             self.stats["library_paths"] += 1
             return best
+        rrt = self._rrt_via(checker, start, d_pre, m)
+        if best is not None and (rrt is None or self.path_duration_s([start, *rrt, d_pre]) >= best_s):
+            self.stats["library_paths"] += 1
+            return best
+        return rrt
+
+    def _rrt_via(self, checker: ClearanceChecker, start: np.ndarray, d_pre: np.ndarray,
+                 m: float) -> list[np.ndarray] | None:
+        """Via configurations of a new RRT-Connect path start -> pre-grasp (None if none was
+        found); the chain is remembered in the via library."""
         self.stats["rrt_paths"] += 1
         lo, hi = self.kin.lower.copy(), self.kin.upper.copy()
         same_base = np.allclose(start[:3], d_pre[:3], atol=1e-6)
