@@ -97,7 +97,14 @@ class ExecutorConfig:
     max_regrasps: int = 1  # wrap closed without a finger on the body: open, back out, another approach
     hand_open_s: float = 0.3
     regrasp_exclude_rad: float = 0.35  # approaches this close to a failed one are not retried
+    # a wrap whose fingers met the handle and has no other reachable wrap hooks that felt handle
+    # (seed 300 trial 3: a hidden handle straight behind the cup, the only reachable wraps close on it)
+    regrasp_hook_felt_handle: bool = True
+    felt_handle_min_reach_m: float = 0.02  # a felt handle's bar at least this far out from the wall (mugs: 2.2-3.2 cm)
     finger_squeeze_rad: float = 0.03  # a finger that touches the cup is held this far past where it is
+    # a held finger whose contact is gone this long closes on (the part slipped off it: seed 300
+    # trial 6's hook lost the handle when the ring finger pushed the body, and lifted nothing)
+    finger_reclose_after_s: float = 0.05
     min_finger_contacts: int = 1  # distinct finger links on the right part
     clearance_query_m: float = 0.10  # getClosestPoints search radius
     clearance_every: int = 1  # ticks between clearance queries (1 = every tick)
@@ -115,6 +122,10 @@ class ExecutorConfig:
     # a handle hook whose forearm (hand -x) points more than ~117 deg away from the base is not
     # tried there (the wrist would come from beyond the cup; planned hooks measured >= -0.24)
     handle_min_forearm_cos: float = -0.45
+    # the same for a wrap: over 4 crowded 3-cup scenes (seeds 200/300/500, 1750 grasp x base
+    # pairs each) no wrap with the forearm below -0.36 had an IK solution, and skipping those
+    # below -0.45 saves ~1/3 of the IK time of a wrap search that fails (4.5-6.4 of ~15 s)
+    wrap_min_forearm_cos: float = -0.45
     # handle hooks turned further than this about the vertical are tried only after every
     # placement failed for the others (tried among them, a 1.2 rad hook won for seed 1000 and
     # closed on the body, where a less turned hook from a farther placement picks the cup)
@@ -354,6 +365,7 @@ class PickExecutor:
         # finger (thumb, index, middle, ring, little) of each flexion joint and finger link
         self._joint_finger = {n: n.split("_")[1] for n in self.finger_names}
         self._held: dict[str, float] = {}  # finger joint -> reference held since its first contact
+        self.reset_close()
         self._link_finger = {j: name.split("_")[1] for name, j in r.link_index.items()
                              if name.startswith("hand_") and name.split("_")[1] in set(self._joint_finger.values())}
         self._checker: ClearanceChecker | None = None
@@ -394,7 +406,9 @@ class PickExecutor:
                   cup_index: int, estimates: list[CupEstimate | None],
                   start_velocity: np.ndarray | None = None,
                   start_acceleration: np.ndarray | None = None,
-                  exclude_approach: list[np.ndarray] | None = None) -> PickPlan:
+                  exclude_approach: list[np.ndarray] | None = None,
+                  skip_handle_in_the_way: bool = False,
+                  exclude_hooks: tuple[str, ...] = ()) -> PickPlan:
         """Grasp, base placement, IK and a collision-checked joint path for one cup.
 
         Cheapest motion first: (1) the base stays where it is and the torso keeps its height
@@ -415,6 +429,9 @@ class PickExecutor:
         if exclude_approach:  # approaches that already failed (see plan_regrasp)
             cos = np.cos(self.cfg.regrasp_exclude_rad)
             cands = [g for g in cands if all(float(g.approach_dir @ np.asarray(a)) < cos for a in exclude_approach)]
+        if skip_handle_in_the_way and affordance == "wrap":  # (the handle was felt or failed: see plan_regrasp)
+            cands = [g for g in cands if not handle_in_the_way(est, g, start_dofs[:2])]
+        cands = [g for g in cands if g.hook not in exclude_hooks]  # hook forms that already failed
         m = self.cfg.min_plan_clearance_m
         checker = self.reach_checker(estimates, cup_index)
         start = np.asarray(start_dofs, float).copy()
@@ -482,12 +499,12 @@ class PickExecutor:
                             msg = msg or (f"target at {np.round(g.grasp_pose.translation, 3).tolist()} unreachable: "
                                           f"out of reach (> {self.cfg.max_reach_m} m from the base placements)")
                             continue
-                        if g.affordance == "handle":
-                            to_base = base[:2] - g.grasp_pose.translation[:2]
-                            if -g.grasp_pose.rotation[:2, 0] @ to_base < self.cfg.handle_min_forearm_cos * np.linalg.norm(to_base):
-                                msg = msg or ("every handle hook would need the wrist beyond the cup "
-                                              "(forearm pointing away from the base)")
-                                continue
+                        to_base = base[:2] - g.grasp_pose.translation[:2]
+                        min_cos = self.cfg.handle_min_forearm_cos if g.affordance == "handle" else self.cfg.wrap_min_forearm_cos
+                        if -g.grasp_pose.rotation[:2, 0] @ to_base < min_cos * np.linalg.norm(to_base):
+                            msg = msg or (f"every {g.affordance} grasp would need the wrist beyond the cup "
+                                          "(forearm pointing away from the base)")
+                            continue
                         if time.perf_counter() - t_plan0 > self.cfg.max_plan_wall_s:
                             if slow is not None:
                                 return finish(slow[1])
@@ -717,18 +734,29 @@ class PickExecutor:
         (its three flexion joints) that touches the cup keeps its reference where the finger
         is at that first contact, plus ``finger_squeeze_rad`` (a guarded close, as a
         current-limited hand does); the others keep closing. Without this the free-closing fingers push the light cup
-        away (it slides ~2 cm) and lose the contact before the grasp check."""
+        away (it slides ~2 cm) and lose the contact before the grasp check. A held finger
+        that has lost its contact for ``finger_reclose_after_s`` (the part slipped off it)
+        closes on at the ramp's rate until it touches again, as a current-limited finger
+        follows a part that gives way."""
         out = {}
         touching: set[str] = set()
         if cup_body is not None:
             names = self._link_finger
             touching = {names[q[3]] for q in p.getContactPoints(self.robot.body_id, cup_body, physicsClientId=self.client)
                         if q[3] in names}
+        self._close_tick += 1
         new = [n for n in self.finger_names if self._joint_finger[n] in touching and n not in self._held]
         if new:
             measured = self.robot.joint_positions(new)
             for n in new:  # held where the first contact found it (no ratchet into the cup)
                 self._held[n] = min(self.finger_closed[n], measured[n] + self.cfg.finger_squeeze_rad)
+        slip_ticks = int(self.cfg.finger_reclose_after_s / CONTROL_DT_S)
+        for n in self._held:
+            if self._joint_finger[n] in touching:
+                self._last_touch[n] = self._close_tick
+            elif self._close_tick - self._last_touch.setdefault(n, self._close_tick) > slip_ticks:
+                rate = (self.finger_closed[n] - self.finger_open[n]) * CONTROL_DT_S / self.cfg.hand_close_s
+                self._held[n] = min(self.finger_closed[n], self._held[n] + rate)
         for n in self.finger_names:
             goal = (1 - a) * self.finger_open[n] + a * self.finger_closed[n]
             out[n] = min(goal, self._held[n]) if n in self._held else goal
@@ -737,15 +765,19 @@ class PickExecutor:
     def reset_close(self) -> None:
         """Forget the held fingers (before a new closing of the hand)."""
         self._held = {}
+        self._last_touch: dict[str, int] = {}  # finger joint -> close tick of its last contact
+        self._close_tick = 0
 
     def plan_regrasp(self, plan: PickPlan, estimates: list[CupEstimate | None], cup_body: int) -> PickPlan | None:
-        """After a wrap-grasp closed without a finger on the body: a new wrap from the old
+        """After a wrap-grasp closed without a finger on the body: a new grasp from the old
         pre-grasp, for a handle placed where the fingers felt it.
 
         The hand's contacts with the cup's handle link tell where the handle is (touch, not
-        ground truth): the perceived cup gets that handle direction, so the approaches that put
-        it at the palm or in the fingers' way go last, and approaches within
-        ``regrasp_exclude_rad`` of the failed one are not tried again."""
+        ground truth): the perceived cup gets that handle, approaches within
+        ``regrasp_exclude_rad`` of the failed one are not tried again, and neither are the
+        wraps that would put the felt handle at the palm or in the fingers' way (their fingers
+        close on it again: seed 300 trial 3). If no other wrap is reachable, the felt handle
+        is hooked instead (a handle-grasp, ``regrasp_hook_felt_handle``)."""
         est = estimates[plan.cup_index]
         pts = [q[6] for q in p.getContactPoints(self.robot.body_id, cup_body, physicsClientId=self.client)
                if q[3] in self.hand_links and q[4] == PART_LINK["handle"]]
@@ -757,10 +789,18 @@ class PickExecutor:
             d = c[:2] - est.position_m[:2]
             if np.linalg.norm(d) > 1e-3:
                 yaw = float(np.arctan2(d[1], d[0]))
-                hinted = dataclasses.replace(est, has_handle=True, handle_yaw_rad=yaw, handle_center_m=c)
+                u = d / np.linalg.norm(d)
+                # the touched point lies on the handle's tube, maybe where the arc meets the wall:
+                # the outer bar is taken at least felt_handle_min_reach_m out from the perceived wall
+                reach = max(float(np.linalg.norm(d)), est.radius_m + self.cfg.felt_handle_min_reach_m)
+                centre = np.array([*(est.position_m[:2] + reach * u), c[2]])
+                hinted = dataclasses.replace(est, has_handle=True, handle_yaw_rad=yaw, handle_center_m=centre)
         new_estimates = [hinted if e is est else e for e in estimates]
+        felt = hinted is not est
         new = self.plan_pick(hinted, "wrap", plan.dofs_pregrasp, plan.cup_index, new_estimates,
-                             exclude_approach=[plan.grasp.approach_dir])
+                             exclude_approach=[plan.grasp.approach_dir], skip_handle_in_the_way=felt)
+        if not new.success and felt and self.cfg.regrasp_hook_felt_handle:
+            new = self.plan_pick(hinted, "handle", plan.dofs_pregrasp, plan.cup_index, new_estimates)
         return new if new.success else None
 
     def cup_body_near(self, est: CupEstimate | None) -> int | None:
@@ -1005,6 +1045,7 @@ class PickExecutor:
                     if s.finished:
                         break
             plan = state["plan"] = new
+            part = PART_LINK[plan.affordance]  # (a regrasp may hook the felt handle)
             report["plan"] = new.grasp.to_json() | {"base_xyyaw": [float(v) for v in new.base_xyyaw]}
         try_attach()
         # lift (the helper may still engage on the first ticks, when the hook catches) and hold
@@ -1121,6 +1162,7 @@ class PickSession:
         self.confirmed = False
         self.message = ""
         self.fallbacks = 0
+        self.wrap_to_handle_fallbacks = 0  # wrap goals picked by the handle (no wrap reachable)
         self.n_plans = 0
         self.plan_wall_s = 0.0
         self.violation_ticks = 0
@@ -1164,6 +1206,16 @@ class PickSession:
             if wrap.success:
                 self.fallbacks += 1
                 plan = wrap
+        elif not plan.success and affordance == "wrap" and est is not None and est.has_handle \
+                and cup not in self._handle_unplannable:
+            # no wrap reaches the body between the other cups (seed 500 trial 7): hook the
+            # perceived handle instead, as a handle-grasp that cannot be planned falls back to a wrap
+            hook = self.ex.plan_pick(est, "handle", start, cup, self.estimates, *moving)
+            if hook.success:
+                self.wrap_to_handle_fallbacks += 1
+                plan = hook
+            else:
+                self._handle_unplannable[cup] = hook.message
         self.n_plans += 1
         self.plan_wall_s += time.perf_counter() - t0
         return plan
@@ -1391,14 +1443,21 @@ class PickSession:
             if s.finished and self.helper is None and self.plan.affordance == "handle" \
                     and self.regrasps < ex.cfg.max_regrasps:
                 # the handle hook caught nothing, not even while lifting: go back down the lift
-                # and out along the approach, then wrap the same cup's body instead
+                # and out along the approach, then wrap the same cup's body instead -- not with the
+                # handle in the fingers' way (they close on it: seed 300 trial 6) -- or, if no such
+                # wrap is reachable, hook the handle with the other hand form (seed 200 trial 1: the
+                # inverted hook's index finger passed over a low handle; the upright one holds it)
                 t0 = time.perf_counter()
-                new = ex.plan_pick(self.estimates[self.plan.cup_index], "wrap", self.plan.dofs_pregrasp,
-                                   self.plan.cup_index, self.estimates)
+                est = self.estimates[self.plan.cup_index]
+                new = ex.plan_pick(est, "wrap", self.plan.dofs_pregrasp, self.plan.cup_index, self.estimates,
+                                   skip_handle_in_the_way=True)
+                if not new.success and self.plan.grasp.hook:
+                    new = ex.plan_pick(est, "handle", self.plan.dofs_pregrasp, self.plan.cup_index, self.estimates,
+                                       exclude_hooks=(self.plan.grasp.hook,))
                 self.plan_wall_s += time.perf_counter() - t0
                 self.n_plans += 1
                 if new.success:
-                    self.fallbacks += 1
+                    self.fallbacks += new.affordance == "wrap"
                     return self._begin_regrasp(new, [self.plan.dofs_grasp, self.plan.dofs_pregrasp])
             if s.finished:
                 self.phase = "held"
@@ -1422,6 +1481,7 @@ class PickSession:
     def summary(self) -> dict:
         return {"phase": self.phase, "message": self.message, "plans": self.n_plans,
                 "plan_wall_s": round(self.plan_wall_s, 3), "handle_to_wrap_fallbacks": self.fallbacks,
+                "wrap_to_handle_fallbacks": self.wrap_to_handle_fallbacks,
                 "limit_violation_ticks": self.violation_ticks, "grasp_helper_engaged": self.helper is not None,
                 "regrasps": self.regrasps, "joined_rest_plans": self.joined_plans,
                 "reach_vias": len(self.plan.dofs_via) if self.plan is not None else None,

@@ -13,8 +13,9 @@ Per cup (upright on the table):
   circle is fitted to their x, y (algebraic least squares, radius clipped to a plausible
   mug range); the rim height is a high percentile of the points' z; the table plane is the
   median z of background pixels just below the cup's box.
-* handle (if any handle-grasp pixels are seen): direction = horizontal direction from the
-  body axis to the handle points' centroid; position = the outer arc middle, i.e. the 95th
+* handle (if any handle-grasp pixels are seen, counting only those within
+  ``HANDLE_MAX_REACH_M`` of the wall and between table and rim): direction = horizontal
+  direction from the body axis to the handle points' centroid; position = the outer arc middle, i.e. the 95th
   percentile radial extent of the handle points minus a 5 mm tube radius, at their median z.
 """
 
@@ -32,6 +33,7 @@ MIN_HANDLE_PIXELS = 4
 RADIUS_RANGE_M = (0.025, 0.06)
 # from the farthest seen handle points to the outer arc's tube centre (one tube radius)
 HANDLE_RADIAL_OFFSET_M = 0.005
+HANDLE_MAX_REACH_M = 0.05  # farthest a handle point may lie off the perceived wall (mugs: 2.2-3.2 cm + tube)
 TABLE_MARGIN_M = 0.004  # body points this close to the table plane are table, not cup
 
 
@@ -156,6 +158,12 @@ def estimate_cups(obs: dict) -> list[CupEstimate | None]:
                           height_m=max(rim_z - table_z, 0.0), table_z_m=table_z,
                           n_body_points=len(body_pts), has_handle=False)
         handle_pts = backproject(depth, K, T, member & (aff == labels.HANDLE_GRASP))
+        # a handle stands at most HANDLE_MAX_REACH_M off the wall, between table and rim: handle
+        # pixels whose depth lies beyond are a learned mask bled onto what is behind the cup
+        # (seed 500 trial 7: points 10 cm out put the handle 7 cm off and the hook closed on air)
+        off_axis = np.linalg.norm(handle_pts[:, :2] - center, axis=1)
+        handle_pts = handle_pts[(off_axis <= radius + HANDLE_MAX_REACH_M)
+                                & (handle_pts[:, 2] > table_z + TABLE_MARGIN_M) & (handle_pts[:, 2] <= rim_z + 0.01)]
         if len(handle_pts) >= MIN_HANDLE_PIXELS:
             rel = handle_pts[:, :2] - center
             d = rel.mean(axis=0)

@@ -122,3 +122,25 @@ def test_handle_hooks_have_opposite_chirality_and_the_wrist_side_comes_first():
         # a handle pointing to the robot's left (+y) puts the upright hook's wrist beyond the cup
         assert first.hook == ("inverted" if yaw > 0 else "upright")
         assert -first.grasp_pose.rotation[:2, 0] @ to_robot > 0.3
+
+
+def test_handle_pixels_bled_beyond_the_cup_are_not_the_handle(scene_obs):
+    """Handle-labelled pixels whose depth lies far behind the cup (a learned mask bleeding onto
+    what is behind it) must not move the handle estimate (without the reach limit they move it
+    ~17 cm here)."""
+    from sim import labels
+
+    scene, obs = scene_obs
+    est = estimate_cups(obs)
+    k = next(i for i, e in enumerate(est) if e is not None and e.has_handle)
+    x0, y0, x1, y1 = obs["cup_bboxes_px"][k]
+    aff, inst, depth = obs["affordance"].copy(), np.asarray(obs["cup_instance"]).copy(), obs["depth_m"].copy()
+    body = (inst == k) & (aff == labels.WRAP_GRASP)
+    bled = np.zeros(aff.shape, bool)
+    bled[y0:y1 + 1, x0:x1 + 1] = aff[y0:y1 + 1, x0:x1 + 1] == labels.BACKGROUND
+    assert bled.sum() >= 4
+    depth[bled] = float(np.median(depth[body])) + 0.15  # something 15 cm behind the cup's front
+    aff[bled], inst[bled] = labels.HANDLE_GRASP, k
+    est2 = estimate_cups(dict(obs, affordance=aff, cup_instance=inst, depth_m=depth))[k]
+    assert est2.has_handle
+    assert np.linalg.norm(est2.handle_center_m - est[k].handle_center_m) < 0.01

@@ -5,6 +5,7 @@ import pybullet as p
 import pytest
 
 from control.executor import PickExecutor, _bisection_order
+from control.motion import CONTROL_DT_S
 from control.perception import estimate_cups
 from sim.scene import SceneConfig, TableScene
 
@@ -99,3 +100,46 @@ def test_unseen_handle_is_assumed_behind_the_cup(scene):
     # on the far side of the cup, away from palm and fingers
     assert handle_in_the_way(hidden, wrap_grasp(hidden, y0 + np.pi), robot_xy)
     assert not handle_in_the_way(hidden, wrap_grasp(hidden, y0), robot_xy)
+
+
+def test_a_held_finger_whose_contact_is_gone_closes_on(scene):
+    """A finger held at its first contact keeps its reference while the contact lasts (here
+    none: the hold starts now) for ``finger_reclose_after_s``, then closes on at the ramp's
+    rate (the part slipped off it), never past the ramp's goal."""
+    scene.reset(1005)
+    ex = PickExecutor(scene)
+    ex.reset_close()
+    name = next(n for n in ex.finger_names if "little" in n)
+    ex._held[name] = 0.1
+    slip = int(ex.cfg.finger_reclose_after_s / CONTROL_DT_S)
+    refs = dict(ex.finger_open)
+    for _ in range(slip + 1):
+        refs = ex.close_fingers(refs, 1.0, None)
+    assert refs[name] == pytest.approx(0.1)
+    rate = (ex.finger_closed[name] - ex.finger_open[name]) * CONTROL_DT_S / ex.cfg.hand_close_s
+    refs = ex.close_fingers(refs, 1.0, None)
+    assert refs[name] == pytest.approx(0.1 + rate)
+    for _ in range(int(2 * ex.cfg.hand_close_s / CONTROL_DT_S)):
+        refs = ex.close_fingers(refs, 0.8, None)
+    goal = 0.2 * ex.finger_open[name] + 0.8 * ex.finger_closed[name]
+    assert refs[name] == pytest.approx(goal)
+
+
+def test_regrasp_filters_drop_the_handle_in_the_way_and_a_failed_hook(scene):
+    """``skip_handle_in_the_way`` (a felt or failed handle) leaves only wraps with the handle out
+    of the fingers' way; ``exclude_hooks`` plans the other hook form."""
+    from control.grasps import handle_in_the_way
+
+    est = estimate_cups(scene.reset(1005))
+    ex = PickExecutor(scene)
+    start = ex.current_dofs()
+    wrap = ex.plan_pick(est[0], "wrap", start, 0, est, skip_handle_in_the_way=True)
+    if wrap.success:
+        assert not handle_in_the_way(est[0], wrap.grasp, start[:2])
+    first = ex.plan_pick(est[0], "handle", start, 0, est)
+    assert first.success and first.grasp.hook
+    other = ex.plan_pick(est[0], "handle", start, 0, est, exclude_hooks=(first.grasp.hook,))
+    if other.success:
+        assert other.grasp.hook != first.grasp.hook
+    none = ex.plan_pick(est[0], "handle", start, 0, est, exclude_hooks=("upright", "inverted"))
+    assert not none.success
