@@ -139,8 +139,10 @@ class ExecutorConfig:
     # straight segment is raced against a fresh RRT-Connect path (the faster one is used):
     # three held-out trials' best chains took 6-7 s where a new search found 2-4 s
     library_rrt_extra_s: float = 3.0
-    # ... and a plan whose reach is still that slow is kept while this many further grasp
-    # candidates / placements are tried for a faster one (two of those trials: 6-7 s -> 2-3 s)
+    # ... and a wrap plan whose reach is still that slow is kept while this many further grasp
+    # candidates / placements are tried for a faster one (two of those trials: 6-7 s -> 2-3 s).
+    # Not for handle hooks: whether a hook holds depends on its exact pose, and the first
+    # candidate is the one the order prefers (bench seed 1016: a faster later hook caught nothing)
     slow_reach_more_candidates: int = 3
     rrt_resolution: float = 0.1  # RRT tree edges sampled this coarsely; the final path is re-checked finely
     blend_rad: float = 0.5  # pass via configurations without stopping (checked by a preview, else 0)
@@ -479,8 +481,8 @@ class PickExecutor:
             far = [(b[k:], t) for b, t in tiers if len(b) > 1]
             stages = [(clean, near), (rest, near), (clean, far), (rest, far)]
         msg = ""
-        # a candidate whose reach path is slow (library_rrt_extra_s over the straight segment)
-        # is kept while up to slow_reach_more_candidates further candidates are tried
+        # a wrap candidate whose reach path is slow (library_rrt_extra_s over the straight
+        # segment) is kept while up to slow_reach_more_candidates further candidates are tried
         slow: tuple[float, PickPlan] | None = None
         n_slow = 0
 
@@ -534,8 +536,8 @@ class PickExecutor:
                         reach_s = self.path_duration_s([start, *via, d_pre])
                         if slow is not None and slow[0] < reach_s:
                             reach_s, plan = slow
-                        if reach_s > self.path_duration_s([start, d_pre]) + self.cfg.library_rrt_extra_s \
-                                and n_slow < self.cfg.slow_reach_more_candidates:
+                        if affordance == "wrap" and n_slow < self.cfg.slow_reach_more_candidates \
+                                and reach_s > self.path_duration_s([start, d_pre]) + self.cfg.library_rrt_extra_s:
                             slow, n_slow = (reach_s, plan), n_slow + 1
                             continue
                         return finish(plan)
