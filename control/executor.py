@@ -115,7 +115,16 @@ class ExecutorConfig:
     target_clearance_m: float = 0.01  # reach path vs the target cup itself (the pre-grasp is next to it)
     planner_seed: int = 0
     planner_iterations: int = 1500
-    max_plan_wall_s: float = 15.0  # a pick plan gives up after this much wall time (as MoveIt's allowed_planning_time): a hopeless search took up to 175 s
+    # a pick plan gives up after this much planning work (as MoveIt's allowed_planning_time; a
+    # hopeless search took up to 175 s), counted in seconds of this 2-core machine's cost per
+    # collision query and per IK iteration (least squares over 24 pickup plans: 0.29 ms and
+    # 0.13 ms, residual <= 0.8 s) rather than in wall time: the same scene then plans the same
+    # on any machine and under any load (with a wall-clock limit, trials whose search needs
+    # 11-15 s passed or failed with the load)
+    max_plan_work_s: float = 15.0
+    plan_query_cost_s: float = 0.29e-3
+    plan_ik_iteration_cost_s: float = 0.13e-3
+    max_plan_wall_s: float = 120.0  # safety net only (a very slow machine): far above max_plan_work_s here
     grid_seeds: int = 4  # IK seeds per grid base (the last grasp posture, then the ready postures)
     handle_grid_bases: int = 20  # base placements tried for a handle-grasp (nearest first)
     handle_torso_free_bases: int = 10  # of those, tried again with the torso free (after all with it kept)
@@ -436,6 +445,12 @@ class PickExecutor:
         cands = [g for g in cands if g.hook not in exclude_hooks]  # hook forms that already failed
         m = self.cfg.min_plan_clearance_m
         checker = self.reach_checker(estimates, cup_index)
+        work0 = (checker.n_queries, self.kin.n_iterations)
+
+        def work_s() -> float:  # this plan's work so far, in seconds of the reference machine
+            return ((checker.n_queries - work0[0]) * self.cfg.plan_query_cost_s
+                    + (self.kin.n_iterations - work0[1]) * self.cfg.plan_ik_iteration_cost_s)
+
         start = np.asarray(start_dofs, float).copy()
         bc = self.base_cfg
         x_max = bc.table_front_x_m - bc.base_radius_m - bc.table_margin_m
@@ -507,11 +522,11 @@ class PickExecutor:
                             msg = msg or (f"every {g.affordance} grasp would need the wrist beyond the cup "
                                           "(forearm pointing away from the base)")
                             continue
-                        if time.perf_counter() - t_plan0 > self.cfg.max_plan_wall_s:
+                        if work_s() > self.cfg.max_plan_work_s or time.perf_counter() - t_plan0 > self.cfg.max_plan_wall_s:
                             if slow is not None:
                                 return finish(slow[1])
                             return PickPlan(False, f"no {affordance} grasp for cup {cup_index} found within the "
-                                            f"{self.cfg.max_plan_wall_s:.0f} s planning time limit"
+                                            f"{self.cfg.max_plan_work_s:.0f} s planning limit"
                                             + (f" ({msg})" if msg else ""), cup_index, affordance)
                         form_seeds = inverted_seeds if g.hook == "inverted" else seeds
                         rp = place_base(self.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], bc,

@@ -62,6 +62,7 @@ class TiagoKinematics:
     def __init__(self, urdf_path: str | pathlib.Path | None = None,
                  locked_positions: dict[str, float] | None = None):
         self.urdf_path = pathlib.Path(urdf_path) if urdf_path is not None else tiago_urdf_path()
+        self.n_iterations = 0  # IK iterations run by this instance (a planner's work counter)
         full = pin.buildModelFromUrdf(str(self.urdf_path), pin.JointModelPlanar())
         self.full_model = full
         keep = set(ARM_JOINT_NAMES) | {"root_joint"}
@@ -242,6 +243,7 @@ class TiagoKinematics:
         msg = "converged" if ok else (
             f"did not converge: position error {pe * 1000:.1f} mm, rotation error "
             f"{np.degrees(re):.2f} deg after {it} iterations (target unreachable?)")
+        self.n_iterations += it
         return IKResult(success=ok, dofs=self.dofs_from_q(qb), residual=res,
                         position_error_m=pe, rotation_error_rad=re, iterations=it, message=msg)
 

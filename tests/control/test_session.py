@@ -74,3 +74,27 @@ def test_each_via_gets_its_own_blend_and_the_previewed_reach_stays_clear(scene):
         if uniform or b == 0.0:
             assert ticks <= uniform
             break
+
+
+def test_the_planning_limit_counts_work_so_the_same_scene_plans_the_same(scene):
+    session, est = _start(scene, join=True)
+    ex = session.ex
+    checker = ex.checker_for(est)
+
+    def work_of_a_plan():
+        restore_via_library([])
+        ex._seed_cache = []
+        q0, i0 = checker.n_queries, ex.kin.n_iterations
+        plan = ex.plan_pick(est[1], "wrap", ex.current_dofs(), 1, est)
+        return plan, checker.n_queries - q0, ex.kin.n_iterations - i0
+
+    first, second = work_of_a_plan(), work_of_a_plan()
+    assert first[0].success and second[0].success
+    assert first[1:] == second[1:] and first[1] > 0 and first[2] > 0  # deterministic work counters
+    np.testing.assert_allclose(first[0].dofs_pregrasp, second[0].dofs_pregrasp)
+    ex.cfg.max_plan_work_s = -1.0  # no budget at all: a clear failure, whatever the wall clock says
+    try:
+        plan, _, _ = work_of_a_plan()
+    finally:
+        ex.cfg.max_plan_work_s = 15.0
+    assert not plan.success and "planning limit" in plan.message
