@@ -24,7 +24,7 @@ import numpy as np
 from control.executor import PickExecutor, PickSession, restore_via_library
 from control.experience import shipped_experience
 from control.motion import CONTROL_DT_S
-from scenarios.pickup import load_models, load_trials, parse_args, perceive, perceived_index_of, scene_config_from_trial
+from scenarios.pickup import confirmed_cup_of, load_models, load_trials, parse_args, perceive, scene_config_from_trial
 from sim.scene import TableScene
 
 
@@ -34,8 +34,7 @@ def reach_of_trial(trial: dict, models, cfg) -> dict:
         percept = perceive(obs, models.affordance_net, cfg.affordance)
         restore_via_library(shipped_experience())
         executor = PickExecutor(scene)
-        box = np.asarray(trial["cup_bboxes_px"])[int(trial["target_index"])]
-        cup = perceived_index_of(percept.cup_bboxes_px, np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]))
+        cup = confirmed_cup_of(trial, percept.cup_bboxes_px)
         session = PickSession(executor, percept.estimates)
         t0 = time.perf_counter()
         plan = session.rest_plan(cup, str(trial["grasp_type"]))

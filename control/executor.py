@@ -48,6 +48,7 @@ from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, gras
 from control.kinematics import (
     ARM_JOINT_NAMES,
     DOF_NAMES,
+    INVERTED_HAND_READY_POSTURES,
     READY_POSTURES,
     BasePlacementConfig,
     TiagoKinematics,
@@ -375,7 +376,6 @@ class PickExecutor:
         self.palm_link = r.link_index["hand_palm_link"]
         # finger (thumb, index, middle, ring, little) of each flexion joint and finger link
         self._joint_finger = {n: n.split("_")[1] for n in self.finger_names}
-        self._held: dict[str, float] = {}  # finger joint -> reference held since its first contact
         self.reset_close()
         self._link_finger = {j: name.split("_")[1] for name, j in r.link_index.items()
                              if name.startswith("hand_") and name.split("_")[1] in set(self._joint_finger.values())}
@@ -464,8 +464,6 @@ class PickExecutor:
         def reachable(bases: list[np.ndarray], g: GraspPlan) -> list[np.ndarray]:
             t = g.grasp_pose.translation[:2]
             return [b for b in bases if np.linalg.norm(t - b[:2]) <= self.cfg.max_reach_m]
-
-        from control.kinematics import INVERTED_HAND_READY_POSTURES  # (here: keeps this change inside plan_pick)
 
         seeds = [*self._seed_cache, *READY_POSTURES]
         inverted_seeds = [*self._seed_cache, *INVERTED_HAND_READY_POSTURES]  # hand upside down (inverted hook)
@@ -657,12 +655,12 @@ class PickExecutor:
         best, best_s = None, np.inf
         for chain in list(_VIA_LIBRARY):
             chain = [np.concatenate([d_pre[:3], c[3:]]) for c in chain]
-            if not checker.segment_free(start, chain[0], m):
+            if not free(start, chain[0]):
                 continue
             for j, c in enumerate(chain):
-                if j > 0 and not checker.segment_free(chain[j - 1], c, m):
+                if j > 0 and not free(chain[j - 1], c):
                     break
-                if checker.segment_free(c, d_pre, m):
+                if free(c, d_pre):
                     path = self._fastest_variant([start, *chain[:j + 1], d_pre], free)
                     t = self.path_duration_s(path)
                     if t < best_s:
@@ -781,7 +779,7 @@ class PickExecutor:
 
     def reset_close(self) -> None:
         """Forget the held fingers (before a new closing of the hand)."""
-        self._held = {}
+        self._held: dict[str, float] = {}  # finger joint -> reference held since its first contact
         self._last_touch: dict[str, int] = {}  # finger joint -> close tick of its last contact
         self._close_tick = 0
 
@@ -1259,8 +1257,9 @@ class PickSession:
         its corners (the start configuration included: the robot left it along a checked
         segment) that a clear straight segment reaches. Junctions are taken in order of their
         stop-at-every-corner Ruckig duration from the current motion state; each is previewed
-        as executed with the largest blend whose curve stays clear, and of the first three
-        that work the shortest previewed reach wins. None if no junction is clear."""
+        as executed with each via's largest blend whose curve stays clear (``_via_blends``), and
+        of the first three that work the shortest previewed reach wins. None if no junction is
+        clear."""
         sp = self.rest_plan(cup, affordance)
         if not sp.success:
             return None

@@ -227,6 +227,13 @@ def perceived_index_of(boxes: np.ndarray, point_px: np.ndarray) -> int:
     return best
 
 
+def confirmed_cup_of(trial: dict, boxes: np.ndarray) -> int:
+    """The perceived cup (index into ``boxes``) the user confirms in ``trial``: the one holding
+    the centre of the target's true box in the robot image."""
+    box = np.asarray(trial["cup_bboxes_px"])[int(trial["target_index"])]
+    return perceived_index_of(boxes, np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]))
+
+
 # ----------------------------------------------------------------------------- models
 @dataclass
 class Models:
@@ -296,9 +303,7 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
         if not seen:
             ep["reason"] = "nothing to pick: no cup detected in the robot's view"
             return ep
-        gt_box = np.asarray(trial["cup_bboxes_px"])[ep["target"]]
-        confirm_px = np.array([(gt_box[0] + gt_box[2]) / 2, (gt_box[1] + gt_box[3]) / 2])
-        confirmed_cup = perceived_index_of(percept.cup_bboxes_px, confirm_px)
+        confirmed_cup = confirmed_cup_of(trial, percept.cup_bboxes_px)
         confirmed_grasp = ep["grasp_type"]
         ep["n_cups_perceived"] = len(seen)
         ep["target_perceived"] = int(confirmed_cup)  # the target's index among the perceived cups
