@@ -311,12 +311,17 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
         ep["confirmation_sent_s"] = t_confirm
 
         channel = LatencyChannel(cfg.latency_ms, cfg.jitter_ms, seed=hash((cfg.seed, trial_index)) % 2**32)
+        outgoing = []  # (t_sent_s, message): the user side's messages, sent in the order they happen
         if mode in ("proactive", "hedge"):
-            for k in range(min(cfg.ien_frames, len(trial["t_s"]))):
-                channel.send(float(trial["t_s"][k]), ("frame", k))
+            outgoing += [(float(trial["t_s"][k]), ("frame", k)) for k in range(min(cfg.ien_frames, len(trial["t_s"])))]
         if mode == "oracle":
-            channel.send(0.0, ("oracle", confirmed_cup, confirmed_grasp))
-        channel.send(t_confirm, ("confirm", confirmed_cup, confirmed_grasp))
+            outgoing.append((0.0, ("oracle", confirmed_cup, confirmed_grasp)))
+        outgoing.append((t_confirm, ("confirm", confirmed_cup, confirmed_grasp)))
+        # the channel keeps order, so it must be fed in sending order: a frame sent after the
+        # confirmation must not hold the confirmation back (sorted is stable: a frame and the
+        # confirmation sent at the same instant keep frame-then-confirm)
+        for t_sent, msg in sorted(outgoing, key=lambda m: m[0]):
+            channel.send(t_sent, msg)
 
         estimator = None
         if mode in ("proactive", "hedge"):

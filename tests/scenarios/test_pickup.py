@@ -60,6 +60,15 @@ def test_proactive_and_oracle_never_slower_than_reactive(compared):
         assert reactive["confirmation_arrived_s"] >= reactive["confirmation_sent_s"] + 0.13
 
 
+def test_confirmation_crosses_in_the_same_time_in_every_mode(compared):
+    """The hand frames streamed after the reach ends must not hold the confirmation back
+    (default 150 +- 20 ms: the frame sent just before it can delay it to at most 170 ms)."""
+    result, _ = compared
+    for ep in result["episodes"]:
+        delay = ep["confirmation_arrived_s"] - ep["confirmation_sent_s"]
+        assert 0.13 - 1e-9 <= delay <= 0.17 + 1 / 240 + 1e-9, (ep["mode"], ep["trial"], delay)
+
+
 def test_reach_end_from_speed():
     t = np.arange(60) / 30.0
     x = np.clip((t - 0.2) / 1.0, 0, 1)
