@@ -1145,7 +1145,11 @@ class PickSession:
       the current reference reaches it -- a wrong early commit then costs the detour, not a
       search from a moving state, and the path is the one a robot that knew the goal at rest
       would take -- and plans from the current state only when no junction is clear
-      (``join_rest_plans=False``: always plan from the current state).
+      (``join_rest_plans=False``: always plan from the current state). With
+      ``replan_retargets`` (default) a re-target from a robot away from its start plans from
+      the current state as well and keeps the faster of the two reaches, both previewed as
+      executed from the current motion state: the arm, out of its tucked pose already, often
+      has a much shorter path of its own than the rest plan's (``replanned_retargets``).
     * :meth:`set_hedge` (probabilities per cup), before any commit: the robot moves along the
       first (checked) segment of the most probable cup's reach -- typically the arm leaving
       its tucked pose, which the cups' paths share --, or, for a direct reach, base and torso
@@ -1164,7 +1168,8 @@ class PickSession:
     """
 
     def __init__(self, executor: PickExecutor, estimates: list[CupEstimate | None],
-                 approach_before_confirmation: bool = True, join_rest_plans: bool = True):
+                 approach_before_confirmation: bool = True, join_rest_plans: bool = True,
+                 replan_retargets: bool = True, replan_work_s: float = 6.0):
         self.ex = executor
         self.estimates = estimates
         self.approach_early = approach_before_confirmation
@@ -1196,6 +1201,11 @@ class PickSession:
         self._rest_experience = (via_library_snapshot(), [d.copy() for d in executor._seed_cache])
         self.join_rest_plans = join_rest_plans
         self.joined_plans = 0  # set_goal calls served by joining a rest plan's path
+        self.replan_retargets = replan_retargets
+        # the planning limit of that second plan (work-counted, as ExecutorConfig.max_plan_work_s):
+        # the join is there already, so a search from the moving state is worth only a short one
+        self.replan_work_s = replan_work_s
+        self.replanned_retargets = 0  # re-targets whose plan from the moving state beat the join
 
     # ------------------------------------------------------------------ goals
     def _plan(self, cup: int, affordance: str, from_rest: bool = False) -> PickPlan:
@@ -1295,9 +1305,33 @@ class PickSession:
             _, j, blend = min(options)
             found = dataclasses.replace(sp, dofs_via=[d.copy() for d in chain[j:-1]], blend_rad=blend)
         self.plan_wall_s += time.perf_counter() - t0
-        if found is not None:
-            self.joined_plans += 1
         return found
+
+    def _plan_from_here(self, cup: int, affordance: str, max_work_s: float) -> PickPlan:
+        """``plan_pick`` of exactly (cup, affordance) from the current motion state within
+        ``max_work_s`` of planning work (no fallback, and a failure marks nothing)."""
+        t0 = time.perf_counter()
+        ex, cfg = self.ex, self.ex.cfg
+        moving = (self.traj.velocity, self.traj.acceleration) if not self.traj.finished else (None, None)
+        ex.cfg = dataclasses.replace(cfg, max_plan_work_s=min(max_work_s, cfg.max_plan_work_s))
+        try:
+            plan = ex.plan_pick(self.estimates[cup], affordance, self.traj.position, cup, self.estimates, *moving)
+        finally:
+            ex.cfg = cfg
+        self.n_plans += 1
+        self.plan_wall_s += time.perf_counter() - t0
+        return plan
+
+    def _reach_ticks_from_here(self, plan: PickPlan) -> int:
+        """Control ticks ``plan``'s reach takes from the current motion state, previewed as it
+        will be executed (its vias with their blends); 0 if that execution does not stay clear."""
+        ex = self.ex
+        moving = not self.traj.finished and bool(np.any(np.abs(self.traj.velocity) > 1e-9))
+        v0, a0 = (self.traj.velocity, self.traj.acceleration) if moving else (None, None)
+        blends = tuple(plan.blend_rad) if len(plan.blend_rad) == len(plan.dofs_via) else (0.0,) * len(plan.dofs_via)
+        ticks, _ = ex._preview_clear(ex.reach_checker(self.estimates, plan.cup_index), self.traj.position,
+                                     v0, a0, plan.reach_targets(), blends, ex.cfg.min_plan_clearance_m)
+        return ticks
 
     def set_goal(self, cup: int, affordance: str) -> bool:
         """Head for (cup, affordance); True when a plan was found."""
@@ -1307,9 +1341,23 @@ class PickSession:
             return True
         plan = None
         if self.join_rest_plans and self.phase not in ("approach", "wait"):  # (beside another cup: back out, plan anew)
-            plan = self._join_rest_plan(cup, affordance)
-            if plan is None and self.traj.finished and np.allclose(self.traj.position, self._rest_dofs, atol=1e-9):
+            plan = joined = self._join_rest_plan(cup, affordance)
+            at_rest = self.traj.finished and np.allclose(self.traj.position, self._rest_dofs, atol=1e-9)
+            if plan is None and at_rest:
                 plan = self._rest_plans[(cup, affordance)]  # failed from here already: the same search again would too
+            elif plan is not None and not at_rest and self.replan_retargets:
+                # a re-target: the rest plan's path is the one a robot at rest would take, but
+                # the arm is already out of its tucked pose, from where a plan of its own is often
+                # much shorter (seed 100 trial 7: the reach ends at 3.4 s instead of 5.2 s); the
+                # faster of the two, both previewed as executed from this motion state
+                t_join = self._reach_ticks_from_here(plan)
+                fresh = self._plan_from_here(cup, plan.affordance, self.replan_work_s)
+                t_fresh = self._reach_ticks_from_here(fresh) if fresh.success else 0
+                if t_fresh and (not t_join or t_fresh < t_join):
+                    plan = fresh
+                    self.replanned_retargets += 1
+            if plan is not None and plan is joined and not at_rest:
+                self.joined_plans += 1
         if plan is None:
             plan = self._plan(cup, affordance)
         old = self.plan
@@ -1500,6 +1548,7 @@ class PickSession:
                 "wrap_to_handle_fallbacks": self.wrap_to_handle_fallbacks,
                 "limit_violation_ticks": self.violation_ticks, "grasp_helper_engaged": self.helper is not None,
                 "regrasps": self.regrasps, "joined_rest_plans": self.joined_plans,
+                "replanned_retargets": self.replanned_retargets,
                 "reach_vias": len(self.plan.dofs_via) if self.plan is not None else None,
                 "blend_rad": list(self.plan.blend_rad) if self.plan is not None else None,
                 "goal": list(self.goal) if self.goal else None}

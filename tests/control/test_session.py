@@ -14,11 +14,11 @@ def scene():
         yield s
 
 
-def _start(scene, join: bool) -> tuple[PickSession, list]:
+def _start(scene, join: bool, replan: bool = False) -> tuple[PickSession, list]:
     restore_via_library([])
     obs = scene.reset(1001)
     est = estimate_cups(obs)
-    return PickSession(PickExecutor(scene), est, join_rest_plans=join), est
+    return PickSession(PickExecutor(scene), est, join_rest_plans=join, replan_retargets=replan), est
 
 
 def test_retarget_from_a_moving_robot_joins_the_rest_plan_and_picks(scene):
@@ -54,6 +54,38 @@ def test_without_joining_a_retarget_plans_from_the_moving_state(scene):
         session.tick()
     assert session.set_goal(0, "wrap")
     assert session.joined_plans == 0 and session.n_plans == 2 and not session._rest_plans
+
+
+def test_a_retarget_takes_the_faster_of_the_join_and_a_plan_from_the_moving_state(scene):
+    def moving_to_cup_1(replan: bool) -> PickSession:
+        session, _ = _start(scene, join=True, replan=replan)
+        assert session.set_goal(1, "wrap")
+        for _ in range(72):  # 0.3 s on the way to cup 1
+            session.tick()
+        return session
+
+    joined = moving_to_cup_1(replan=False)
+    here = joined.traj.position.copy()
+    assert joined.set_goal(0, "wrap")
+    t_join = joined._reach_ticks_from_here(joined.plan)  # (set_goal re-targets; the motion state is unchanged)
+    both = moving_to_cup_1(replan=True)
+    np.testing.assert_allclose(both.traj.position, here)
+    plans_before = both.n_plans
+    assert both.set_goal(0, "wrap")
+    assert both.n_plans == plans_before + 2  # cup 0 from rest (for the join) and from here
+    t_chosen = both._reach_ticks_from_here(both.plan)
+    assert 0 < t_chosen <= t_join
+    assert (both.replanned_retargets, both.joined_plans) in ((1, 0), (0, 1))
+    if both.replanned_retargets:  # the plan of its own is not a suffix of the rest plan's path
+        assert t_chosen < t_join
+    both.confirm(0, "wrap")
+    z0 = scene.cup_poses()[0]["position_m"][2]
+    for _ in range(240 * 15):
+        if both.tick() in ("held", "failed"):
+            break
+    assert both.phase == "held", both.message
+    assert scene.cup_poses()[0]["position_m"][2] - z0 > 0.05
+    assert both.violation_ticks == 0
 
 
 def test_each_via_gets_its_own_blend_and_the_previewed_reach_stays_clear(scene):
