@@ -1395,7 +1395,7 @@ class PickSession:
             return
         for cup in probabilities:
             if cup not in self._hedge_plans:
-                plan = self._plan(cup, "wrap")
+                plan = self.rest_plan(cup, "wrap")  # (from the start, at rest: shared with set_goal's joins)
                 self._hedge_plans[cup] = plan if plan.success else None
         w = {c: p_ for c, p_ in probabilities.items() if self._hedge_plans.get(c) is not None}
         total = sum(w.values())

@@ -88,6 +88,31 @@ def test_a_retarget_takes_the_faster_of_the_join_and_a_plan_from_the_moving_stat
     assert both.violation_ticks == 0
 
 
+def test_hedge_moves_along_the_likely_cups_path_and_its_plans_serve_the_commit(scene):
+    session, _ = _start(scene, join=True)
+    session.set_hedge({0: 0.3, 1: 0.7})
+    assert session.phase == "hedge" and session.goal is None
+    plans = session.n_plans
+    assert plans == 2  # each candidate's wrap, from rest
+    first = session.rest_plan(1, "wrap")  # the most probable cup's
+    expected = first.dofs_via[0] if first.dofs_via else None
+    if expected is not None:
+        np.testing.assert_allclose(session.traj.target, expected)
+    session.set_hedge({0: 0.35, 1: 0.65})  # the same most probable cup: nothing new
+    assert session.n_plans == plans
+    for _ in range(48):
+        assert session.tick() == "hedge"
+    assert session.set_goal(1, "wrap")
+    assert session.n_plans == plans  # the hedge's rest plan is the one joined: no new search
+    session.confirm(1, "wrap")
+    z0 = scene.cup_poses()[1]["position_m"][2]
+    for _ in range(240 * 15):
+        if session.tick() in ("held", "failed"):
+            break
+    assert session.phase == "held", session.message
+    assert scene.cup_poses()[1]["position_m"][2] - z0 > 0.05
+
+
 def test_each_via_gets_its_own_blend_and_the_previewed_reach_stays_clear(scene):
     session, est = _start(scene, join=True)
     plan = session.rest_plan(1, "wrap")
