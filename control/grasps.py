@@ -48,7 +48,13 @@ class GraspConfig:
     lift_height_m: float = 0.14  # hand lift; the cup must rise >= 10 cm (a finger may catch the handle ~2-4 cm late)
     wrap_palm_gap_m: float = 0.006  # palm stops this far from the perceived body surface
     wrap_center_x_m: float = -0.01  # cup axis position along the hand x (palm side < 0)
-    handle_bar_in_hand_m: tuple[float, float] = (0.045, 0.02)  # bar centre in the hand frame (x, y)
+    # bar centre in the hand frame (x, y). It was (0.045, 0.02) with a handle perceived ~4 mm too
+    # close to the wall (control.perception.HANDLE_RADIAL_OFFSET_M), so the true bar of a hook
+    # at yaw offset 0 sat at y ~0.016 -- where the hooks were tuned --, and at offsets of 0.6-0.9
+    # rad ~3 mm nearer the finger roots, where the index tip closed past it onto the wall (seed
+    # 200 trial 1, seed 300 trial 0). With the unbiased estimate the bar is placed there itself
+    # (with it at y 0.02, seed 300 trial 8's upright hook pushed the handle away and turned the cup)
+    handle_bar_in_hand_m: tuple[float, float] = (0.045, 0.016)
     handle_yaw_offset_rad: float = 0.0  # hand turned about the vertical (see handle_grasp)
     handle_yaw_offsets_rad: tuple[float, ...] = (0.0, -0.3, 0.3, -0.6, 0.6, -0.9, 0.9, -1.2, 1.2)  # candidates, best first
     handle_hook: str = "upright"  # "upright" (thumb up) | "inverted" (hand upside down, thumb down)
@@ -193,9 +199,34 @@ def grasp_candidates(cup: CupEstimate, affordance: str, robot_xy: np.ndarray,
     # a handle should not be where the palm lands or where the fingers close (they would touch
     # the handle instead of the body), and the hand/forearm line should clear the other cups by
     # 1 cm (a conservative 2-D model; the collision checker decides): such yaws go last
+    # among the yaws with the handle in the way, those where it is in the way for the smaller
+    # share of the directions an unseen handle may point to come first (seed 400 trial 2: the
+    # first wrap's fingers pointed straight behind the cup, where a hidden handle most likely is,
+    # and closed on it; a wrap with only the edge of that cone in the fingers' region holds)
     scored.sort(key=lambda sg: (sg[0] < 0.01, handle_in_the_way(cup, sg[1], robot_xy),
+                                handle_in_the_way_share(cup, sg[1], robot_xy),
                                 -min(sg[0], 0.08)))  # beyond 8 cm: yaw order
     return [g for _, g in scored]
+
+
+def _handle_yaws(cup: CupEstimate, robot_xy: np.ndarray | None, n_unseen: int) -> list[float]:
+    """Directions the handle may point to: the perceived one, or for an unseen handle
+    ``n_unseen`` directions evenly over +-``UNSEEN_HANDLE_CONE_RAD`` around the robot-to-cup
+    direction (it hides behind the body, pointing away from the robot's camera)."""
+    if cup.has_handle and cup.handle_yaw_rad is not None:
+        return [cup.handle_yaw_rad]
+    if robot_xy is None:
+        return []
+    d = cup.position_m[:2] - np.asarray(robot_xy, float)[:2]
+    y0 = float(np.arctan2(d[1], d[0]))
+    return [float(v) for v in y0 + np.linspace(-UNSEEN_HANDLE_CONE_RAD, UNSEEN_HANDLE_CONE_RAD, n_unseen)]
+
+
+def _in_the_way(plan: GraspPlan, yaw: float) -> bool:
+    a = plan.approach_dir[:2]
+    x = plan.grasp_pose.rotation[:2, 0]
+    u = np.array([np.cos(yaw), np.sin(yaw)])
+    return bool(u @ -a > 0.3 or (u @ x > 0.3 and u @ a < 0.6))
 
 
 def handle_in_the_way(cup: CupEstimate, plan: GraspPlan, robot_xy: np.ndarray | None = None) -> bool:
@@ -205,18 +236,13 @@ def handle_in_the_way(cup: CupEstimate, plan: GraspPlan, robot_xy: np.ndarray | 
     A seen handle is tested at its perceived direction. An unseen one hides behind the body,
     i.e. points away from the robot's camera: it is tested at the robot-to-cup direction and
     +-``UNSEEN_HANDLE_CONE_RAD`` around it (needs ``robot_xy``)."""
-    if cup.has_handle and cup.handle_yaw_rad is not None:
-        yaws = [cup.handle_yaw_rad]
-    elif robot_xy is not None:
-        d = cup.position_m[:2] - np.asarray(robot_xy, float)[:2]
-        y0 = float(np.arctan2(d[1], d[0]))
-        yaws = [y0 - UNSEEN_HANDLE_CONE_RAD, y0, y0 + UNSEEN_HANDLE_CONE_RAD]
-    else:
-        return False
-    a = plan.approach_dir[:2]
-    x = plan.grasp_pose.rotation[:2, 0]
-    for yaw in yaws:
-        u = np.array([np.cos(yaw), np.sin(yaw)])
-        if u @ -a > 0.3 or (u @ x > 0.3 and u @ a < 0.6):
-            return True
-    return False
+    return any(_in_the_way(plan, yaw) for yaw in _handle_yaws(cup, robot_xy, 3))
+
+
+def handle_in_the_way_share(cup: CupEstimate, plan: GraspPlan, robot_xy: np.ndarray | None = None,
+                            n_unseen: int = 15) -> float:
+    """The share of the handle's possible directions (:func:`_handle_yaws`) for which it is in
+    the way of a wrap-grasp (:func:`handle_in_the_way`): 0 or 1 for a seen handle; for an unseen
+    one, how much of the cone behind the cup lies at the palm or in the fingers' closing region."""
+    yaws = _handle_yaws(cup, robot_xy, n_unseen)
+    return float(np.mean([_in_the_way(plan, yaw) for yaw in yaws])) if yaws else 0.0

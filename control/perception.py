@@ -16,7 +16,9 @@ Per cup (upright on the table):
 * handle (if any handle-grasp pixels are seen, counting only those within
   ``HANDLE_MAX_REACH_M`` of the wall and between table and rim): direction = horizontal
   direction from the body axis to the handle points' centroid; position = the outer arc middle, i.e. the 95th
-  percentile radial extent of the handle points minus a 5 mm tube radius, at their median z.
+  percentile radial extent of the handle points minus 1 mm, at their median z (the camera sees
+  the tube's side, not its outermost line: that percentile lies ~4 mm inside the outer edge, i.e.
+  about on the tube's centre line; see ``HANDLE_RADIAL_OFFSET_M``).
 """
 
 from __future__ import annotations
@@ -31,8 +33,14 @@ from sim import labels
 MIN_BODY_PIXELS = 12
 MIN_HANDLE_PIXELS = 4
 RADIUS_RANGE_M = (0.025, 0.06)
-# from the farthest seen handle points to the outer arc's tube centre (one tube radius)
-HANDLE_RADIAL_OFFSET_M = 0.005
+# from the 95th percentile radial extent of the seen handle points to the outer arc's tube
+# centre. It was one tube radius (5 mm), but the seen points are the tube's side facing the
+# camera, whose 95th percentile lies ~4 mm inside the outer edge: the handle came out 3.7 mm
+# (median; p5 -8.6, p95 -1.0) too close to the wall over the pickup scenario's 92 seen handles
+# with the learned masks, 3.6 mm (p5 -7.9, p95 -0.8) over 95 with ground-truth masks. At a hook
+# turned 0.6-0.9 rad that bias moves the bar ~4 mm toward the finger roots, and the index tip
+# then closed past it onto the wall (seed 200 trial 1, seed 300 trial 0). With 1 mm: median +0.3.
+HANDLE_RADIAL_OFFSET_M = 0.001
 HANDLE_MAX_REACH_M = 0.05  # farthest a handle point may lie off the perceived wall (mugs: 2.2-3.2 cm + tube)
 TABLE_MARGIN_M = 0.004  # body points this close to the table plane are table, not cup
 
