@@ -68,6 +68,7 @@ from control.motion import (
 from control.motion import plan as ruckig_plan
 from control.perception import CupEstimate, estimate_cups, estimation_errors
 
+MAX_REMEMBERED_ANSWERS = 200_000  # clearance answers a checker keeps (~60 MB at most; an episode asks < 100k)
 TORSO_DOF = DOF_NAMES.index("torso_lift_joint")  # in the 11 planned dofs (x, y, yaw, torso, 7 arm joints)
 PART_LINK = {"handle": 1, "wrap": -1}  # cup multibody link of each graspable affordance
 # Via chains of RRT-Connect paths: the package's shipped experience (control.experience,
@@ -255,6 +256,7 @@ class ClearanceChecker:
         self.arm_links = {j for n, j in self.robot.link_index.items() if n.startswith(("arm_", "hand_", "wrist_"))}
         self._base: tuple[float, float, float] | None = None
         self.n_queries = 0
+        self._answers: dict[tuple, float] = {}  # (configuration, query) -> clearance (see clearance)
         # The robot's base stays at the origin of this client; a base pose (x, y, yaw) moves
         # the obstacle body by its inverse instead (20 links to update instead of TIAGo's 77).
         self._env_pose = (base_pos, [0.0, 0.0, 0.0, 1.0])
@@ -287,9 +289,18 @@ class ClearanceChecker:
 
     def clearance(self, dofs: np.ndarray, query_m: float = 0.1, with_target: bool = True) -> float:
         """Smallest robot-obstacle distance; distances to the target cup count ``target_slack_m``
-        more (the hand must come close to the cup it is about to grasp)."""
-        self.set_dofs(dofs)
+        more (the hand must come close to the cup it is about to grasp).
+
+        The obstacles never move, so an answer is remembered per (configuration, query): a plan
+        asks ~45 % of its questions more than once (segment ends shared by chains and grasp
+        candidates). ``n_queries`` counts every question, remembered or not, so the work-counted
+        planning limit, and with it every plan, is the same as without the memory."""
         self.n_queries += 1
+        key = (np.asarray(dofs, float).tobytes(), query_m, with_target, self._target_role, self.target_slack_m)
+        known = self._answers.get(key)
+        if known is not None:
+            return known
+        self.set_dofs(dofs)
         best = query_m
         for q in p.getClosestPoints(self.robot.body_id, self.body, query_m, physicsClientId=self.client):
             role = self.roles[q[4]]
@@ -307,6 +318,9 @@ class ClearanceChecker:
             for q in p.getClosestPoints(self.robot.body_id, self.floor, query_m,
                                         linkIndexA=self._arm_link_list[k], physicsClientId=self.client):
                 best = min(best, q[8])
+        if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
+            self._answers.clear()
+        self._answers[key] = float(best)
         return float(best)
 
     def segment_clearance(self, d0: np.ndarray, d1: np.ndarray, n: int = 24) -> float:

@@ -58,6 +58,43 @@ def test_clearance_in_the_base_frame_matches_moving_the_robot(scene):
     ch.close()
 
 
+def test_remembered_clearance_answers_equal_fresh_queries(scene):
+    """Repeated questions are answered from memory, for the same target and slack only, and
+    every question still counts as a query (the work-counted planning limit)."""
+    est = estimate_cups(scene.reset(1004))
+    ex = PickExecutor(scene)
+    rng = np.random.default_rng(1)
+    kin = ex.kin
+    configs = [np.concatenate([np.zeros(3), rng.uniform(kin.lower[3:], kin.upper[3:])]) for _ in range(200)]
+    ch = ex.checker_for(est)
+    asked = []
+    for target, slack in ((1, 0.015), (0, 0.015), (1, 0.0)):
+        ch.set_target(target)
+        ch.target_slack_m = slack
+        for d in configs:
+            asked.append(((target, slack, 0.05, True), d, ch.clearance(d, query_m=0.05)))
+            asked.append(((target, slack, 0.05, False), d, ch.clearance(d, query_m=0.05, with_target=False)))
+    n0 = ch.n_queries
+    for (target, slack, query_m, with_target), d, first in reversed(asked):  # from memory
+        ch.set_target(target)
+        ch.target_slack_m = slack
+        assert ch.clearance(d.copy(), query_m=query_m, with_target=with_target) == first
+    assert ch.n_queries == n0 + len(asked)
+    ch._answers.clear()  # and afresh, in another order
+    for (target, slack, query_m, with_target), d, first in asked[::3]:
+        ch.set_target(target)
+        ch.target_slack_m = slack
+        assert ch.clearance(d, query_m=query_m, with_target=with_target) == pytest.approx(first, abs=1e-9)
+    # some configurations come near cup 1: their answers differ with the target and its slack,
+    # so a memory that mixed those questions up would have failed above
+    per_config = {}
+    for (_, _, _, with_target), d, first in asked:
+        if with_target:
+            per_config.setdefault(d.tobytes(), set()).add(first)
+    assert sum(len(v) > 1 for v in per_config.values()) >= 3
+    ch.close()
+
+
 def test_fingers_close_until_contact_and_hold(scene):
     """A finger touching the cup keeps its reference (where it touched + the squeeze) instead of
     ratcheting on; the others keep closing."""
