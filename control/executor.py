@@ -64,6 +64,7 @@ from control.motion import (
     greedy_shortcut,
     rrt_connect,
     straighten_dof,
+    straighten_dofs,
 )
 from control.motion import plan as ruckig_plan
 from control.perception import CupEstimate, estimate_cups, estimation_errors
@@ -158,11 +159,30 @@ class ExecutorConfig:
     rrt_resolution: float = 0.1  # RRT tree edges sampled this coarsely; the final path is re-checked finely
     blend_rad: float = 0.5  # pass via configurations without stopping (checked by a preview, else 0)
     blend_check_every: int = 3  # preview ticks between clearance checks where the path leaves the segments
+    # after a reach path is found (any source): each dof that travels more than its start->goal
+    # distance -- a remembered chain keeps the detours of the scene it was found in (seed 100
+    # trial 3: the wrist went 2.1 rad up and 2 rad down again) -- is moved toward its monotone
+    # profile (fully, half, a quarter of the way), the base as one group, one at a time, while
+    # every segment stays clear and the (unchecked) preview of the blended execution gets
+    # shorter; at most this many clearance queries (0: off). The faster of the two previewed
+    # reaches is used. Held-out rest plans (benchmarks.bench_reach): 3.07 -> 2.63 s mean (2.60 s
+    # with the finer blend_fractions below).
+    straighten_max_queries: int = 400
+    straighten_fractions: tuple[float, ...] = (1.0, 0.5, 0.25)
+    straighten_min_excess: float = 0.05  # rad / m a dof travels beyond |goal - start| to be tried
+    straighten_passes: int = 2  # rounds over the dofs (another only after one that changed something)
+    straighten_preview_dt_s: float = 1.0 / 60.0  # the unchecked previews that rank candidates step this coarsely
+
+    # of blend_rad: the blends a via is tried with, largest first (then 0): 0.5, 0.35, 0.3, 0.225,
+    # 0.15 rad. Was (1, 0.6, 0.3): a corner that failed 0.3 rad was cut to 0.15 where 0.225
+    # passes (the old steps are kept: with only 0.5/0.35/0.225/0.1, two held-out reaches got
+    # 0.03-0.05 s slower)
+    blend_fractions: tuple[float, ...] = (1.0, 0.7, 0.6, 0.45, 0.3)
 
     @property
-    def blend_candidates_rad(self) -> tuple[float, float, float]:
+    def blend_candidates_rad(self) -> tuple[float, ...]:
         """Blends a previewed reach tries, largest first (then 0: stop at every via)."""
-        return (self.blend_rad, 0.6 * self.blend_rad, 0.3 * self.blend_rad)
+        return tuple(f * self.blend_rad for f in self.blend_fractions)
 
 
 @dataclasses.dataclass
@@ -516,8 +536,9 @@ class PickExecutor:
         def finish(plan: PickPlan) -> PickPlan:
             self._seed_cache = [plan.dofs_grasp[3:].copy()]
             if plan.dofs_via:
-                plan.blend_rad = self._via_blends(checker, start, start_velocity, start_acceleration,
-                                                  plan.reach_targets())[1]
+                plan.dofs_via, plan.blend_rad = self._faster_reach(checker, start, start_velocity,
+                                                                   start_acceleration, plan.dofs_via,
+                                                                   plan.dofs_pregrasp)
             return plan
 
         for group, group_tiers in stages:
@@ -591,14 +612,117 @@ class PickExecutor:
                 return ticks, (blends if ticks else tuple(0.0 for _ in step))
             step[passing] += 1
 
-    def _preview_clear(self, checker: ClearanceChecker, start, velocity, acceleration, targets,
-                       blend_rad: tuple[float, ...], m: float) -> tuple[int, int | None]:
+    def _faster_reach(self, checker: ClearanceChecker, start, velocity, acceleration, vias: list[np.ndarray],
+                      d_pre: np.ndarray) -> tuple[list[np.ndarray], tuple[float, ...]]:
+        """The vias of a found reach path, straightened where that is faster and stays clear
+        (:meth:`_straighten_reach`), and each via's blend (:meth:`_via_blends`). Of the path as
+        found and its straightened variant, the one whose previewed (checked) execution is
+        shorter is returned; the found path's preview is skipped when the straightened one is
+        already no slower than the found one could be with every via at the largest blend."""
+        found = [np.asarray(v, float) for v in vias]
+        straight = self._straighten_reach(checker, start, velocity, acceleration, found, d_pre)
+        if straight is not found:
+            ticks, blends = self._via_blends(checker, start, velocity, acceleration, [*straight, d_pre])
+            if ticks and ticks <= self._preview_ticks(start, velocity, acceleration, [*found, d_pre]):
+                return straight, blends
+            ticks0, blends0 = self._via_blends(checker, start, velocity, acceleration, [*found, d_pre])
+            if ticks and (not ticks0 or ticks < ticks0):
+                return straight, blends
+            return found, blends0
+        return found, self._via_blends(checker, start, velocity, acceleration, [*found, d_pre])[1]
+
+    def _preview_ticks(self, start, velocity, acceleration, targets, blend: float | None = None) -> float:
+        """Control ticks of the reach through ``targets`` as it would be executed with every via
+        at ``blend`` (default: the largest blend), without clearance checks (no queries); inf if
+        Ruckig cannot run it. Stepped at ``straighten_preview_dt_s`` (it only ranks candidates:
+        the path that is used is previewed at the control rate)."""
+        blend = self.cfg.blend_rad if blend is None else blend
+        dt = self.cfg.straighten_preview_dt_s
+        try:
+            ticks, _ = self._preview_clear(None, start, velocity, acceleration, targets,
+                                           tuple([blend] * (len(targets) - 1)), 0.0, dt_s=dt)
+        except PlanningError:
+            return float("inf")
+        return ticks * dt / CONTROL_DT_S if ticks else float("inf")
+
+    def _straighten_reach(self, checker: ClearanceChecker, start, velocity, acceleration,
+                          vias: list[np.ndarray], d_pre: np.ndarray) -> list[np.ndarray]:
+        """Local optimisation of a reach path's vias (start and pre-grasp kept): each dof that
+        travels more than it has to (by ``straighten_min_excess``; most excess first), then the
+        base as a group, is moved ``straighten_fractions`` of the way toward its monotone
+        start -> goal profile (:func:`control.motion.straighten_dofs`); a change is kept when the
+        unchecked preview (:meth:`_preview_ticks`) gets shorter and every changed segment clears
+        ``min_reach_clearance_m`` (:meth:`_segments_free`); up to ``straighten_passes`` rounds
+        (another only after one that changed something). At most ``straighten_max_queries``
+        clearance queries (a hard bound: the candidate being checked when they are used up is
+        rejected). Returns ``vias`` itself when nothing was changed. New values lie between old ones and the straight profile's, so
+        within the joint limits."""
+        cfg = self.cfg
+        if not vias or cfg.straighten_max_queries <= 0:
+            return vias
+        m = cfg.min_reach_clearance_m
+        q0 = checker.n_queries
+        path = [np.asarray(start, float), *vias, np.asarray(d_pre, float)]
+        best = self._preview_ticks(start, velocity, acceleration, path[1:])
+        changed = False
+        for _ in range(cfg.straighten_passes):
+            a = np.asarray(path)
+            excess = np.abs(np.diff(a, axis=0)).sum(axis=0) - np.abs(a[-1] - a[0])  # travel beyond |goal - start|
+            groups = [[int(d)] for d in 3 + np.argsort(-excess[3:], kind="stable") if excess[d] > cfg.straighten_min_excess]
+            if np.any(np.abs(a[-1, :3] - a[0, :3]) > 1e-6):
+                groups.append([0, 1, 2])  # the base: its travel spread over the reach
+            moves = [(dofs, f) for dofs in groups for f in cfg.straighten_fractions]
+            improved = False
+            for dofs, f in moves:
+                if checker.n_queries - q0 >= cfg.straighten_max_queries:
+                    return path[1:-1] if changed else vias
+                cand = straighten_dofs(path, dofs, f)
+                segments = [(c0, c1) for c0, c1, p0, p1 in zip(cand[:-1], cand[1:], path[:-1], path[1:])
+                            if not (np.allclose(c0, p0) and np.allclose(c1, p1))]
+                t = self._preview_ticks(start, velocity, acceleration, cand[1:])
+                if not t < best - 1:
+                    continue
+                if self._segments_free(checker, segments, m, q0 + cfg.straighten_max_queries,
+                                       known_clear=(path[0], path[-1])):
+                    path, best, changed, improved = cand, t, True, True
+            if not improved:
+                break
+        return path[1:-1] if changed else vias
+
+    @staticmethod
+    def _segments_free(checker: ClearanceChecker, segments, m: float, max_queries: int,
+                       resolution: float = 0.06, known_clear=()) -> bool:
+        """True if every segment clears ``m`` at samples ``resolution`` apart (as
+        :meth:`ClearanceChecker.segment_free`), the segments' samples taken coarse-to-fine
+        together (both ends of every segment, then every segment's midpoint, ...: a blocked
+        path is usually rejected after a few queries). False, too, once ``checker.n_queries``
+        reaches ``max_queries`` before every sample was checked. Configurations in
+        ``known_clear`` (and repeated ones: the corner two segments share) are not queried."""
+        orders = []
+        for d0, d1 in segments:
+            n = max(2, int(np.ceil(np.max(np.abs(d1 - d0)) / resolution)) + 1)
+            orders.append([(d0, d1, k / (n - 1)) for k in _bisection_order(n)])
+        samples = [s for rank in range(max((len(o) for o in orders), default=0))
+                   for o in orders if rank < len(o) for s in [o[rank]]]
+        q, seen = m + 0.01, {np.asarray(d, float).tobytes() for d in known_clear}
+        for d0, d1, s in samples:
+            d = d0 + (d1 - d0) * s
+            if d.tobytes() in seen:
+                continue
+            seen.add(d.tobytes())
+            if checker.n_queries >= max_queries or checker.clearance(d, query_m=q) < m:
+                return False
+        return True
+
+    def _preview_clear(self, checker: ClearanceChecker | None, start, velocity, acceleration, targets,
+                       blend_rad: tuple[float, ...], m: float, dt_s: float = CONTROL_DT_S) -> tuple[int, int | None]:
         """Run the reach as it will be executed (same Ruckig loop, via target k switched
         ``blend_rad[k]`` early) and check the clearance wherever it leaves the checked straight
         segments (every ``blend_check_every`` ticks). Returns (the reach's duration in control
         ticks if it stays clear, else 0; the via whose blend was being passed where it did not,
-        None when none was: a curve from the start's motion)."""
-        traj = OnlineTrajectory(self.limits, start)
+        None when none was: a curve from the start's motion). ``checker`` None: no checks
+        (the duration only). ``dt_s``: the update loop's step (ticks counted in it)."""
+        traj = OnlineTrajectory(self.limits, start, dt_s)
         if velocity is not None and np.any(np.abs(velocity) > 1e-9):
             traj.velocity = np.asarray(velocity, float).copy()
             traj.acceleration = np.zeros(len(start)) if acceleration is None else np.asarray(acceleration, float).copy()
@@ -606,10 +730,10 @@ class PickExecutor:
         queue = [np.asarray(t, float) for t in targets]
         traj.set_target(queue.pop(0))
         k, current, passing = 0, 0, None  # current: index of the target; passing: the via being blended
-        for _ in range(int(3 * self.cfg.max_phase_s / CONTROL_DT_S)):
+        for _ in range(int(3 * self.cfg.max_phase_s / dt_s)):
             s = traj.step()
             k += 1
-            if traj.mode == "free" and k % self.cfg.blend_check_every == 0 and checker.clearance(
+            if checker is not None and traj.mode == "free" and k % self.cfg.blend_check_every == 0 and checker.clearance(
                     s.position, query_m=m + 0.01) < m:
                 return 0, passing
             if queue and blend_due(traj, blend_rad[current]):

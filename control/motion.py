@@ -120,9 +120,10 @@ def _position_limit_violations(limits: MotionLimits, traj: Trajectory, tol: floa
     from a moving start were seen to miss the sampled minimum by ~2 cm)."""
     lo, hi = limits.min_position - tol, limits.max_position + tol
     bad = {i for i, e in enumerate(traj.position_extrema) if e.min < lo[i] or e.max > hi[i]}
-    for t in np.linspace(0.0, traj.duration, max(50, int(traj.duration / 0.002))) if sample else ():
-        p = np.asarray(traj.at_time(float(t))[0])
-        bad |= set(np.flatnonzero((p < lo) | (p > hi)).tolist())
+    if sample:  # (one array of all samples: the per-sample test was most of a re-target's cost)
+        at = traj.at_time
+        p = np.array([at(float(t))[0] for t in np.linspace(0.0, traj.duration, max(50, int(traj.duration / 0.002)))])
+        bad |= set(np.flatnonzero(((p < lo) | (p > hi)).any(axis=0)).tolist())
     return sorted(bad)
 
 
@@ -386,12 +387,27 @@ def straighten_dof(path: list[np.ndarray], dof: int) -> list[np.ndarray]:
     For the torso (0.07 m/s, by far the slowest dof): a via chain found in another scene keeps
     that scene's torso heights, and every 0.1 m down and up again costs ~1.5 s of reach. The
     result still has to be collision-checked by the caller."""
+    return straighten_dofs(path, [dof])
+
+
+def straighten_dofs(path: list[np.ndarray], dofs, fraction: float = 1.0) -> list[np.ndarray]:
+    """The same joint path with the dofs ``dofs`` moved ``fraction`` of the way from their
+    values at each corner toward a monotonic profile from their start to their goal values
+    (each corner's share in proportion to the *other* dofs' travel up to it); the other dofs,
+    the start and the goal are kept. ``fraction`` 1 is :func:`straighten_dof` for a group.
+
+    Every corner's new value lies between its old one and the straight profile's, so between
+    values the path already had or its ends: within the joint limits whenever the path is.
+    The result still has to be collision-checked by the caller."""
     a = np.asarray(path, float)
-    others = np.delete(a, dof, axis=1)
+    dofs = sorted({int(d) for d in dofs})
+    others = np.delete(a, dofs, axis=1)
     travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(others, axis=0), axis=1))])
     share = travel / travel[-1] if travel[-1] > 1e-12 else np.linspace(0.0, 1.0, len(a))
     out = a.copy()
-    out[:, dof] = a[0, dof] + share * (a[-1, dof] - a[0, dof])
+    straight = a[0, dofs] + share[:, None] * (a[-1, dofs] - a[0, dofs])
+    out[:, dofs] = (1.0 - fraction) * a[:, dofs] + fraction * straight
+    out[0], out[-1] = a[0], a[-1]
     return list(out)
 
 

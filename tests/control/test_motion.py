@@ -178,3 +178,25 @@ def test_rest_to_rest_plans_never_leave_the_position_limits(kin):
         a = np.where(rng.random(len(a)) < 0.5, lo + 1e-3, a)  # many dofs next to a limit
         b = np.where(rng.random(len(b)) < 0.5, hi - 1e-3, b)
         assert _position_limit_violations(lim, plan(lim, a, b).trajectory, sample=True) == []
+
+
+def test_straighten_dofs_moves_a_group_part_way_and_stays_within_the_path_values():
+    from control.motion import straighten_dof, straighten_dofs
+
+    rng = np.random.default_rng(5)
+    path = [rng.uniform(-2, 2, 5) for _ in range(6)]
+    a = np.array(path)
+    np.testing.assert_allclose(np.array(straighten_dofs(path, [1, 3], 0.0)), a)  # fraction 0: unchanged
+    full = np.array(straighten_dofs(path, [1, 3], 1.0))
+    half = np.array(straighten_dofs(path, [1, 3], 0.5))
+    np.testing.assert_allclose(full[[0, -1]], a[[0, -1]])  # start and goal kept
+    np.testing.assert_allclose(np.delete(full, [1, 3], axis=1), np.delete(a, [1, 3], axis=1))  # other dofs kept
+    for d in (1, 3):  # fully straightened: monotone from the start's value to the goal's
+        steps = np.diff(full[:, d]) * np.sign(a[-1, d] - a[0, d])
+        assert np.all(steps >= -1e-12)
+    np.testing.assert_allclose(half, 0.5 * (a + full))  # half way between the path and its straight profile
+    # every new value lies between the old one and the straight profile's (so within any box
+    # the path and its ends lie in: the joint limits)
+    lo, hi = np.minimum(a, full), np.maximum(a, full)
+    assert np.all(half >= lo - 1e-12) and np.all(half <= hi + 1e-12)
+    np.testing.assert_allclose(np.array(straighten_dofs(path, [2])), np.array(straighten_dof(path, 2)))

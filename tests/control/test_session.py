@@ -155,3 +155,69 @@ def test_the_planning_limit_counts_work_so_the_same_scene_plans_the_same(scene):
     finally:
         ex.cfg.max_plan_work_s = 15.0
     assert not plan.success and "planning limit" in plan.message
+
+
+def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
+    """The shipped chain for seed 1001's cup 0 swings joints it need not swing; straightening
+    them must keep every segment clear (checked here more finely than the planner samples),
+    every via within the joint limits, the work within its query bound, and the previewed
+    execution clear and shorter -- and plan_pick must use it."""
+    from control.executor import ExecutorConfig
+    from control.experience import shipped_experience
+
+    restore_via_library(shipped_experience())
+    est = estimate_cups(scene.reset(1001))
+    ex = PickExecutor(scene, config=ExecutorConfig(straighten_max_queries=0))
+    start = ex.current_dofs()
+    found = ex.plan_pick(est[0], "wrap", start, 0, est)
+    assert found.success and found.dofs_via
+    ex.cfg.straighten_max_queries = budget = 300
+    checker = ex.reach_checker(est, 0)
+    q0 = checker.n_queries
+    vias = ex._straighten_reach(checker, start, None, None, found.dofs_via, found.dofs_pregrasp)
+    assert vias is not found.dofs_via and len(vias) == len(found.dofs_via)  # this scene is changed
+    assert checker.n_queries - q0 <= budget
+    m = ex.cfg.min_reach_clearance_m
+    path = [start, *vias, found.dofs_pregrasp]
+    for v in vias:
+        assert np.all(v[3:] >= ex.kin.lower[3:]) and np.all(v[3:] <= ex.kin.upper[3:])
+    for a, b in zip(path[:-1], path[1:]):
+        n = int(np.ceil(np.max(np.abs(b - a)) / 0.02)) + 1
+        assert checker.segment_clearance(a, b, n) >= m - 0.002
+    t_found, _ = ex._via_blends(checker, start, None, None, found.reach_targets())
+    t_new, blends = ex._via_blends(checker, start, None, None, path[1:])
+    assert 0 < t_new < 0.9 * t_found
+    ex.cfg.straighten_max_queries = budget
+    restore_via_library(shipped_experience())
+    plan = ex.plan_pick(est[0], "wrap", start, 0, est)
+    assert len(plan.dofs_via) == len(vias) and all(np.allclose(a, b) for a, b in zip(plan.dofs_via, vias))
+    assert plan.blend_rad == blends
+
+
+def test_straightening_keeps_the_path_where_a_straighter_one_is_blocked():
+    """With every clearance query blocked, no straightened variant may be taken; with no query
+    budget left none is even checked."""
+    from control.executor import ExecutorConfig
+    from control.kinematics import TiagoKinematics
+    from control.motion import MotionLimits
+
+    class Blocked:
+        n_queries = 0
+
+        def clearance(self, dofs, query_m=0.1, with_target=True):
+            self.n_queries += 1
+            return 0.0
+
+    ex = PickExecutor.__new__(PickExecutor)  # the planning parts only (no scene)
+    ex.cfg = ExecutorConfig()
+    ex.kin = TiagoKinematics()
+    ex.limits = MotionLimits.from_kinematics(ex.kin)
+    start = np.array([0, 0, 0, 0.2, 0.2, -1.34, -0.2, 1.94, -1.57, 1.37, 0.0])
+    goal = np.array([0, 0, 0, 0.2, 0.32, -0.21, -1.75, 2.19, -1.46, -1.0, -0.32])
+    vias = [np.array([0, 0, 0, 0.2, 0.33, 0.31, 0.67, 0.87, 0.52, -0.17, 1.12]),
+            np.array([0, 0, 0, 0.2, 0.52, 0.25, -1.88, 0.79, -1.05, 0.35, 0.05])]
+    checker = Blocked()
+    assert ex._straighten_reach(checker, start, None, None, vias, goal) is vias
+    assert 0 < checker.n_queries <= len(ex.cfg.straighten_fractions) * 12  # each variant rejected at its first sample
+    ex.cfg.straighten_max_queries, n = 0, checker.n_queries
+    assert ex._straighten_reach(checker, start, None, None, vias, goal) is vias and checker.n_queries == n
