@@ -453,8 +453,10 @@ class PickExecutor:
                   start_acceleration: np.ndarray | None = None,
                   exclude_approach: list[np.ndarray] | None = None,
                   skip_handle_in_the_way: bool = False,
-                  exclude_hooks: tuple[str, ...] = ()) -> PickPlan:
-        """Grasp, base placement, IK and a collision-checked joint path for one cup.
+                  exclude_hooks: tuple[str, ...] = (),
+                  max_work_s: float | None = None) -> PickPlan:
+        """Grasp, base placement, IK and a collision-checked joint path for one cup, within
+        ``max_work_s`` of planning work (default and upper bound ``ExecutorConfig.max_plan_work_s``).
 
         Cheapest motion first: (1) the base stays where it is and the torso keeps its height
         (the arm alone reaches), (2) the base moves (candidates by travel time), torso kept,
@@ -463,6 +465,7 @@ class PickExecutor:
         postures. The first candidate whose poses clear the obstacles and that has a
         collision-free reach path (direct, via a raised pre-grasp, or RRT-Connect) wins."""
         t_plan0 = time.perf_counter()
+        work_limit_s = self.cfg.max_plan_work_s if max_work_s is None else min(max_work_s, self.cfg.max_plan_work_s)
         if affordance not in AFFORDANCES:
             return PickPlan(False, f"affordance must be one of {AFFORDANCES}", cup_index, affordance)
         if est is None:
@@ -555,11 +558,11 @@ class PickExecutor:
                             msg = msg or (f"every {g.affordance} grasp would need the wrist beyond the cup "
                                           "(forearm pointing away from the base)")
                             continue
-                        if work_s() > self.cfg.max_plan_work_s or time.perf_counter() - t_plan0 > self.cfg.max_plan_wall_s:
+                        if work_s() > work_limit_s or time.perf_counter() - t_plan0 > self.cfg.max_plan_wall_s:
                             if slow is not None:
                                 return finish(slow[1])
                             return PickPlan(False, f"no {affordance} grasp for cup {cup_index} found within the "
-                                            f"{self.cfg.max_plan_work_s:.0f} s planning limit"
+                                            f"{work_limit_s:.0f} s planning limit"
                                             + (f" ({msg})" if msg else ""), cup_index, affordance)
                         form_seeds = inverted_seeds if g.hook == "inverted" else seeds
                         rp = place_base(self.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], bc,
@@ -1449,13 +1452,9 @@ class PickSession:
         """``plan_pick`` of exactly (cup, affordance) from the current motion state within
         ``max_work_s`` of planning work (no fallback, and a failure marks nothing)."""
         t0 = time.perf_counter()
-        ex, cfg = self.ex, self.ex.cfg
         moving = (self.traj.velocity, self.traj.acceleration) if not self.traj.finished else (None, None)
-        ex.cfg = dataclasses.replace(cfg, max_plan_work_s=min(max_work_s, cfg.max_plan_work_s))
-        try:
-            plan = ex.plan_pick(self.estimates[cup], affordance, self.traj.position, cup, self.estimates, *moving)
-        finally:
-            ex.cfg = cfg
+        plan = self.ex.plan_pick(self.estimates[cup], affordance, self.traj.position, cup, self.estimates, *moving,
+                                 max_work_s=max_work_s)
         self.n_plans += 1
         self.plan_wall_s += time.perf_counter() - t0
         return plan
@@ -1466,9 +1465,8 @@ class PickSession:
         ex = self.ex
         moving = not self.traj.finished and bool(np.any(np.abs(self.traj.velocity) > 1e-9))
         v0, a0 = (self.traj.velocity, self.traj.acceleration) if moving else (None, None)
-        blends = tuple(plan.blend_rad) if len(plan.blend_rad) == len(plan.dofs_via) else (0.0,) * len(plan.dofs_via)
         ticks, _ = ex._preview_clear(ex.reach_checker(self.estimates, plan.cup_index), self.traj.position,
-                                     v0, a0, plan.reach_targets(), blends, ex.cfg.min_plan_clearance_m)
+                                     v0, a0, plan.reach_targets(), plan.blend_rad, ex.cfg.min_plan_clearance_m)
         return ticks
 
     def set_goal(self, cup: int, affordance: str) -> bool:

@@ -21,6 +21,17 @@ def _start(scene, join: bool, replan: bool = False) -> tuple[PickSession, list]:
     return PickSession(PickExecutor(scene), est, join_rest_plans=join, replan_retargets=replan), est
 
 
+def _confirm_and_lift(session: PickSession, scene, cup: int) -> None:
+    """Confirm ``cup`` (wrap) and run the session until the hand holds it: it must rise > 5 cm."""
+    session.confirm(cup, "wrap")
+    z0 = scene.cup_poses()[cup]["position_m"][2]
+    for _ in range(240 * 15):
+        if session.tick() in ("held", "failed"):
+            break
+    assert session.phase == "held", session.message
+    assert scene.cup_poses()[cup]["position_m"][2] - z0 > 0.05
+
+
 def test_retarget_from_a_moving_robot_joins_the_rest_plan_and_picks(scene):
     session, _ = _start(scene, join=True)
     assert session.set_goal(1, "wrap")  # at rest: the rest plan itself
@@ -37,13 +48,7 @@ def test_retarget_from_a_moving_robot_joins_the_rest_plan_and_picks(scene):
     path = [session.traj.target, *session.queue]
     chain = [session._rest_dofs, *rest0.reach_targets()]
     assert all(any(np.allclose(q, c) for c in chain) for q in path)  # a suffix of the rest plan's path
-    session.confirm(0, "wrap")
-    z0 = scene.cup_poses()[0]["position_m"][2]
-    for _ in range(240 * 15):
-        if session.tick() in ("held", "failed"):
-            break
-    assert session.phase == "held", session.message
-    assert scene.cup_poses()[0]["position_m"][2] - z0 > 0.05
+    _confirm_and_lift(session, scene, 0)
     assert session.violation_ticks == 0
 
 
@@ -78,13 +83,7 @@ def test_a_retarget_takes_the_faster_of_the_join_and_a_plan_from_the_moving_stat
     assert (both.replanned_retargets, both.joined_plans) in ((1, 0), (0, 1))
     if both.replanned_retargets:  # the plan of its own is not a suffix of the rest plan's path
         assert t_chosen < t_join
-    both.confirm(0, "wrap")
-    z0 = scene.cup_poses()[0]["position_m"][2]
-    for _ in range(240 * 15):
-        if both.tick() in ("held", "failed"):
-            break
-    assert both.phase == "held", both.message
-    assert scene.cup_poses()[0]["position_m"][2] - z0 > 0.05
+    _confirm_and_lift(both, scene, 0)
     assert both.violation_ticks == 0
 
 
@@ -104,13 +103,7 @@ def test_hedge_moves_along_the_likely_cups_path_and_its_plans_serve_the_commit(s
         assert session.tick() == "hedge"
     assert session.set_goal(1, "wrap")
     assert session.n_plans == plans  # the hedge's rest plan is the one joined: no new search
-    session.confirm(1, "wrap")
-    z0 = scene.cup_poses()[1]["position_m"][2]
-    for _ in range(240 * 15):
-        if session.tick() in ("held", "failed"):
-            break
-    assert session.phase == "held", session.message
-    assert scene.cup_poses()[1]["position_m"][2] - z0 > 0.05
+    _confirm_and_lift(session, scene, 1)
 
 
 def test_each_via_gets_its_own_blend_and_the_previewed_reach_stays_clear(scene):
