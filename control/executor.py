@@ -37,8 +37,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
-import weakref
 
+import coal
 import numpy as np
 import pinocchio as pin
 import pybullet as p
@@ -208,42 +208,49 @@ class PickPlan:
 class ClearanceChecker:
     """Collision model of what the robot knows, for checking planned joint paths.
 
-    A second headless PyBullet client holds TIAGo (same simulation URDF) and one static
-    multibody whose links are the obstacles: the table (the map: front edge, size and legs
-    from the scene config, top height as perceived), the floor (counted only for the arm and
-    hand: the base stands on it) and, per *perceived* cup, a cylinder (radius + 5 mm) and a box
-    for the handle (a ring of boxes when no handle was seen). One ``getClosestPoints`` call
-    per configuration then returns every robot-obstacle distance within the query radius,
-    link by link. The target cup (``target``, settable per query) is an obstacle for the reach
-    (with ``target_slack_m``) and ignored for the approach and lift segments. Straight
-    joint-space segments are sampled coarse-to-fine (midpoints first), so a blocked segment
-    is usually rejected after a few samples.
+    Robot-obstacle distances are computed with Coal (Pinocchio's collision library) on a
+    Pinocchio model of the same simulation URDF as the PyBullet robot: every collision
+    element of TIAGo (meshes as their convex hulls, as PyBullet loads them, primitives as they
+    are; head, fingers and wheels locked in the PyBullet robot's load posture) against the
+    obstacles: the table (the map: front edge, size and legs from the scene config, top height
+    as perceived), the floor (counted only for the arm and hand: the base stands on it) and,
+    per *perceived* cup, a cylinder (radius + 5 mm) and a box for the handle (a ring of boxes
+    when no handle was seen). The target cup (``target``, settable per query) is an obstacle
+    for the reach (with ``target_slack_m``) and ignored for the approach and lift segments.
+
+    A query bounds every robot-element / obstacle pair from below by the signed distance of
+    the element's bounding sphere to the obstacle's bounding box (one NumPy pass) and asks
+    Coal only for the pairs that can still beat the best distance so far, nearest bound first
+    (~1.7 exact distances per query on the pickup scenes): the answer is the same minimum an
+    exhaustive search gives, ~4x faster than one PyBullet ``getClosestPoints`` call. PyBullet's
+    URDF convex hulls carry a 1 mm collision margin; it is subtracted here, so distances agree
+    with PyBullet's to 0.5 mm (p99; ``tests/control/test_planning.py`` checks it). Straight
+    joint-space segments are sampled coarse-to-fine (midpoints first), so a blocked segment is
+    usually rejected after a few samples.
     """
+
+    # PyBullet's collision margin around URDF mesh (convex hull) shapes
+    MESH_MARGIN_M = 0.001
 
     def __init__(self, table_front_x_m: float, table_size_m, table_top_z_m: float,
                  cups: list[CupEstimate | None], target: int | None):
-        from sim.robot import Tiago  # the same loader as the simulation
-
-        self.client = p.connect(p.DIRECT)
-        self._finalizer = weakref.finalize(self, _disconnect, self.client)
-        c = self.client
-        self.robot = Tiago(c)
+        self._build_robot()
+        obstacles: list[tuple[coal.CollisionGeometry, pin.SE3, str]] = []
         depth, width = table_size_m
         cx = table_front_x_m + depth / 2
-        shapes: list[tuple[int, list[float], list[float], str]] = []  # (shape, position, quaternion, role)
-        q0 = [0.0, 0.0, 0.0, 1.0]
-        box = lambda he: p.createCollisionShape(p.GEOM_BOX, halfExtents=he, physicsClientId=c)  # noqa: E731
+        level = np.eye(3)
+        obstacles.append((coal.Box(depth, width, 0.04), pin.SE3(level, np.array([cx, 0.0, table_top_z_m - 0.02])), "table"))
         leg_h = (table_top_z_m - 0.04) / 2
         for sx in (-1, 1):  # the table's legs (same layout as sim.scene)
             for sy in (-1, 1):
-                shapes.append((box([0.02, 0.02, leg_h]), [cx + sx * (depth / 2 - 0.04), sy * (width / 2 - 0.04), leg_h],
-                               q0, "table"))
+                at = np.array([cx + sx * (depth / 2 - 0.04), sy * (width / 2 - 0.04), leg_h])
+                obstacles.append((coal.Box(0.04, 0.04, 2 * leg_h), pin.SE3(level, at), "table"))
         for est in cups:
             if est is None:
                 continue
             h = est.height_m
-            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=est.radius_m + 0.005, height=h, physicsClientId=c)
-            shapes.append((col, [*est.position_m[:2], est.position_m[2] + h / 2], q0, f"cup{est.index}"))
+            obstacles.append((coal.Cylinder(est.radius_m + 0.005, h),
+                              pin.SE3(level, np.array([*est.position_m[:2], est.position_m[2] + h / 2])), f"cup{est.index}"))
             # the handle: a box from the wall to the perceived outer arc (a ring of boxes
             # around the body when no handle was seen, since it may hide behind the cup)
             yaws = [est.handle_yaw_rad] if est.has_handle else list(np.linspace(-np.pi, np.pi, 8, endpoint=False))
@@ -251,93 +258,136 @@ class ClearanceChecker:
                 reach = 0.035
                 u = np.array([np.cos(yaw), np.sin(yaw), 0.0])
                 pos = est.position_m + u * (est.radius_m + reach / 2) + np.array([0, 0, 0.55 * h])
-                shapes.append((box([reach / 2, 0.012, 0.035]), pos.tolist(), list(p.getQuaternionFromEuler([0, 0, yaw])),
-                               f"cup{est.index}"))
-        base_pos = [cx, 0.0, table_top_z_m - 0.02]
-        n = len(shapes)
-        self.body = p.createMultiBody(
-            0, box([depth / 2, width / 2, 0.02]), -1, base_pos,
-            linkMasses=[0.0] * n, linkCollisionShapeIndices=[s[0] for s in shapes],
-            linkVisualShapeIndices=[-1] * n,
-            linkPositions=[[s[1][0] - base_pos[0], s[1][1] - base_pos[1], s[1][2] - base_pos[2]] for s in shapes],
-            linkOrientations=[s[2] for s in shapes],
-            linkInertialFramePositions=[[0, 0, 0]] * n, linkInertialFrameOrientations=[q0] * n,
-            linkParentIndices=[0] * n, linkJointTypes=[p.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n,
-            physicsClientId=c)
-        self.roles = {-1: "table"} | {k: s[3] for k, s in enumerate(shapes)}
-        # the floor: a body of its own (a link as large as the room would overlap every robot
-        # link's bounding box and make each query slow)
-        self.floor = p.createMultiBody(0, box([3.0, 3.0, 0.01]), -1, [0.0, 0.0, -0.01], physicsClientId=c)
-        self.table = self.body  # kept for callers of the old layout
+                obstacles.append((coal.Box(reach, 0.024, 0.07), pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw), pos),
+                                  f"cup{est.index}"))
+        self._floor = len(obstacles)
+        obstacles.append((coal.Box(6.0, 6.0, 0.02), pin.SE3(level, np.array([0.0, 0.0, -0.01])), "floor"))
+        self.obstacles = obstacles  # (Coal geometry, world placement, role) per obstacle
+        self.roles = [role for _, _, role in obstacles]
+        lo, hi = [], []
+        for geom, M, _ in obstacles:  # world AABB of each obstacle
+            geom.computeLocalAABB()
+            a, b = np.array(geom.aabb_local.min_), np.array(geom.aabb_local.max_)
+            corners = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
+            world = corners @ M.rotation.T + M.translation
+            lo.append(world.min(axis=0))
+            hi.append(world.max(axis=0))
+        self._obstacle_lo, self._obstacle_hi = np.array(lo).T.copy(), np.array(hi).T.copy()  # (3, n_obstacles)
+        # every robot element / obstacle pair (the floor: arm and hand elements only)
+        n_robot = self.gmodel.ngeoms
+        self._pair = np.full((n_robot, len(obstacles)), -1)
+        ids = [self.gmodel.addGeometryObject(pin.GeometryObject(f"obstacle_{k}", 0, 0, M, geom))
+               for k, (geom, M, _) in enumerate(obstacles)]
+        for i in range(n_robot):
+            for k, oid in enumerate(ids):
+                if k == self._floor and not self._arm_element[i]:
+                    continue
+                self.gmodel.addCollisionPair(pin.CollisionPair(i, oid))
+                self._pair[i, k] = len(self.gmodel.collisionPairs) - 1
+        self.gdata = pin.GeometryData(self.gmodel)
         self.target_slack_m = 0.0
         self.target: int | None = None
         self.set_target(target)
-        self.joint_ids = [self.robot.joint_index[n] for n in ARM_JOINT_NAMES]
-        self.arm_links = {j for n, j in self.robot.link_index.items() if n.startswith(("arm_", "hand_", "wrist_"))}
-        self._base: tuple[float, float, float] | None = None
         self.n_queries = 0
         self._answers: dict[tuple, float] = {}  # (configuration, query) -> clearance (see clearance)
-        # The robot's base stays at the origin of this client; a base pose (x, y, yaw) moves
-        # the obstacle body by its inverse instead (20 links to update instead of TIAGo's 77).
-        self._env_pose = (base_pos, [0.0, 0.0, 0.0, 1.0])
-        # floor: a bounding sphere per arm/hand link about its link frame (from its AABB at
-        # the load posture); only links whose sphere dips within the query radius of the floor
-        # are queried exactly -- the planar base motion never changes a link's height.
-        self._arm_link_list = sorted(self.arm_links)
-        states = p.getLinkStates(self.robot.body_id, self._arm_link_list, physicsClientId=c)
-        radii = []
-        for j, st in zip(self._arm_link_list, states):
-            lo, hi = (np.array(v) for v in p.getAABB(self.robot.body_id, j, physicsClientId=c))
-            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-            radii.append(float(np.max(np.linalg.norm(corners - np.array(st[4]), axis=1))))
-        self._link_radius = np.array(radii)
+        self._slack_cache: dict[tuple, np.ndarray] = {}
+
+    def _build_robot(self) -> None:
+        from sim.robot import HOME_POSTURE, simulation_urdf  # the same URDF and posture as the simulation
+
+        urdf = str(simulation_urdf("simple"))
+        full = pin.buildModelFromUrdf(urdf, pin.JointModelPlanar())
+        geoms = pin.buildGeomFromUrdf(full, urdf, pin.GeometryType.COLLISION)
+        q_ref = pin.neutral(full)  # what sim.robot.Tiago loads: every joint at 0, the head tilted
+        for name, value in HOME_POSTURE.items():
+            q_ref[full.joints[full.getJointId(name)].idx_q] = value
+        keep = set(ARM_JOINT_NAMES) | {"root_joint"}
+        locked = [full.getJointId(n) for n in full.names[1:] if n not in keep]
+        self.model, self.gmodel = pin.buildReducedModel(full, geoms, locked, q_ref)
+        m = self.model
+        self.data = m.createData()
+        self._root_iq = m.joints[m.getJointId("root_joint")].idx_q
+        self._arm_iq = np.array([m.joints[m.getJointId(n)].idx_q for n in ARM_JOINT_NAMES])
+        self._q = pin.neutral(m)
+        centres, radii, margins, joints, arm = [], [], [], [], []
+        for go in self.gmodel.geometryObjects:
+            if isinstance(go.geometry, coal.BVHModelBase):  # a mesh: its convex hull
+                go.geometry.buildConvexHull(True, "Qt")
+                go.geometry = go.geometry.convex
+                margins.append(self.MESH_MARGIN_M)
+            else:
+                margins.append(0.0)
+            go.geometry.computeLocalAABB()
+            a, b = np.array(go.geometry.aabb_local.min_), np.array(go.geometry.aabb_local.max_)
+            centres.append(go.placement.act((a + b) / 2))  # bounding sphere, in the parent joint's frame
+            radii.append(float(np.linalg.norm(b - a) / 2))
+            joints.append(go.parentJoint)
+            arm.append(go.name.startswith(("arm_", "hand_", "wrist_")))
+        self._centre_h = np.hstack([np.array(centres), np.ones((len(centres), 1))])  # homogeneous
+        self._radius_margin = (np.array(radii) + np.array(margins))[:, None]
+        self._margin = np.array(margins)
+        self._element_joint = np.array(joints)
+        self._arm_element = np.array(arm)
+        self._moving_joints = sorted(set(joints) - {0})
 
     def set_target(self, target: int | None) -> None:
         self.target = target
         self._target_role = None if target is None else f"cup{target}"
 
-    def set_dofs(self, dofs: np.ndarray) -> None:
-        base = (float(dofs[0]), float(dofs[1]), float(dofs[2]))
-        if base != self._base:  # obstacles in the base frame: T_base^-1 * T_env
-            inv_p, inv_q = p.invertTransform([base[0], base[1], 0.0], p.getQuaternionFromEuler([0, 0, base[2]]))
-            pos, orn = p.multiplyTransforms(inv_p, inv_q, *self._env_pose)
-            p.resetBasePositionAndOrientation(self.body, pos, orn, physicsClientId=self.client)
-            self._base = base
-        # one call for all joints: resetJointState per joint costs ~0.1 ms each on this model
-        p.resetJointStatesMultiDof(self.robot.body_id, self.joint_ids, [[float(v)] for v in dofs[3:]],
-                                   physicsClientId=self.client)
+    def _slack(self, with_target: bool) -> np.ndarray:
+        """Per obstacle: what its distance counts extra (the target's slack; inf: ignored)."""
+        key = (self._target_role, self.target_slack_m, with_target)
+        s = self._slack_cache.get(key)
+        if s is None:
+            extra = self.target_slack_m if with_target else np.inf
+            s = np.array([extra if r == self._target_role else 0.0 for r in self.roles])
+            self._slack_cache[key] = s
+        return s
 
     def clearance(self, dofs: np.ndarray, query_m: float = 0.1, with_target: bool = True) -> float:
-        """Smallest robot-obstacle distance; distances to the target cup count ``target_slack_m``
-        more (the hand must come close to the cup it is about to grasp).
+        """Smallest robot-obstacle distance, at most ``query_m``; distances to the target cup
+        count ``target_slack_m`` more (the hand must come close to the cup it is about to grasp).
 
         The obstacles never move, so an answer is remembered per (configuration, query): a plan
         asks ~45 % of its questions more than once (segment ends shared by chains and grasp
         candidates). ``n_queries`` counts every question, remembered or not, so the work-counted
         planning limit, and with it every plan, is the same as without the memory."""
         self.n_queries += 1
-        key = (np.asarray(dofs, float).tobytes(), query_m, with_target, self._target_role, self.target_slack_m)
+        dofs = np.asarray(dofs, float)
+        key = (dofs.tobytes(), query_m, with_target, self._target_role, self.target_slack_m)
         known = self._answers.get(key)
         if known is not None:
             return known
-        self.set_dofs(dofs)
+        q, i = self._q, self._root_iq
+        q[i:i + 4] = [dofs[0], dofs[1], np.cos(dofs[2]), np.sin(dofs[2])]
+        q[self._arm_iq] = dofs[3:]
+        pin.forwardKinematics(self.model, self.data, q)
+        placements = np.empty((self.model.njoints, 3, 4))
+        placements[0] = np.eye(3, 4)
+        for j in self._moving_joints:
+            placements[j] = self.data.oMi[j].homogeneous[:3]
+        T = placements[self._element_joint]  # (elements, 3, 4)
+        c = self._centre_h
+        centre = [T[:, r, 0] * c[:, 0] + T[:, r, 1] * c[:, 1] + T[:, r, 2] * c[:, 2] + T[:, r, 3] for r in range(3)]
+        # signed distance of each bounding sphere to each obstacle's bounding box: a lower
+        # bound on the element / obstacle distance
+        e = [np.maximum(self._obstacle_lo[r] - centre[r][:, None], centre[r][:, None] - self._obstacle_hi[r])
+             for r in range(3)]
+        outside = np.sqrt(np.maximum(e[0], 0.0) ** 2 + np.maximum(e[1], 0.0) ** 2 + np.maximum(e[2], 0.0) ** 2)
+        inside = np.minimum(np.maximum(np.maximum(e[0], e[1]), e[2]), 0.0)
+        slack = self._slack(with_target)
+        bound = outside + inside - self._radius_margin + slack
+        elements, obstacles = np.nonzero((bound < query_m) & (self._pair >= 0))
         best = query_m
-        for q in p.getClosestPoints(self.robot.body_id, self.body, query_m, physicsClientId=self.client):
-            role = self.roles[q[4]]
-            if role == self._target_role:
-                if not with_target:
-                    continue
-                d = q[8] + self.target_slack_m
-            else:
-                d = q[8]
-            best = min(best, d)
-        # the floor: only the arm and hand count (the base stands on it)
-        states = p.getLinkStates(self.robot.body_id, self._arm_link_list, physicsClientId=self.client)
-        low = np.array([st[4][2] for st in states]) - self._link_radius
-        for k in np.flatnonzero(low < query_m):
-            for q in p.getClosestPoints(self.robot.body_id, self.floor, query_m,
-                                        linkIndexA=self._arm_link_list[k], physicsClientId=self.client):
-                best = min(best, q[8])
+        if len(elements):
+            bound = bound[elements, obstacles]
+            pin.updateGeometryPlacements(self.model, self.data, self.gmodel, self.gdata)
+            for n in np.argsort(bound, kind="stable"):
+                if bound[n] >= best:
+                    break  # no pair left can come closer
+                g, k = elements[n], obstacles[n]
+                d = pin.computeDistance(self.gmodel, self.gdata, int(self._pair[g, k])).min_distance
+                best = min(best, d - self._margin[g] + slack[k])
         if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
             self._answers.clear()
         self._answers[key] = float(best)
@@ -362,12 +412,8 @@ class ClearanceChecker:
         return True
 
     def close(self) -> None:
-        self._finalizer()
-
-
-def _disconnect(client: int) -> None:
-    if p.isConnected(client):
-        p.disconnect(client)
+        """Frees the remembered answers (the model itself holds no external resource)."""
+        self._answers.clear()
 
 
 def _bisection_order(n: int) -> list[int]:

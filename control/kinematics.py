@@ -14,6 +14,7 @@ index.
 from __future__ import annotations
 
 import dataclasses
+import math
 import pathlib
 
 import numpy as np
@@ -175,9 +176,13 @@ class TiagoKinematics:
             dofs0 = np.asarray(posture_dofs, float)
         sel = np.array(([0, 1, 2] if move_base else []) + ([3] if move_torso else []) + list(range(4, N_DOF)))
         cols = self._dof_iv[sel]
-        lo_sel, hi_sel = self.lower[sel], self.upper[sel]
         bounded = sel >= 3  # the planar base has no hard limit
-        W = np.diag([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])
+        lo_reach, hi_reach = self.lower[sel] + 1e-9, self.upper[sel] - 1e-9  # "sitting on a limit"
+        arm_sel = sel[bounded] - 3  # the selected torso/arm dofs, as indices into q[arm_iq]
+        posture_sel = dofs0[sel]
+        arm_iq, arm_lo, arm_hi = self._arm_iq, self.lower[3:], self.upper[3:]
+        w = np.array([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])  # task weights (diagonal)
+        w_col = w[:, None]
         best = (np.inf, q.copy(), np.inf, np.inf)
         it = best_it = 0
         halved = False
@@ -186,8 +191,9 @@ class TiagoKinematics:
             pin.updateFramePlacement(m, data, fid)
             iMd = data.oMf[fid].actInv(target)
             err = pin.log(iMd).vector  # in the local frame
-            pe, re = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
-            res = float(np.linalg.norm(err))
+            ep, er = err[:3], err[3:]
+            pe, re = math.sqrt(ep.dot(ep)), math.sqrt(er.dot(er))  # (what np.linalg.norm computes)
+            res = math.sqrt(err.dot(err))
             if res < 0.999 * best[0]:
                 best_it = it
             if res < best[0]:
@@ -207,35 +213,34 @@ class TiagoKinematics:
                 break  # no progress for 20 iterations (limit or singularity): report failure
             J = pin.computeFrameJacobian(m, data, q, fid, pin.ReferenceFrame.LOCAL)
             J = -pin.Jlog6(iMd.inverse()) @ J
-            Jw = W @ J[:, cols]
-            e = W @ err
-            d_now = self.dofs_from_q(q)
-            posture = dofs0[sel] - d_now[sel]
-            if move_base:  # planar joint velocity is expressed in the base frame
+            Jw = w_col * J[:, cols]
+            e = w * err
+            if move_base:
+                d_now = self.dofs_from_q(q)
+                now_sel = d_now[sel]
+                posture = posture_sel - now_sel
+                # planar joint velocity is expressed in the base frame
                 c, sn = np.cos(d_now[2]), np.sin(d_now[2])
                 dx, dy = dofs0[:2] - d_now[:2]
                 posture[:2] = [c * dx + sn * dy, -sn * dx + c * dy]
                 posture[2] = float(np.arctan2(np.sin(dofs0[2] - d_now[2]), np.cos(dofs0[2] - d_now[2])))
+            else:
+                now_sel = q[arm_iq][arm_sel]
+                posture = posture_sel - now_sel
             # joints sitting on a limit are frozen (active set) so the clamp never stalls
             # the solve; the posture pull towards dofs_init acts in the task's null space
-            active = np.ones(len(cols), dtype=bool)
-            now_sel = d_now[sel]
-            at_lo = bounded & (now_sel <= lo_sel + 1e-9)
-            at_hi = bounded & (now_sel >= hi_sel - 1e-9)
-            for _ in range(2):
-                Jr = Jw * active
-                Jpinv = Jr.T @ np.linalg.inv(Jr @ Jr.T + damping * np.eye(6))
-                N = np.eye(len(cols)) - np.linalg.pinv(Jr) @ Jr
-                dv = -Jpinv @ e + posture_gain * (N @ (posture * active))
+            at_lo = bounded & (now_sel <= lo_reach)
+            at_hi = bounded & (now_sel >= hi_reach)
+            dv = _damped_step(Jw, e, posture, damping, posture_gain)
+            if at_lo.any() or at_hi.any():
                 blocked = (at_lo & (dv < 0)) | (at_hi & (dv > 0))
-                if not np.any(blocked & active):
-                    break
-                active &= ~blocked
+                if blocked.any():  # freeze the joints the step pushes into their limits, once
+                    active = ~blocked
+                    dv = _damped_step(Jw * active, e, posture * active, damping, posture_gain)
             v = np.zeros(m.nv)
             v[cols] = step * dv
             q = pin.integrate(m, q, v)
-            qa = q[self._arm_iq]
-            q[self._arm_iq] = np.clip(qa, self.lower[3:], self.upper[3:])
+            q[arm_iq] = np.minimum(np.maximum(q[arm_iq], arm_lo), arm_hi)
         else:
             it = max_iterations
         res, qb, pe, re = best
@@ -246,6 +251,35 @@ class TiagoKinematics:
         self.n_iterations += it
         return IKResult(success=ok, dofs=self.dofs_from_q(qb), residual=res,
                         position_error_m=pe, rotation_error_rad=re, iterations=it, message=msg)
+
+
+# Eigenvalues of J J^T below this fraction of the largest count as zero in the null-space
+# projector (singular values of J below 1e-5 of the largest; exactly rank-deficient Jacobians,
+# e.g. with joints frozen on their limits, give ~1e-16 here).
+_RANK_EIGENVALUE_RATIO = 1e-10
+
+
+def _damped_step(Jr: np.ndarray, e: np.ndarray, posture: np.ndarray, damping: float,
+                 posture_gain: float) -> np.ndarray:
+    """One damped-least-squares step with a null-space posture term:
+    ``-Jr^T (Jr Jr^T + damping I)^-1 e + posture_gain (I - Jr^+ Jr) posture``.
+
+    Both come from one symmetric eigendecomposition ``Jr Jr^T = Q diag(lam) Q^T``: the damped
+    inverse is ``Q diag(1 / (lam + damping)) Q^T`` and ``Jr^+ Jr = Jr^T Q_r diag(1 / lam_r)
+    Q_r^T Jr`` over the nonzero eigenvalues (the right singular vectors of ``Jr`` are
+    ``Jr^T Q_r / sqrt(lam_r)``). Equal to the pseudo-inverse formulas to ~1e-11 on these 6 x 8
+    matrices (unless a singular value lies between 1e-15 and 1e-5 of the largest, where
+    ``np.linalg.pinv`` would keep it), and ~3x cheaper than its SVD plus an ``inv`` (the IK's
+    main cost).
+    """
+    lam, Q = np.linalg.eigh(Jr @ Jr.T)
+    task = Jr.T @ (Q @ ((Q.T @ e) / (lam + damping)))
+    QtJ = Q.T @ Jr
+    if lam[0] <= _RANK_EIGENVALUE_RATIO * lam[-1]:
+        keep = lam > _RANK_EIGENVALUE_RATIO * lam[-1]
+        QtJ, lam = QtJ[keep], lam[keep]
+    projected = QtJ.T @ ((QtJ @ posture) / lam)
+    return -task + posture_gain * (posture - projected)
 
 
 # Arm postures used as IK seeds / null-space posture targets for forward reaching
