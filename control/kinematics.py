@@ -44,6 +44,9 @@ BASE_XY_BOUND_M = 5.0
 BASE_YAW_BOUND_RAD = np.pi
 
 
+MAX_REMEMBERED_IK = 100_000  # IK answers a TiagoKinematics keeps (~60 MB at most; a hard episode asks ~10k)
+
+
 @dataclasses.dataclass
 class IKResult:
     """Outcome of an inverse-kinematics solve."""
@@ -64,6 +67,7 @@ class TiagoKinematics:
                  locked_positions: dict[str, float] | None = None):
         self.urdf_path = pathlib.Path(urdf_path) if urdf_path is not None else tiago_urdf_path()
         self.n_iterations = 0  # IK iterations run by this instance (a planner's work counter)
+        self._solved: dict[tuple, IKResult] = {}  # remembered solves (see ik)
         full = pin.buildModelFromUrdf(str(self.urdf_path), pin.JointModelPlanar())
         self.full_model = full
         keep = set(ARM_JOINT_NAMES) | {"root_joint"}
@@ -166,7 +170,32 @@ class TiagoKinematics:
         target), and ``dofs`` is then the closest configuration found. ``posture_dofs``
         (default ``dofs_init``) is the configuration the null-space term pulls towards (the
         base x, y, yaw too when ``move_base``).
+
+        A solve is a pure function of its arguments, so each answer is remembered (at most
+        :data:`MAX_REMEMBERED_IK`): a re-plan that repeats a search (a re-target back to a cup
+        planned before, from where that plan started) gets the same answers at once, and
+        ``n_iterations`` still counts the iterations they took, so the work-counted planning
+        limit, and with it every plan, is the same as without the memory.
         """
+        key = (target.homogeneous.tobytes(), np.asarray(dofs_init, float).tobytes(), move_base, move_torso, frame,
+               eps_pos_m, eps_rot_rad, max_iterations, damping, step, posture_gain, rot_weight,
+               None if posture_dofs is None else np.asarray(posture_dofs, float).tobytes())
+        known = self._solved.get(key)
+        if known is not None:  # the same question again (a re-plan repeating a search): same answer, same work
+            self.n_iterations += known.iterations
+            return dataclasses.replace(known, dofs=known.dofs.copy())
+        result = self._ik(target, dofs_init, move_base=move_base, move_torso=move_torso, frame=frame,
+                          eps_pos_m=eps_pos_m, eps_rot_rad=eps_rot_rad, max_iterations=max_iterations,
+                          damping=damping, step=step, posture_gain=posture_gain, rot_weight=rot_weight,
+                          posture_dofs=posture_dofs)
+        if len(self._solved) >= MAX_REMEMBERED_IK:
+            self._solved.clear()
+        self._solved[key] = dataclasses.replace(result, dofs=result.dofs.copy())
+        return result
+
+    def _ik(self, target: pin.SE3, dofs_init: np.ndarray, *, move_base: bool, move_torso: bool, frame: str,
+            eps_pos_m: float, eps_rot_rad: float, max_iterations: int, damping: float, step: float,
+            posture_gain: float, rot_weight: float, posture_dofs: np.ndarray | None) -> IKResult:
         m, data = self.model, self.data
         fid = m.getFrameId(frame)
         dofs0 = np.clip(np.asarray(dofs_init, float), self.lower, self.upper)
@@ -183,6 +212,7 @@ class TiagoKinematics:
         arm_iq, arm_lo, arm_hi = self._arm_iq, self.lower[3:], self.upper[3:]
         w = np.array([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])  # task weights (diagonal)
         w_col = w[:, None]
+        all_bounded = bool(bounded.all())
         best = (np.inf, q.copy(), np.inf, np.inf)
         it = best_it = 0
         halved = False
@@ -213,8 +243,7 @@ class TiagoKinematics:
                 break  # no progress for 20 iterations (limit or singularity): report failure
             J = pin.computeFrameJacobian(m, data, q, fid, pin.ReferenceFrame.LOCAL)
             J = -pin.Jlog6(iMd.inverse()) @ J
-            Jw = w_col * J[:, cols]
-            e = w * err
+            Jw, e = w_col * J[:, cols], w * err
             if move_base:
                 d_now = self.dofs_from_q(q)
                 now_sel = d_now[sel]
@@ -229,8 +258,9 @@ class TiagoKinematics:
                 posture = posture_sel - now_sel
             # joints sitting on a limit are frozen (active set) so the clamp never stalls
             # the solve; the posture pull towards dofs_init acts in the task's null space
-            at_lo = bounded & (now_sel <= lo_reach)
-            at_hi = bounded & (now_sel >= hi_reach)
+            at_lo, at_hi = now_sel <= lo_reach, now_sel >= hi_reach
+            if not all_bounded:
+                at_lo, at_hi = bounded & at_lo, bounded & at_hi
             dv = _damped_step(Jw, e, posture, damping, posture_gain)
             if at_lo.any() or at_hi.any():
                 blocked = (at_lo & (dv < 0)) | (at_hi & (dv > 0))

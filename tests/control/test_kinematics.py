@@ -77,6 +77,35 @@ def test_ik_unreachable_is_a_clear_failure(kin):
     assert kin.within_limits(r.dofs)  # never a configuration outside the limits
 
 
+def test_remembered_ik_answers_equal_fresh_solves_and_count_their_work():
+    """A repeated solve returns the first answer (a copy) and counts the first solve's
+    iterations again; any different argument is solved afresh."""
+    from control.kinematics import TiagoKinematics
+
+    kin = TiagoKinematics()
+    rng = np.random.default_rng(3)
+    d = kin.neutral_dofs()
+    target = kin.hand_pose(np.concatenate([d[:3], np.clip(d[3:] + rng.uniform(-0.3, 0.3, 8), kin.lower[3:], kin.upper[3:])]))
+    far = pin.SE3(hand_rotation(np.array([1.0, 0, 0])), np.array([2.5, 0.0, 0.9]))
+    questions = [(target, d, {}), (target, d, {"move_torso": False}), (far, d, {"max_iterations": 35}),
+                 (target, d + 0.01, {})]
+    first = []
+    for t, seed, kw in questions:
+        n0 = kin.n_iterations
+        first.append((kin.ik(t, seed, **kw), kin.n_iterations - n0))
+    assert len({r.iterations for r, _ in first}) > 1 and first[0][0].success and not first[2][0].success
+    for (t, seed, kw), (r0, work0) in zip(questions, first):
+        n0 = kin.n_iterations
+        r = kin.ik(t, seed.copy(), **kw)
+        assert kin.n_iterations - n0 == work0 == r0.iterations
+        assert r.success == r0.success and np.array_equal(r.dofs, r0.dofs) and r.dofs is not r0.dofs
+        r.dofs[:] = 0.0  # the caller's copy: the remembered answer is unchanged
+    fresh = TiagoKinematics()
+    for (t, seed, kw), (r0, _) in zip(questions, first):
+        r = fresh.ik(t, seed, **kw)
+        assert np.array_equal(r.dofs, r0.dofs) and r.iterations == r0.iterations
+
+
 def test_place_base_reaches_a_cup_pose_and_rejects_far_one(kin):
     R = hand_rotation(np.array([1.0, 0, 0]))
     near = pin.SE3(R, np.array([0.62, -0.05, 0.9]))
