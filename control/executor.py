@@ -222,7 +222,7 @@ class ClearanceChecker:
     the element's bounding sphere to the obstacle's bounding box (one NumPy pass) and asks
     Coal only for the pairs that can still beat the best distance so far, nearest bound first
     (~1.7 exact distances per query on the pickup scenes): the answer is the same minimum an
-    exhaustive search gives, ~4x faster than one PyBullet ``getClosestPoints`` call. PyBullet's
+    exhaustive search gives, in ~1/3 of the time the PyBullet checker took per query. PyBullet's
     URDF convex hulls carry a 1 mm collision margin; it is subtracted here, so distances agree
     with PyBullet's to 0.5 mm (p99; ``tests/control/test_planning.py`` checks it). Straight
     joint-space segments are sampled coarse-to-fine (midpoints first), so a blocked segment is
@@ -278,12 +278,14 @@ class ClearanceChecker:
         self._pair = np.full((n_robot, len(obstacles)), -1)
         ids = [self.gmodel.addGeometryObject(pin.GeometryObject(f"obstacle_{k}", 0, 0, M, geom))
                for k, (geom, M, _) in enumerate(obstacles)]
+        n_pairs = 0
         for i in range(n_robot):
             for k, oid in enumerate(ids):
                 if k == self._floor and not self._arm_element[i]:
                     continue
                 self.gmodel.addCollisionPair(pin.CollisionPair(i, oid))
-                self._pair[i, k] = len(self.gmodel.collisionPairs) - 1
+                self._pair[i, k] = n_pairs  # (pairs are numbered in the order they are added)
+                n_pairs += 1
         self.gdata = pin.GeometryData(self.gmodel)
         self.target_slack_m = 0.0
         self.target: int | None = None
