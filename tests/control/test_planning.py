@@ -1,13 +1,10 @@
 """The planner's collision model and its shortcuts agree with plain PyBullet queries."""
 
-import coal
 import numpy as np
-import pinocchio as pin
-import pybullet as p
 import pytest
 
+from control.collision_reference import PyBulletClearance
 from control.executor import PickExecutor, _bisection_order
-from control.kinematics import ARM_JOINT_NAMES
 from control.motion import CONTROL_DT_S
 from control.perception import estimate_cups
 from sim.scene import SceneConfig, TableScene
@@ -26,55 +23,28 @@ def test_bisection_order_visits_every_sample_once(n):
     assert sorted(order) == list(range(n)) and order[:2] == [0, n - 1]
 
 
-def _pybullet_reference(ch):
-    """The checker's obstacles and the simulation's TIAGo in a PyBullet client of their own."""
-    from sim.robot import Tiago
-
-    c = p.connect(p.DIRECT)
-    robot = Tiago(c)
-    bodies = []
-    for geom, placement, role in ch.obstacles:
-        if isinstance(geom, coal.Box):
-            shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(geom.halfSide), physicsClientId=c)
-        else:
-            shape = p.createCollisionShape(p.GEOM_CYLINDER, radius=geom.radius, height=2 * geom.halfLength,
-                                           physicsClientId=c)
-        xyzw = pin.Quaternion(placement.rotation).coeffs()
-        bodies.append((p.createMultiBody(0, shape, -1, placement.translation.tolist(), xyzw.tolist(),
-                                         physicsClientId=c), role))
-    arm_links = {j for n, j in robot.link_index.items() if n.startswith(("arm_", "hand_", "wrist_"))}
-    return c, robot, bodies, arm_links
-
-
 def test_clearance_matches_pybullet_closest_points(scene):
     """The Coal checker gives the distances PyBullet's getClosestPoints gives between the
     simulation's TIAGo (same URDF, same posture of the locked joints) and the same obstacles:
-    the target's slack added, the floor counted for the arm and hand only, capped at the query."""
+    the target's slack added (or the target ignored), the floor counted for the arm and hand
+    only, capped at the query (control.collision_reference)."""
     est = estimate_cups(scene.reset(1004))
     ex = PickExecutor(scene)
     ch = ex.checker_for(est)
     ch.set_target(1)
     ch.target_slack_m = 0.015
-    c, robot, bodies, arm_links = _pybullet_reference(ch)
-    joint_ids = [robot.joint_index[n] for n in ARM_JOINT_NAMES]
+    ref = PyBulletClearance(ch)
     rng = np.random.default_rng(0)
     kin = ex.kin
     reach = [np.concatenate([[0.0, 0.0, 0.0], rng.uniform(kin.lower[3:], kin.upper[3:])]) for _ in range(150)]
     moved = [np.concatenate([rng.uniform(-0.2, 0.2, 2), rng.uniform(-0.5, 0.5, 1), d[3:]]) for d in reach[:50]]
     diffs, near = [], 0
-    for d in reach + moved:
-        got = ch.clearance(d, query_m=0.05)
-        robot.set_base_pose(*d[:3])
-        p.resetJointStatesMultiDof(robot.body_id, joint_ids, [[float(v)] for v in d[3:]], physicsClientId=c)
-        ref = 0.05
-        for body, role in bodies:
-            for q in p.getClosestPoints(robot.body_id, body, 0.05, physicsClientId=c):
-                if role == "floor" and q[3] not in arm_links:
-                    continue
-                ref = min(ref, q[8] + (ch.target_slack_m if role == "cup1" else 0.0))
-        diffs.append(got - ref)
-        near += ref < 0.05
-    p.disconnect(c)
+    for k, d in enumerate(reach + moved):
+        with_target = k % 4 != 3
+        expected = ref.clearance(d, query_m=0.05, with_target=with_target)
+        diffs.append(ch.clearance(d, query_m=0.05, with_target=with_target) - expected)
+        near += expected < 0.05
+    ref.close()
     diffs = np.abs(diffs)
     assert near >= 30  # the test configurations do come near the table, the cups and the floor
     assert diffs.max() < 1.5e-3 and np.mean(diffs) < 2e-4
