@@ -286,6 +286,7 @@ class ClearanceChecker:
                 self.gmodel.addCollisionPair(pin.CollisionPair(i, oid))
                 self._pair[i, k] = n_pairs  # (pairs are numbered in the order they are added)
                 n_pairs += 1
+        self._has_pair = self._pair >= 0
         self.gdata = pin.GeometryData(self.gmodel)
         self.target_slack_m = 0.0
         self.target: int | None = None
@@ -379,7 +380,7 @@ class ClearanceChecker:
         inside = np.minimum(np.maximum(np.maximum(e[0], e[1]), e[2]), 0.0)
         slack = self._slack(with_target)
         bound = outside + inside - self._radius_margin + slack
-        elements, obstacles = np.nonzero((bound < query_m) & (self._pair >= 0))
+        elements, obstacles = np.nonzero((bound < query_m) & self._has_pair)
         best = query_m
         if len(elements):
             bound = bound[elements, obstacles]

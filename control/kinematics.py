@@ -212,7 +212,6 @@ class TiagoKinematics:
         arm_iq, arm_lo, arm_hi = self._arm_iq, self.lower[3:], self.upper[3:]
         w = np.array([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])  # task weights (diagonal)
         w_col = w[:, None]
-        all_bounded = bool(bounded.all())
         best = (np.inf, q.copy(), np.inf, np.inf)
         it = best_it = 0
         halved = False
@@ -258,9 +257,8 @@ class TiagoKinematics:
                 posture = posture_sel - now_sel
             # joints sitting on a limit are frozen (active set) so the clamp never stalls
             # the solve; the posture pull towards dofs_init acts in the task's null space
-            at_lo, at_hi = now_sel <= lo_reach, now_sel >= hi_reach
-            if not all_bounded:
-                at_lo, at_hi = bounded & at_lo, bounded & at_hi
+            at_lo = bounded & (now_sel <= lo_reach)
+            at_hi = bounded & (now_sel >= hi_reach)
             dv = _damped_step(Jw, e, posture, damping, posture_gain)
             if at_lo.any() or at_hi.any():
                 blocked = (at_lo & (dv < 0)) | (at_hi & (dv > 0))
