@@ -2,10 +2,12 @@
 
 Generator mode::
 
-    python -m sim.record --trials N --seed S --out DIR [--cups 2-3] [--user NAME|--user-seed K] [--workers K]
+    python -m sim.record --trials N --seed S --out DIR [--cups 2-3] [--user NAME|--user-seed K|--population]
+                         [--workers K]
 
 Trial i is a pure function of (S, i) and the flags: scene layout, target, user (drawn from the
-training users unless --user/--user-seed fixes one), reach and rendering. Existing complete
+six training users unless --user/--user-seed fixes one, or --population gives every trial its
+own person from the population prior), reach and rendering. Existing complete
 files are skipped (resumable), files are written atomically, and ``DIR/index.json`` lists all
 trials.
 
@@ -73,6 +75,7 @@ class RecordConfig:
     cups: str = "2-3"
     user: str | None = None
     user_seed: int | None = None
+    population: bool = False
     workers: int = 1
     kinematics: Path | None = None
     target: int | None = None
@@ -102,8 +105,8 @@ class RecordConfig:
     def validate(self) -> None:
         self.cup_range()
         self.hand_camera()
-        if self.user is not None and self.user_seed is not None:
-            raise ValueError("give --user or --user-seed, not both")
+        if sum((self.user is not None, self.user_seed is not None, self.population)) > 1:
+            raise ValueError("give one of --user, --user-seed, --population")
         if self.user is not None:
             user_style(self.user)
         if self.frames < 1 or not self.fps > 0:
@@ -144,12 +147,14 @@ class TrialMaker:
             s.close()
         self.room.close()
 
-    def style_for(self, rng: np.random.Generator) -> UserStyle:
+    def style_for(self, rng: np.random.Generator, seed: int, index: int) -> UserStyle:
         pick = int(rng.integers(len(TRAIN_USERS)))  # always drawn, so flags never shift other draws
         if self.cfg.user is not None:
             return user_style(self.cfg.user)
         if self.cfg.user_seed is not None:
             return sample_user_style(self.cfg.user_seed)
+        if self.cfg.population:
+            return population_user(seed, index)
         return user_style(TRAIN_USERS[pick])
 
     def make(self, seed: int, index: int, kinematics: dict | None = None, target: int | None = None) -> dict:
@@ -167,7 +172,7 @@ class TrialMaker:
         n_cups = lo + min(int(u1 * (hi - lo + 1)), hi - lo)
         category = min(int(u2 * 2 * n_cups), 2 * n_cups - 1)
         target_rank, want_grasp = category // 2, ("handle", "wrap")[category % 2]
-        style = self.style_for(rng)
+        style = self.style_for(rng, seed, index)
         want_close = bool(rng.random() < CLOSE_LAYOUT_FRACTION) and n_cups == 3
         scene_seeds = rng.integers(0, 2**31 - 1, MAX_LAYOUT_TRIES)
         scene = self.scene(n_cups)
@@ -225,6 +230,15 @@ class TrialMaker:
             "scene_seed": used_seed, "source": source, "hand_mask_source": "ground_truth",
             "layout": layout, "scene_json": scene.scene_json(obs),
         }
+
+
+def population_user(seed: int, index: int) -> UserStyle:
+    """Trial ``index`` of dataset ``seed``'s own person under ``--population``: a draw from the
+    population prior (:func:`sim.user.sample_user_style`) whose style seed lies above every
+    named user's (1000..1007), so no trial is one of the held-out users. Its own generator, so
+    the scene, target and reach draws are those of the same trial without the flag."""
+    style_seed = int(np.random.default_rng([int(seed), int(index), 0x9E0B]).integers(2**20, 2**31 - 1))
+    return sample_user_style(style_seed, name=f"population-{style_seed}")
 
 
 def cup_bearings_deg(cups, world_T_camera: np.ndarray) -> np.ndarray:
@@ -374,6 +388,8 @@ def parse_args(argv: list[str] | None = None) -> RecordConfig:
     who = ap.add_mutually_exclusive_group()
     who.add_argument("--user", default=None, help="a named user style (sim.user.NAMED_USERS)")
     who.add_argument("--user-seed", type=int, default=None, help="a random user style from the population prior")
+    who.add_argument("--population", action="store_true",
+                     help="every trial its own person from the population prior (never a named user)")
     ap.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     ap.add_argument("--kinematics", type=Path, default=None, help="replay this wrist-path CSV instead of the generator")
     ap.add_argument("--target", type=int, default=None, help="target cup index (--kinematics mode)")

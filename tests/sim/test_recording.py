@@ -1,5 +1,6 @@
 """Recording format (validation, round trip) and the record / import / replay command lines."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -162,11 +163,37 @@ def test_record_cli_flags():
     cfg = parse_args(["--trials", "3", "--seed", "1", "--out", "x", "--cups", "3", "--user-seed", "7", "--workers", "2"])
     assert (cfg.trials, cfg.cup_range(), cfg.user_seed, cfg.workers) == (3, (3, 3), 7, 2)
     for bad in (["--trials", "3", "--seed", "1", "--out", "x", "--user", "ana", "--user-seed", "2"],
+                ["--trials", "3", "--seed", "1", "--out", "x", "--user", "ana", "--population"],
                 ["--trials", "3", "--seed", "1", "--out", "x", "--cups", "4"],
                 ["--trials", "3", "--seed", "1", "--out", "x", "--user", "nobody"],
                 ["--kinematics", "k.csv", "--seed", "1", "--out", "x.npz"]):
         with pytest.raises(SystemExit):
             parse_args(bad)
+
+
+def test_population_gives_every_trial_its_own_unnamed_person():
+    from sim.record import population_user
+    from sim.user import NAMED_USERS
+
+    assert parse_args(["--trials", "3", "--seed", "1", "--out", "x", "--population"]).population
+    people = [population_user(1, i) for i in range(40)]
+    assert len({p.name for p in people}) == 40
+    assert not {p.name for p in people} & set(NAMED_USERS)
+    named = {dataclasses.astuple(dataclasses.replace(u, name="")) for u in NAMED_USERS.values()}
+    assert not {dataclasses.astuple(dataclasses.replace(p, name="")) for p in people} & named
+    assert population_user(1, 7) == population_user(1, 7) and population_user(2, 7) != population_user(1, 7)
+
+
+def test_population_keeps_the_scene_and_reach_draws(trial):
+    # the same trial with --population: same scene, target and grasp; another person
+    maker = TrialMaker(RecordConfig(out=Path("unused"), trials=1, frames=12, population=True))
+    try:
+        other = maker.make(11, 3)
+    finally:
+        maker.close()
+    assert other["scene_seed"] == trial["scene_seed"] and other["target_index"] == trial["target_index"]
+    assert other["grasp_type"] == trial["grasp_type"]
+    assert other["user_style"]["name"].startswith("population-") and other["user_style"] != trial["user_style"]
 
 
 def test_kinematics_mode_from_human_data(tmp_path):
