@@ -547,6 +547,9 @@ class PickExecutor:
                     and checker.segment_free(d_pre, d_grasp, m, with_target=False)
                     and checker.segment_free(d_grasp, d_lift, m, with_target=False))
 
+        def grasp_clear(d_grasp) -> bool:  # necessary for accept: its pre-grasp -> grasp segment ends here
+            return checker.clearance(d_grasp, query_m=m + 0.01, with_target=False) >= m
+
         def reachable(bases: list[np.ndarray], g: GraspPlan) -> list[np.ndarray]:
             t = g.grasp_pose.translation[:2]
             return [b for b in bases if np.linalg.norm(t - b[:2]) <= self.cfg.max_reach_m]
@@ -615,7 +618,7 @@ class PickExecutor:
                                             + (f" ({msg})" if msg else ""), cup_index, affordance)
                         form_seeds = inverted_seeds if g.hook == "inverted" else seeds
                         rp = place_base(self.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], bc,
-                                        start_xyyaw=start[:3], accept=accept, bases=[base],
+                                        start_xyyaw=start[:3], accept=accept, accept_first=grasp_clear, bases=[base],
                                         torso_m=float(start[3]) if keep_torso else None,
                                         seeds=form_seeds if len(bases) == 1 else form_seeds[:self.cfg.grid_seeds])
                         self.stats["ik_calls"] += rp.ik_calls

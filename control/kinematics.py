@@ -399,7 +399,7 @@ def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
                cfg: BasePlacementConfig = BasePlacementConfig(),
                start_xyyaw: np.ndarray | None = None, accept=None, *,
                bases: list[np.ndarray] | None = None, torso_m: float | None = None,
-               seeds: list[np.ndarray] | None = None) -> ReachPlan:
+               seeds: list[np.ndarray] | None = None, accept_first=None) -> ReachPlan:
     """Where the base must stand so every pose in ``poses`` is reachable with joint margin.
 
     Candidate base poses: ``bases`` if given, else :func:`base_candidates` (the start pose
@@ -410,6 +410,13 @@ def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
     keep ``joint_margin_rad`` from the arm joint limits (and, if given, pass
     ``accept(solutions) -> bool``, e.g. a collision check) wins; otherwise a clear failure
     (unreachable / too close to limits / rejected) is returned.
+
+    The first pose's solution is tested before the other poses are solved: a solution without
+    the joint margin fails the candidate's margin test whatever the others give, and so does one
+    that fails ``accept_first(solution) -> bool`` (a necessary condition of ``accept``, e.g. the
+    grasp configuration itself clears the obstacles), so neither costs the remaining solves. The
+    candidate that wins is the same as without these tests; only a failure's message (which
+    test the rejected candidates failed) can differ.
     """
     start = np.zeros(3) if start_xyyaw is None else np.asarray(start_xyyaw, float)
     target = poses[0].translation
@@ -427,6 +434,13 @@ def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
             calls += 1
             r = kin.ik(poses[0], seed, move_torso=move_torso, max_iterations=cfg.ik_iterations)
             if not r.success:
+                continue
+            first_m = _arm_margin(kin, r.dofs)[0]
+            if first_m < cfg.joint_margin_rad:  # the chain's margin is at most this one's
+                best = first_m if best is None else max(best, first_m)
+                continue
+            if accept_first is not None and not accept_first(r.dofs):
+                rejected += 1
                 continue
             sols, results = [r.dofs], [r]
             for pose in poses[1:]:

@@ -120,6 +120,38 @@ def test_place_base_reaches_a_cup_pose_and_rejects_far_one(kin):
     assert bad.base_xyyaw is None and bad.dofs == []
 
 
+def test_place_base_tests_the_first_solution_before_solving_the_others(kin):
+    """accept_first (a necessary condition of accept on the first pose's solution) and the first
+    solution's joint margin reject a candidate before its other poses are solved: the same base
+    and solutions win, with fewer IK solves; and a search that finds nothing still says why."""
+    from control.grasps import hand_rotation
+    from control.kinematics import base_candidates
+
+    R = hand_rotation(np.array([1.0, 0, 0]))
+    g = pin.SE3(R, np.array([0.62, -0.05, 0.9]))
+    poses = [g, pin.SE3(R, g.translation - [0.06, 0, 0]), pin.SE3(R, g.translation + [0, 0, 0.05])]
+    cfg = BasePlacementConfig()
+    bases = base_candidates(g.translation[:2], np.zeros(3), cfg)[:12]
+    for threshold, succeeds in ((-1.0, True), (1.0, True), (3.0, False)):
+        def ok(d, th=threshold):  # a stand-in for "this configuration clears the obstacles"
+            return d[9] > th if th < 0 else d[10] > th
+
+        def accept(sols, ok=ok):
+            return all(ok(s) for s in sols)
+
+        kin._solved.clear()
+        plain = place_base(kin, poses, cfg, np.zeros(3), accept=accept, bases=bases)
+        kin._solved.clear()
+        early = place_base(kin, poses, cfg, np.zeros(3), accept=accept, bases=bases, accept_first=ok)
+        assert plain.success == early.success == succeeds
+        assert early.ik_calls < plain.ik_calls
+        if succeeds:
+            assert np.array_equal(plain.base_xyyaw, early.base_xyyaw)
+            assert all(np.array_equal(a, b) for a, b in zip(plain.dofs, early.dofs, strict=True))
+        else:
+            assert "rejected" in early.message and early.dofs == []
+
+
 def test_inverted_hook_is_reachable_and_its_thumb_clears_the_table(kin, pb_robot):
     """The inverted handle hook (hand upside down) is reachable from the start pose with joint
     margin via INVERTED_HAND_READY_POSTURES, and its lowest point -- the open thumb -- lies

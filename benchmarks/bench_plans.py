@@ -1,0 +1,86 @@
+"""Where one pickup episode's planning goes: every grasp search it runs, with its counted work.
+
+    python -m benchmarks.bench_plans [--seed 300] [--trial 7] [--mode proactive] [--json OUT]
+
+Runs trial ``--trial`` of ``python -m scenarios.pickup --seed S`` (default settings, the shipped
+planner experience restored first, as a fresh process has it) and prints one line per
+``PickExecutor.plan_pick`` call: the cup and grasp affordance, from a standstill or from a moving state,
+the outcome, IK calls and iterations, collision queries, and wall time; then the episode's
+completion and wall time. IK iterations and queries are deterministic (the same on any machine
+and load); wall times are not. docs/notes/issue-7.md uses it for the slow episodes' searches.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from control import executor as executor_module
+from control.executor import restore_via_library
+from control.experience import shipped_experience
+from scenarios import pickup
+
+
+@dataclass
+class PlansConfig:
+    seed: int = 300
+    trial: int = 7
+    mode: str = "proactive"
+    json: Path | None = None
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seed", type=int, default=PlansConfig.seed)
+    ap.add_argument("--trial", type=int, default=PlansConfig.trial)
+    ap.add_argument("--mode", choices=("reactive", "proactive", "oracle", "hedge"), default=PlansConfig.mode)
+    ap.add_argument("--json", type=Path, default=None)
+    cfg = PlansConfig(**vars(ap.parse_args(argv)))
+    if cfg.trial < 0:
+        ap.error("--trial must be >= 0")
+    run_cfg = pickup.parse_args(["--seed", str(cfg.seed), "--trials", str(cfg.trial + 1)])
+    models, trials = pickup.load_models(run_cfg), pickup.load_trials(run_cfg)
+    restore_via_library(shipped_experience())
+
+    plans = []
+    plan_pick = executor_module.PickExecutor.plan_pick
+
+    def counted(self, est, affordance, start_dofs, cup_index, *args, **kwargs):
+        estimates = args[0] if args else kwargs["estimates"]
+        velocity = args[1] if len(args) > 1 else kwargs.get("start_velocity")
+        checker = self.checker_for(estimates)  # the one plan_pick uses (built once per perception)
+        q0, it0, calls0, t0 = checker.n_queries, self.kin.n_iterations, self.stats["ik_calls"], time.perf_counter()
+        plan = plan_pick(self, est, affordance, start_dofs, cup_index, *args, **kwargs)
+        row = {"cup": int(cup_index), "affordance": affordance,
+               "from_standstill": velocity is None or not any(abs(float(v)) > 1e-9 for v in velocity),
+               "success": bool(plan.success), "ik_calls": self.stats["ik_calls"] - calls0,
+               "ik_iterations": self.kin.n_iterations - it0, "collision_queries": checker.n_queries - q0,
+               "wall_s": time.perf_counter() - t0, "message": "planned" if plan.success else plan.message}
+        plans.append(row)
+        print(f"  plan cup {row['cup']} {affordance:6s} {'still ' if row['from_standstill'] else 'moving'} "
+              f"{'ok  ' if plan.success else 'FAIL'} IK calls {row['ik_calls']:5d} iterations {row['ik_iterations']:6d} "
+              f"queries {row['collision_queries']:6d} "
+              f"wall {row['wall_s']:.2f} s" + ("" if plan.success else f"  ({plan.message[:70]})"), flush=True)
+        return plan
+
+    executor_module.PickExecutor.plan_pick = counted
+    try:
+        t0 = time.perf_counter()
+        ep = pickup.run_episode(trials[cfg.trial], cfg.trial, cfg.mode, run_cfg, models)
+        wall = time.perf_counter() - t0
+    finally:
+        executor_module.PickExecutor.plan_pick = plan_pick
+    print(f"seed {cfg.seed} trial {cfg.trial} {cfg.mode}: completion {ep['completion_s']} s, wall {wall:.2f} s, "
+          f"{len(plans)} plans, IK iterations {sum(p['ik_iterations'] for p in plans)}, "
+          f"planning wall {sum(p['wall_s'] for p in plans):.2f} s")
+    if cfg.json:
+        cfg.json.write_text(json.dumps({"config": {**vars(cfg), "json": str(cfg.json)}, "completion_s": ep["completion_s"],
+                                        "wall_s": wall, "plans": plans}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
