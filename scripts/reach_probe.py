@@ -150,7 +150,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     cfg = ProbeConfig(**vars(ap.parse_args(argv)))
     if cfg.people not in ("recorded", "population"):
-        user_style(cfg.people)  # a clear error for an unknown name
+        try:
+            user_style(cfg.people)
+        except ValueError as exc:
+            ap.error(str(exc))
     if cfg.people != "recorded" and cfg.resample == 0:
         ap.error("--people other than 'recorded' needs --resample N (fresh reaches)")
     if any(not 2 <= k <= 16 for k in cfg.frames):

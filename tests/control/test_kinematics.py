@@ -132,9 +132,11 @@ def test_place_base_tests_the_first_solution_before_solving_the_others(kin):
     poses = [g, pin.SE3(R, g.translation - [0.06, 0, 0]), pin.SE3(R, g.translation + [0, 0, 0.05])]
     cfg = BasePlacementConfig()
     bases = base_candidates(g.translation[:2], np.zeros(3), cfg)[:12]
-    for threshold, succeeds in ((-1.0, True), (1.0, True), (3.0, False)):
-        def ok(d, th=threshold):  # a stand-in for "this configuration clears the obstacles"
-            return d[9] > th if th < 0 else d[10] > th
+    # a stand-in for "this configuration clears the obstacles": a joint above a threshold (arm_6
+    # > -1 and arm_7 > 1 reject the first candidates and pass a later one; arm_7 > 3 rejects all)
+    for joint, threshold, succeeds in ((9, -1.0, True), (10, 1.0, True), (10, 3.0, False)):
+        def ok(d, j=joint, th=threshold):
+            return d[j] > th
 
         def accept(sols, ok=ok):
             return all(ok(s) for s in sols)

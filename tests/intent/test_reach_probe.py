@@ -26,13 +26,14 @@ def _camera() -> np.ndarray:
     return T
 
 
-def _trials(n: int, seed: int) -> list[dict]:
+def _trials(n: int, seed: int, targets: list[int] | None = None) -> list[dict]:
+    """Two cups, 0 to the robot's right (-y), 1 to its left; ana reaches for the target."""
     rng = np.random.default_rng(seed)
     style, T = user_style("ana"), _camera()
     out = []
-    for _ in range(n):
+    for k in range(n):
         cups = np.stack([rng.uniform(0.8, 1.0, 2), [-0.25, 0.25] + rng.uniform(-0.05, 0.05, 2), [0.75, 0.75]], 1)
-        target = int(rng.integers(2))
+        target = int(rng.integers(2)) if targets is None else targets[k]
         goal_world = cups[target] + [0, 0, 0.05]
         goal = ReachGoal(perceived_target_m(goal_world, T, style), "wrap", 0.08)
         grip = generate_reach(style, goal, rng, n_frames=16)["grip_center_m"]
@@ -55,11 +56,13 @@ def test_probe_reads_the_target_from_the_path_and_nothing_else():
 
 
 def test_resampled_reaches_go_to_the_recorded_target():
-    trials = _trials(3, 3)
-    cfg = reach_probe.ProbeConfig(Path("unused"), [], people="population", resample=4)
+    trials = _trials(4, 3, targets=[0, 1, 0, 1])
+    cfg = reach_probe.ProbeConfig(Path("unused"), [], people="population", resample=5)
     paths = reach_probe.reach_paths(trials, cfg, np.random.default_rng(0))
-    assert len(paths) == 12 and [t for _, _, t in paths] == [tr["target"] for tr in trials for _ in range(4)]
-    # the population's people differ, so do their paths; every one heads for the same side
+    assert len(paths) == 20 and [t for _, _, t in paths] == [t for t in (0, 1, 0, 1) for _ in range(5)]
+    # the population's people differ, so do their paths; each heads for its scene's target:
+    # every reach to the left cup ends up further left by frame 15 than every reach to the right one
     assert not np.allclose(paths[0][0], paths[1][0])
-    for (p, _, t) in paths:
-        assert np.sign(p[15, 1] - p[0, 1]) == (1 if t == 1 else -1) or abs(p[15, 1]) < 0.02
+    left = [p[15, 1] for p, _, t in paths if t == 1]
+    right = [p[15, 1] for p, _, t in paths if t == 0]
+    assert min(left) > max(right) + 0.02
