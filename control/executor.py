@@ -48,6 +48,7 @@ from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, gras
 from control.kinematics import (
     ARM_JOINT_NAMES,
     DOF_NAMES,
+    HAND_FRAME,
     INVERTED_HAND_READY_POSTURES,
     READY_POSTURES,
     BasePlacementConfig,
@@ -70,6 +71,11 @@ from control.motion import plan as ruckig_plan
 from control.perception import CupEstimate, estimate_cups, estimation_errors
 
 MAX_REMEMBERED_ANSWERS = 200_000  # clearance answers a checker keeps (~60 MB at most; an episode asks < 100k)
+# How far the hand's collision elements can lie from where a grasp pose puts them once the IK has
+# solved for it: the IK stops within 0.1 mm and 1e-3 rad, and the elements lie within 0.18 m of
+# the hand frame (0.28 mm); a hand that comes closer than the clearance minus this to an obstacle
+# at the exact grasp pose comes closer than the clearance at the solved one.
+HAND_POSE_TOLERANCE_M = 0.001
 TORSO_DOF = DOF_NAMES.index("torso_lift_joint")  # in the 11 planned dofs (x, y, yaw, torso, 7 arm joints)
 PART_LINK = {"handle": 1, "wrap": -1}  # cup multibody link of each graspable affordance
 # Via chains of RRT-Connect paths: the package's shipped experience (control.experience,
@@ -332,6 +338,9 @@ class ClearanceChecker:
         self._element_joint = np.array(joints)
         self._arm_element = np.array(arm)
         self._moving_joints = sorted(set(joints) - {0})
+        hand = m.frames[m.getFrameId(HAND_FRAME)]
+        self._joint_in_hand = hand.placement.inverse()  # the hand's parent joint, seen from the hand frame
+        self._hand_elements = np.flatnonzero(self._element_joint == hand.parentJoint)  # wrist, palm, fingers
 
     def set_target(self, target: int | None) -> None:
         self.target = target
@@ -372,6 +381,15 @@ class ClearanceChecker:
         T = placements[self._element_joint]  # (elements, 3, 4)
         c = self._centre_h
         centre = [T[:, r, 0] * c[:, 0] + T[:, r, 1] * c[:, 1] + T[:, r, 2] * c[:, 2] + T[:, r, 3] for r in range(3)]
+        return self._nearest(key, centre, None, query_m, with_target)
+
+    def _nearest(self, key: tuple, centre: list[np.ndarray], elements: np.ndarray | None, query_m: float,
+                 with_target: bool, joint: pin.SE3 | None = None) -> float:
+        """The smallest distance (at most ``query_m``) of robot ``elements`` (None: all), whose
+        bounding-sphere centres are ``centre`` (x, y, z arrays, world), to the obstacles; their
+        placements are the last forward kinematics', or ``joint`` times their own (hand elements
+        placed by :meth:`hand_clearance`). Remembered under ``key``."""
+        sel = slice(None) if elements is None else elements
         # signed distance of each bounding sphere to each obstacle's bounding box: a lower
         # bound on the element / obstacle distance
         e = [np.maximum(self._obstacle_lo[r] - centre[r][:, None], centre[r][:, None] - self._obstacle_hi[r])
@@ -379,22 +397,39 @@ class ClearanceChecker:
         outside = np.sqrt(np.maximum(e[0], 0.0) ** 2 + np.maximum(e[1], 0.0) ** 2 + np.maximum(e[2], 0.0) ** 2)
         inside = np.minimum(np.maximum(np.maximum(e[0], e[1]), e[2]), 0.0)
         slack = self._slack(with_target)
-        bound = outside + inside - self._radius_margin + slack
-        elements, obstacles = np.nonzero((bound < query_m) & self._has_pair)
+        bound = outside + inside - self._radius_margin[sel] + slack
+        rows, obstacles = np.nonzero((bound < query_m) & self._has_pair[sel])
         best = query_m
-        if len(elements):
-            bound = bound[elements, obstacles]
+        if len(rows):
+            bound = bound[rows, obstacles]
             pin.updateGeometryPlacements(self.model, self.data, self.gmodel, self.gdata)
             for n in np.argsort(bound, kind="stable"):
                 if bound[n] >= best:
                     break  # no pair left can come closer
-                g, k = elements[n], obstacles[n]
+                g, k = (rows[n] if elements is None else int(elements[rows[n]])), obstacles[n]
+                if joint is not None:
+                    self.gdata.oMg[g] = joint * self.gmodel.geometryObjects[g].placement
                 d = pin.computeDistance(self.gmodel, self.gdata, int(self._pair[g, k])).min_distance
                 best = min(best, d - self._margin[g] + slack[k])
         if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
             self._answers.clear()
         self._answers[key] = float(best)
         return float(best)
+
+    def hand_clearance(self, hand_pose: pin.SE3, query_m: float = 0.1, with_target: bool = True) -> float:
+        """Smallest distance from the hand's own elements (those its frame's parent joint carries:
+        wrist, palm, fingers) to the obstacles, at most ``query_m``, with the hand frame at
+        ``hand_pose`` whatever the arm does: every configuration that puts the hand there has a
+        :meth:`clearance` no larger. Counted and remembered like :meth:`clearance`."""
+        self.n_queries += 1
+        key = ("hand", hand_pose.homogeneous.tobytes(), query_m, with_target, self._target_role, self.target_slack_m)
+        known = self._answers.get(key)
+        if known is not None:
+            return known
+        joint = hand_pose * self._joint_in_hand
+        centre = self._centre_h[self._hand_elements] @ joint.homogeneous[:3].T  # (hand elements, 3)
+        return self._nearest(key, [centre[:, 0], centre[:, 1], centre[:, 2]], self._hand_elements, query_m,
+                             with_target, joint)
 
     def segment_clearance(self, d0: np.ndarray, d1: np.ndarray, n: int = 24) -> float:
         return min(self.clearance(d0 + (d1 - d0) * s) for s in np.linspace(0.0, 1.0, n))
@@ -550,6 +585,14 @@ class PickExecutor:
         def grasp_clear(d_grasp) -> bool:  # necessary for accept: its pre-grasp -> grasp segment ends here
             return checker.clearance(d_grasp, query_m=m + 0.01, with_target=False) >= m
 
+        hand_blocked: dict[int, bool] = {}
+
+        def hand_in_contact(g: GraspPlan) -> bool:  # no base or arm posture can make grasp_clear true
+            if id(g) not in hand_blocked:
+                d = checker.hand_clearance(g.grasp_pose, query_m=m + 0.01, with_target=False)
+                hand_blocked[id(g)] = d < m - HAND_POSE_TOLERANCE_M
+            return hand_blocked[id(g)]
+
         def reachable(bases: list[np.ndarray], g: GraspPlan) -> list[np.ndarray]:
             t = g.grasp_pose.translation[:2]
             return [b for b in bases if np.linalg.norm(t - b[:2]) <= self.cfg.max_reach_m]
@@ -616,6 +659,9 @@ class PickExecutor:
                             return PickPlan(False, f"no {affordance} grasp for cup {cup_index} found within the "
                                             f"{work_limit_s:.0f} s planning limit"
                                             + (f" ({msg})" if msg else ""), cup_index, affordance)
+                        if hand_in_contact(g):
+                            msg = msg or f"every {g.affordance} grasp's hand would touch a known obstacle"
+                            continue
                         form_seeds = inverted_seeds if g.hook == "inverted" else seeds
                         rp = place_base(self.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], bc,
                                         start_xyyaw=start[:3], accept=accept, accept_first=grasp_clear, bases=[base],

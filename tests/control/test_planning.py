@@ -51,6 +51,44 @@ def test_clearance_matches_pybullet_closest_points(scene):
     ch.close()
 
 
+def test_hand_clearance_is_the_hands_share_of_the_clearance(scene):
+    """hand_clearance(hand pose) is the exact distance of the hand's own elements (wrist, palm,
+    fingers) to the obstacles -- so no configuration with that hand pose has more clearance --
+    and moving the hand by the IK's tolerance changes it by less than HAND_POSE_TOLERANCE_M."""
+    import pinocchio as pin
+
+    from control.executor import HAND_POSE_TOLERANCE_M
+
+    est = estimate_cups(scene.reset(1004))
+    ex = PickExecutor(scene)
+    ch = ex.checker_for(est)
+    ch.set_target(1)
+    kin = ex.kin
+    rng = np.random.default_rng(2)
+    slack = ch._slack(False)
+    near = 0
+    for _ in range(150):
+        d = np.concatenate([rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.4, 0.4, 1), rng.uniform(kin.lower[3:], kin.upper[3:])])
+        pose = kin.hand_pose(d)
+        hand = ch.hand_clearance(pose, query_m=0.05, with_target=False)
+        assert hand >= ch.clearance(d, query_m=0.05, with_target=False) - 2e-6
+        # exhaustively, over the hand's elements at this configuration
+        q = ch._q.copy()
+        q[ch._root_iq:ch._root_iq + 4] = [d[0], d[1], np.cos(d[2]), np.sin(d[2])]
+        q[ch._arm_iq] = d[3:]
+        pin.forwardKinematics(ch.model, ch.data, q)
+        pin.updateGeometryPlacements(ch.model, ch.data, ch.gmodel, ch.gdata)
+        exact = min([0.05] + [pin.computeDistance(ch.gmodel, ch.gdata, int(ch._pair[g, k])).min_distance - ch._margin[g] + slack[k]
+                              for g in ch._hand_elements for k in range(len(ch.obstacles)) if ch._has_pair[g, k]])
+        assert hand == pytest.approx(exact, abs=2e-6)
+        near += hand < 0.05
+        # the IK's tolerance (0.1 mm, 1e-3 rad) moves the answer by less than the allowance
+        shaken = pose * pin.exp6(pin.Motion(rng.normal(size=3) * 1e-4 / np.sqrt(3), rng.normal(size=3) * 1e-3 / np.sqrt(3)))
+        assert abs(ch.hand_clearance(shaken, query_m=0.05, with_target=False) - hand) < HAND_POSE_TOLERANCE_M
+    assert near >= 10  # the hand does come near the table, the cups or the floor
+    ch.close()
+
+
 def test_remembered_clearance_answers_equal_fresh_queries(scene):
     """Repeated questions are answered from memory, for the same target and slack only, and
     every question still counts as a query (the work-counted planning limit)."""
