@@ -435,9 +435,10 @@ def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
             r = kin.ik(poses[0], seed, move_torso=move_torso, max_iterations=cfg.ik_iterations)
             if not r.success:
                 continue
-            first_m = _arm_margin(kin, r.dofs)[0]
-            if first_m < cfg.joint_margin_rad:  # the chain's margin is at most this one's
-                best = first_m if best is None else max(best, first_m)
+            arm_m = _arm_margin(kin, r.dofs)[0]
+            if arm_m < cfg.joint_margin_rad:  # the chain's margin is at most this one's
+                if best is None or arm_m > best:
+                    best = arm_m
                 continue
             if accept_first is not None and not accept_first(r.dofs):
                 rejected += 1
@@ -452,7 +453,7 @@ def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
                 results.append(rr)
             if len(sols) < len(poses):
                 continue
-            arm_m = min(_arm_margin(kin, s)[0] for s in sols)
+            arm_m = min([arm_m] + [_arm_margin(kin, s)[0] for s in sols[1:]])  # (the first one's is known)
             if arm_m >= cfg.joint_margin_rad:
                 if accept is None or accept(sols):
                     return ReachPlan(True, np.asarray(base, float)[:3].copy(), sols, results, arm_m, "reachable",
