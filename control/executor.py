@@ -294,6 +294,9 @@ class ClearanceChecker:
                 n_pairs += 1
         self._has_pair = self._pair >= 0
         self.gdata = pin.GeometryData(self.gmodel)
+        # the obstacles never move: placed once (a query places the robot's elements)
+        pin.updateGeometryPlacements(self.model, self.data, self.gmodel, self.gdata, pin.neutral(self.model))
+        self._obstacle_lo3, self._obstacle_hi3 = self._obstacle_lo[:, None, :], self._obstacle_hi[:, None, :]
         self.target_slack_m = 0.0
         self.target: int | None = None
         self.set_target(target)
@@ -341,18 +344,27 @@ class ClearanceChecker:
         hand = m.frames[m.getFrameId(HAND_FRAME)]
         self._joint_in_hand = hand.placement.inverse()  # the hand's parent joint, seen from the hand frame
         self._hand_elements = np.flatnonzero(self._element_joint == hand.parentJoint)  # wrist, palm, fingers
+        self._element_rows = np.arange(len(joints))
+        self._element_placement = [go.placement.copy() for go in self.gmodel.geometryObjects]  # in the parent joint
+        self._placements = np.zeros((m.njoints, 3, 4))  # each joint's world placement (rows 0-2), per query
+        self._placements[0] = np.eye(3, 4)
 
     def set_target(self, target: int | None) -> None:
         self.target = target
         self._target_role = None if target is None else f"cup{target}"
 
-    def _slack(self, with_target: bool) -> np.ndarray:
-        """Per obstacle: what its distance counts extra (the target's slack; inf: ignored)."""
+    def _slack(self, with_target: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per obstacle: what its distance counts extra (the target's slack; inf: ignored); and
+        per robot element (all, the hand's) and obstacle, what a bounding box's distance to the
+        element's sphere centre counts in the element / obstacle lower bound: minus the sphere
+        radius and the mesh margin, plus the slack (inf where the pair is not checked)."""
         key = (self._target_role, self.target_slack_m, with_target)
         s = self._slack_cache.get(key)
         if s is None:
             extra = self.target_slack_m if with_target else np.inf
-            s = np.array([extra if r == self._target_role else 0.0 for r in self.roles])
+            slack = np.array([extra if r == self._target_role else 0.0 for r in self.roles])
+            offset = np.where(self._has_pair, slack - self._radius_margin, np.inf)
+            s = (slack, offset, offset[self._hand_elements])
             self._slack_cache[key] = s
         return s
 
@@ -374,41 +386,41 @@ class ClearanceChecker:
         q[i:i + 4] = [dofs[0], dofs[1], np.cos(dofs[2]), np.sin(dofs[2])]
         q[self._arm_iq] = dofs[3:]
         pin.forwardKinematics(self.model, self.data, q)
-        placements = np.empty((self.model.njoints, 3, 4))
-        placements[0] = np.eye(3, 4)
+        placements, oMi = self._placements, self.data.oMi
         for j in self._moving_joints:
-            placements[j] = self.data.oMi[j].homogeneous[:3]
-        T = placements[self._element_joint]  # (elements, 3, 4)
-        c = self._centre_h
-        centre = [T[:, r, 0] * c[:, 0] + T[:, r, 1] * c[:, 1] + T[:, r, 2] * c[:, 2] + T[:, r, 3] for r in range(3)]
+            placements[j] = oMi[j].homogeneous[:3]
+        # every element's bounding-sphere centre in the world: its joint's placement times its
+        # local centre (all joints x all centres in one product, then each element's own)
+        centre = (placements @ self._centre_h.T)[self._element_joint, :, self._element_rows]  # (elements, 3)
         return self._nearest(key, centre, None, query_m, with_target)
 
-    def _nearest(self, key: tuple, centre: list[np.ndarray], elements: np.ndarray | None, query_m: float,
+    def _nearest(self, key: tuple, centre: np.ndarray, elements: np.ndarray | None, query_m: float,
                  with_target: bool, joint: pin.SE3 | None = None) -> float:
         """The smallest distance (at most ``query_m``) of robot ``elements`` (None: all), whose
-        bounding-sphere centres are ``centre`` (x, y, z arrays, world), to the obstacles; their
+        bounding-sphere centres are ``centre`` (elements x 3, world), to the obstacles; their
         placements are the last forward kinematics', or ``joint`` times their own (hand elements
-        placed by :meth:`hand_clearance`). Remembered under ``key``."""
-        sel = slice(None) if elements is None else elements
+        placed by :meth:`hand_clearance`; the obstacles are placed once, when the checker is
+        built). Remembered under ``key``."""
+        slack, offset, hand_offset = self._slack(with_target)
         # signed distance of each bounding sphere to each obstacle's bounding box: a lower
         # bound on the element / obstacle distance
-        e = [np.maximum(self._obstacle_lo[r] - centre[r][:, None], centre[r][:, None] - self._obstacle_hi[r])
-             for r in range(3)]
-        outside = np.sqrt(np.maximum(e[0], 0.0) ** 2 + np.maximum(e[1], 0.0) ** 2 + np.maximum(e[2], 0.0) ** 2)
-        inside = np.minimum(np.maximum(np.maximum(e[0], e[1]), e[2]), 0.0)
-        slack = self._slack(with_target)
-        bound = outside + inside - self._radius_margin[sel] + slack
-        rows, obstacles = np.nonzero((bound < query_m) & self._has_pair[sel])
+        c = centre.T[:, :, None]  # (3, elements, 1)
+        e = np.maximum(self._obstacle_lo3 - c, c - self._obstacle_hi3)  # (3, elements, obstacles)
+        bound = np.sqrt(np.square(np.maximum(e, 0.0)).sum(axis=0))  # outside the box
+        bound += np.minimum(e.max(axis=0), 0.0)  # inside it
+        bound += offset if elements is None else hand_offset
+        rows, obstacles = np.nonzero(bound < query_m)
         best = query_m
         if len(rows):
             bound = bound[rows, obstacles]
-            pin.updateGeometryPlacements(self.model, self.data, self.gmodel, self.gdata)
+            if joint is None:
+                pin.updateGeometryPlacements(self.model, self.data, self.gmodel, self.gdata)
             for n in np.argsort(bound, kind="stable"):
                 if bound[n] >= best:
                     break  # no pair left can come closer
                 g, k = (rows[n] if elements is None else int(elements[rows[n]])), obstacles[n]
                 if joint is not None:
-                    self.gdata.oMg[g] = joint * self.gmodel.geometryObjects[g].placement
+                    self.gdata.oMg[g] = joint * self._element_placement[g]
                 d = pin.computeDistance(self.gmodel, self.gdata, int(self._pair[g, k])).min_distance
                 best = min(best, d - self._margin[g] + slack[k])
         if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
@@ -428,8 +440,7 @@ class ClearanceChecker:
             return known
         joint = hand_pose * self._joint_in_hand
         centre = self._centre_h[self._hand_elements] @ joint.homogeneous[:3].T  # (hand elements, 3)
-        return self._nearest(key, [centre[:, 0], centre[:, 1], centre[:, 2]], self._hand_elements, query_m,
-                             with_target, joint)
+        return self._nearest(key, centre, self._hand_elements, query_m, with_target, joint)
 
     def segment_clearance(self, d0: np.ndarray, d1: np.ndarray, n: int = 24) -> float:
         return min(self.clearance(d0 + (d1 - d0) * s) for s in np.linspace(0.0, 1.0, n))

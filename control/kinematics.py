@@ -44,6 +44,11 @@ BASE_XY_BOUND_M = 5.0
 BASE_YAW_BOUND_RAD = np.pi
 
 
+try:  # the gufunc behind np.linalg.eigh (see _eigh)
+    from numpy.linalg._umath_linalg import eigh_lo as _eigh_lo
+except ImportError:  # pragma: no cover - another NumPy layout: the public wrapper
+    _eigh_lo = None
+
 MAX_REMEMBERED_IK = 100_000  # IK answers a TiagoKinematics keeps (~60 MB at most; a hard episode asks ~10k)
 
 
@@ -212,13 +217,15 @@ class TiagoKinematics:
         arm_iq, arm_lo, arm_hi = self._arm_iq, self.lower[3:], self.upper[3:]
         w = np.array([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])  # task weights (diagonal)
         w_col = w[:, None]
+        weighted = rot_weight != 1.0  # (a weight of 1 changes nothing: x * 1.0 == x)
+        oMf = data.oMf
         best = (np.inf, q.copy(), np.inf, np.inf)
         it = best_it = 0
         halved = False
         for it in range(1, max_iterations + 1):
             pin.forwardKinematics(m, data, q)
             pin.updateFramePlacement(m, data, fid)
-            iMd = data.oMf[fid].actInv(target)
+            iMd = oMf[fid].actInv(target)
             err = pin.log(iMd).vector  # in the local frame
             ep, er = err[:3], err[3:]
             pe, re = math.sqrt(ep.dot(ep)), math.sqrt(er.dot(er))  # (what np.linalg.norm computes)
@@ -242,7 +249,7 @@ class TiagoKinematics:
                 break  # no progress for 20 iterations (limit or singularity): report failure
             J = pin.computeFrameJacobian(m, data, q, fid, pin.ReferenceFrame.LOCAL)
             J = -pin.Jlog6(iMd.inverse()) @ J
-            Jw, e = w_col * J[:, cols], w * err
+            Jw, e = (w_col * J[:, cols], w * err) if weighted else (J[:, cols], err)
             if move_base:
                 d_now = self.dofs_from_q(q)
                 now_sel = d_now[sel]
@@ -287,6 +294,18 @@ class TiagoKinematics:
 _RANK_EIGENVALUE_RATIO = 1e-10
 
 
+def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.linalg.eigh(a)`` of a real symmetric matrix: the same LAPACK routine, called without
+    the wrapper's checks (half of its cost on these 6 x 6 matrices, the IK's most frequent call);
+    the wrapper itself wherever the routine did not converge (it then raises ``LinAlgError``)."""
+    if _eigh_lo is None:
+        return np.linalg.eigh(a)
+    lam, Q = _eigh_lo(a, signature="d->dd")
+    if lam[0] != lam[0]:  # NaN: no convergence (NumPy warns)
+        return np.linalg.eigh(a)
+    return lam, Q
+
+
 def _damped_step(Jr: np.ndarray, e: np.ndarray, posture: np.ndarray, damping: float,
                  posture_gain: float) -> np.ndarray:
     """One damped-least-squares step with a null-space posture term:
@@ -300,7 +319,7 @@ def _damped_step(Jr: np.ndarray, e: np.ndarray, posture: np.ndarray, damping: fl
     ``np.linalg.pinv`` would keep it), and ~3x cheaper than its SVD plus an ``inv`` (the IK's
     main cost).
     """
-    lam, Q = np.linalg.eigh(Jr @ Jr.T)
+    lam, Q = _eigh(Jr @ Jr.T)
     task = Jr.T @ (Q @ ((Q.T @ e) / (lam + damping)))
     QtJ = Q.T @ Jr
     if lam[0] <= _RANK_EIGENVALUE_RATIO * lam[-1]:

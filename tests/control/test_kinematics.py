@@ -106,6 +106,29 @@ def test_remembered_ik_answers_equal_fresh_solves_and_count_their_work():
         assert np.array_equal(r.dofs, r0.dofs) and r.iterations == r0.iterations
 
 
+def test_eigh_is_numpys_eigh_bit_for_bit_and_raises_where_it_does():
+    """The IK's direct call of NumPy's symmetric eigensolver gives exactly np.linalg.eigh's
+    answer (the IK's results, and with them every plan, do not change), and a matrix it cannot
+    decompose raises LinAlgError as np.linalg.eigh does."""
+    import warnings
+
+    import pytest
+
+    from control.kinematics import _eigh
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        J = rng.normal(size=(6, 8)) * rng.uniform(0.0, 1.0, size=8)  # columns frozen / scaled as in the IK
+        A = J @ J.T
+        lam, Q = _eigh(A)
+        lam_ref, Q_ref = np.linalg.eigh(A)
+        assert np.array_equal(lam, lam_ref) and np.array_equal(Q, Q_ref)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        with pytest.raises(np.linalg.LinAlgError):
+            _eigh(np.full((6, 6), np.nan))
+
+
 def test_place_base_reaches_a_cup_pose_and_rejects_far_one(kin):
     R = hand_rotation(np.array([1.0, 0, 0]))
     near = pin.SE3(R, np.array([0.62, -0.05, 0.9]))

@@ -65,7 +65,7 @@ def test_hand_clearance_is_the_hands_share_of_the_clearance(scene):
     ch.set_target(1)
     kin = ex.kin
     rng = np.random.default_rng(2)
-    slack = ch._slack(False)
+    slack = ch._slack(False)[0]
     near = 0
     for _ in range(150):
         d = np.concatenate([rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.4, 0.4, 1), rng.uniform(kin.lower[3:], kin.upper[3:])])
