@@ -35,6 +35,7 @@ other cups.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import time
 
@@ -344,6 +345,24 @@ class ClearanceChecker:
         hand = m.frames[m.getFrameId(HAND_FRAME)]
         self._joint_in_hand = hand.placement.inverse()  # the hand's parent joint, seen from the hand frame
         self._hand_elements = np.flatnonzero(self._element_joint == hand.parentJoint)  # wrist, palm, fingers
+        # the forearm's links below the wrist: arm_6 turns with arm_7 only, arm_5 with arm_6 and
+        # arm_7, both about axes through the wrist centre (the two joints' common origin), so
+        # with the hand frame at a pose they move only with those two joints (forearm_blocked)
+        j5, j6, j7 = (m.getJointId(f"arm_{k}_joint") for k in (5, 6, 7))
+        if hand.parentJoint != j7 or np.linalg.norm(m.jointPlacements[j7].translation) > 1e-12:
+            raise ValueError("the checker expects the hand frame on arm_7_joint, at the wrist centre")
+        self._wrist_joints = (j5, j6, j7)
+        self._wrist_placements = (m.jointPlacements[j6].copy(), m.jointPlacements[j7].copy())
+        self._wrist_limits = [(float(m.lowerPositionLimit[m.joints[j].idx_q]), float(m.upperPositionLimit[m.joints[j].idx_q]))
+                              for j in (j6, j7)]
+        self._subset_elements = {"hand": self._hand_elements, "arm_5": np.flatnonzero(self._element_joint == j5),
+                                 "arm_6": np.flatnonzero(self._element_joint == j6)}
+        # how far each of those links' points can lie from the wrist centre (its bounding spheres' reach)
+        wrist_in_j5 = m.jointPlacements[j6].translation
+        self._wrist_reach_m = {
+            name: float(max((np.linalg.norm(self._centre_h[g, :3] - w) + self._radius_margin[g, 0]
+                             for g in self._subset_elements[name]), default=0.0))
+            for name, w in (("arm_5", wrist_in_j5), ("arm_6", np.zeros(3)))}
         self._element_rows = np.arange(len(joints))
         self._element_placement = [go.placement.copy() for go in self.gmodel.geometryObjects]  # in the parent joint
         self._placements = np.zeros((m.njoints, 3, 4))  # each joint's world placement (rows 0-2), per query
@@ -353,18 +372,18 @@ class ClearanceChecker:
         self.target = target
         self._target_role = None if target is None else f"cup{target}"
 
-    def _slack(self, with_target: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _slack(self, with_target: bool) -> tuple[np.ndarray, dict[str | None, np.ndarray]]:
         """Per obstacle: what its distance counts extra (the target's slack; inf: ignored); and
-        per robot element (all, the hand's) and obstacle, what a bounding box's distance to the
-        element's sphere centre counts in the element / obstacle lower bound: minus the sphere
-        radius and the mesh margin, plus the slack (inf where the pair is not checked)."""
+        per robot element (all: None, or a subset's) and obstacle, what a bounding box's distance
+        to the element's sphere centre counts in the element / obstacle lower bound: minus the
+        sphere radius and the mesh margin, plus the slack (inf where the pair is not checked)."""
         key = (self._target_role, self.target_slack_m, with_target)
         s = self._slack_cache.get(key)
         if s is None:
             extra = self.target_slack_m if with_target else np.inf
             slack = np.array([extra if r == self._target_role else 0.0 for r in self.roles])
             offset = np.where(self._has_pair, slack - self._radius_margin, np.inf)
-            s = (slack, offset, offset[self._hand_elements])
+            s = (slack, {None: offset, **{name: offset[rows] for name, rows in self._subset_elements.items()}})
             self._slack_cache[key] = s
         return s
 
@@ -394,21 +413,23 @@ class ClearanceChecker:
         centre = (placements @ self._centre_h.T)[self._element_joint, :, self._element_rows]  # (elements, 3)
         return self._nearest(key, centre, None, query_m, with_target)
 
-    def _nearest(self, key: tuple, centre: np.ndarray, elements: np.ndarray | None, query_m: float,
+    def _nearest(self, key: tuple | None, centre: np.ndarray, subset: str | None, query_m: float,
                  with_target: bool, joint: pin.SE3 | None = None) -> float:
-        """The smallest distance (at most ``query_m``) of robot ``elements`` (None: all), whose
-        bounding-sphere centres are ``centre`` (elements x 3, world), to the obstacles; their
-        placements are the last forward kinematics', or ``joint`` times their own (hand elements
-        placed by :meth:`hand_clearance`; the obstacles are placed once, when the checker is
-        built). Remembered under ``key``."""
-        slack, offset, hand_offset = self._slack(with_target)
+        """The smallest distance (at most ``query_m``) of the robot's elements (``subset``: None
+        for all, else one of ``_subset_elements``), whose bounding-sphere centres are ``centre``
+        (elements x 3, world), to the obstacles; their placements are the last forward
+        kinematics', or ``joint`` times their own (a subset placed by :meth:`hand_clearance` or
+        :meth:`forearm_blocked`; the obstacles are placed once, when the checker is built).
+        Remembered under ``key`` (None: not remembered)."""
+        elements = None if subset is None else self._subset_elements[subset]
+        slack, offsets = self._slack(with_target)
         # signed distance of each bounding sphere to each obstacle's bounding box: a lower
         # bound on the element / obstacle distance
         c = centre.T[:, :, None]  # (3, elements, 1)
         e = np.maximum(self._obstacle_lo3 - c, c - self._obstacle_hi3)  # (3, elements, obstacles)
         bound = np.sqrt(np.square(np.maximum(e, 0.0)).sum(axis=0))  # outside the box
         bound += np.minimum(e.max(axis=0), 0.0)  # inside it
-        bound += offset if elements is None else hand_offset
+        bound += offsets[subset]
         rows, obstacles = np.nonzero(bound < query_m)
         best = query_m
         if len(rows):
@@ -423,9 +444,10 @@ class ClearanceChecker:
                     self.gdata.oMg[g] = joint * self._element_placement[g]
                 d = pin.computeDistance(self.gmodel, self.gdata, int(self._pair[g, k])).min_distance
                 best = min(best, d - self._margin[g] + slack[k])
-        if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
-            self._answers.clear()
-        self._answers[key] = float(best)
+        if key is not None:
+            if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
+                self._answers.clear()
+            self._answers[key] = float(best)
         return float(best)
 
     def hand_clearance(self, hand_pose: pin.SE3, query_m: float = 0.1, with_target: bool = True) -> float:
@@ -440,7 +462,67 @@ class ClearanceChecker:
             return known
         joint = hand_pose * self._joint_in_hand
         centre = self._centre_h[self._hand_elements] @ joint.homogeneous[:3].T  # (hand elements, 3)
-        return self._nearest(key, centre, self._hand_elements, query_m, with_target, joint)
+        return self._nearest(key, centre, "hand", query_m, with_target, joint)
+
+    def forearm_blocked(self, hand_pose: pin.SE3, clearance_m: float, query_m: float = 0.1,
+                        with_target: bool = True, max_evaluations: int = 4000) -> bool:
+        """True only if no wrist posture clears the forearm: with the hand frame at ``hand_pose``,
+        every (arm_6, arm_7) within their limits puts the arm_5 or the arm_6 link closer than
+        ``clearance_m`` to an obstacle, so no configuration with the hand there has a
+        :meth:`clearance` of ``clearance_m`` (whatever the base, torso and other arm joints do).
+
+        Proved by branch and bound over the two joints: in a cell of half-widths (h6, h7) around
+        a posture, a link's points move at most ``reach * (h6 + h7)`` from where they are at the
+        posture (rotations about axes through the wrist centre; ``reach``: the link's farthest
+        point from it; arm_6 turns with arm_7 only), and a distance moves no more than the
+        points, so a cell whose posture's distance plus that is below ``clearance_m`` is blocked
+        throughout. Cells are visited coarse to fine; a posture that clears, or a cell still
+        undecided after ``max_evaluations`` postures or below 0.004 rad, answers False.
+        Counted as one query and remembered like :meth:`clearance`."""
+        self.n_queries += 1
+        key = ("forearm", hand_pose.homogeneous.tobytes(), clearance_m, query_m, with_target, self._target_role,
+               self.target_slack_m, max_evaluations)
+        known = self._answers.get(key)
+        if known is not None:
+            return bool(known)
+        (p6, p7), ((lo6, hi6), (lo7, hi7)) = self._wrist_placements, self._wrist_limits
+        reach5, reach6 = self._wrist_reach_m["arm_5"], self._wrist_reach_m["arm_6"]
+        joint7 = hand_pose * self._joint_in_hand
+        centre5, centre6 = self._centre_h[self._subset_elements["arm_5"]], self._centre_h[self._subset_elements["arm_6"]]
+        arm6_at: dict[float, tuple[float, pin.SE3]] = {}  # arm_6 link distance and joint placement, per arm_7 angle
+
+        def distances(q6: float, q7: float) -> tuple[float, float]:
+            if q7 not in arm6_at:
+                joint6 = joint7 * (p7 * pin.SE3(pin.utils.rotate("z", q7), np.zeros(3))).inverse()
+                d6 = self._nearest(None, centre6 @ joint6.homogeneous[:3].T, "arm_6", query_m, with_target, joint6)
+                arm6_at[q7] = (d6, joint6)
+            d6, joint6 = arm6_at[q7]
+            joint5 = joint6 * (p6 * pin.SE3(pin.utils.rotate("z", q6), np.zeros(3))).inverse()
+            d5 = self._nearest(None, centre5 @ joint5.homogeneous[:3].T, "arm_5", query_m, with_target, joint5)
+            return d5, d6
+
+        n6, n7 = 4, 6  # the first cells: about 0.7 rad square
+        h6, h7 = (hi6 - lo6) / (2 * n6), (hi7 - lo7) / (2 * n7)
+        cells = collections.deque((lo6 + (2 * i + 1) * h6, lo7 + (2 * j + 1) * h7, h6, h7)
+                                  for i in range(n6) for j in range(n7))
+        blocked, evaluations = True, 0
+        while cells:
+            c6, c7, h6, h7 = cells.popleft()
+            d5, d6 = distances(c6, c7)
+            evaluations += 1
+            if min(d5, d6) >= clearance_m:  # this posture clears the forearm
+                blocked = False
+                break
+            if min(d5 + reach5 * (h6 + h7), d6 + reach6 * h7) < clearance_m:
+                continue  # blocked throughout the cell
+            if evaluations + len(cells) + 4 > max_evaluations or h6 + h7 < 0.004:
+                blocked = False  # undecided: not proved
+                break
+            cells.extend((c6 + s6 * h6 / 2, c7 + s7 * h7 / 2, h6 / 2, h7 / 2) for s6 in (-1, 1) for s7 in (-1, 1))
+        if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
+            self._answers.clear()
+        self._answers[key] = float(blocked)
+        return blocked
 
     def segment_clearance(self, d0: np.ndarray, d1: np.ndarray, n: int = 24) -> float:
         return min(self.clearance(d0 + (d1 - d0) * s) for s in np.linspace(0.0, 1.0, n))
@@ -601,7 +683,8 @@ class PickExecutor:
         def hand_in_contact(g: GraspPlan) -> bool:  # no base or arm posture can make grasp_clear true
             if id(g) not in hand_blocked:
                 d = checker.hand_clearance(g.grasp_pose, query_m=m + 0.01, with_target=False)
-                hand_blocked[id(g)] = d < m - HAND_POSE_TOLERANCE_M
+                hand_blocked[id(g)] = d < m - HAND_POSE_TOLERANCE_M or checker.forearm_blocked(
+                    g.grasp_pose, m - HAND_POSE_TOLERANCE_M, query_m=m + 0.01, with_target=False)
             return hand_blocked[id(g)]
 
         def reachable(bases: list[np.ndarray], g: GraspPlan) -> list[np.ndarray]:
@@ -671,7 +754,7 @@ class PickExecutor:
                                             f"{work_limit_s:.0f} s planning limit"
                                             + (f" ({msg})" if msg else ""), cup_index, affordance)
                         if hand_in_contact(g):
-                            msg = msg or f"every {g.affordance} grasp's hand would touch a known obstacle"
+                            msg = msg or f"every {g.affordance} grasp's hand or forearm would touch a known obstacle"
                             continue
                         form_seeds = inverted_seeds if g.hook == "inverted" else seeds
                         rp = place_base(self.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], bc,

@@ -89,6 +89,68 @@ def test_hand_clearance_is_the_hands_share_of_the_clearance(scene):
     ch.close()
 
 
+def test_forearm_blocked_only_where_every_wrist_posture_collides(scene):
+    """forearm_blocked(pose) places the arm_5 / arm_6 links as forward kinematics does for any
+    (arm_6, arm_7) with the hand frame at the pose, and answers True only where every such wrist
+    posture brings them closer than the clearance to an obstacle (checked on a dense grid of
+    postures), so a grasp it drops has no configuration that clears it."""
+    import pinocchio as pin
+
+    est = estimate_cups(scene.reset(1004))
+    ex = PickExecutor(scene)
+    ch = ex.checker_for(est)
+    ch.set_target(1)
+    kin = ex.kin
+    rng = np.random.default_rng(5)
+    j5, j6, j7 = ch._wrist_joints
+    (p6, p7), ((lo6, hi6), (lo7, hi7)) = ch._wrist_placements, ch._wrist_limits
+    hand_id = ch.model.getFrameId("hand_grasping_frame")
+
+    def wrist_links(hand, q6, q7):
+        joint6 = hand * ch._joint_in_hand * (p7 * pin.SE3(pin.utils.rotate("z", q7), np.zeros(3))).inverse()
+        return joint6 * (p6 * pin.SE3(pin.utils.rotate("z", q6), np.zeros(3))).inverse(), joint6
+
+    for _ in range(20):  # the placement formula is the forward kinematics'
+        d = np.concatenate([rng.uniform(-0.2, 0.2, 3), rng.uniform(kin.lower[3:], kin.upper[3:])])
+        q = ch._q.copy()
+        q[ch._root_iq:ch._root_iq + 4] = [d[0], d[1], np.cos(d[2]), np.sin(d[2])]
+        q[ch._arm_iq] = d[3:]
+        pin.forwardKinematics(ch.model, ch.data, q)
+        pin.updateFramePlacements(ch.model, ch.data)
+        joint5, joint6 = wrist_links(ch.data.oMf[hand_id], d[9], d[10])
+        assert np.allclose(joint5.homogeneous, ch.data.oMi[j5].homogeneous, atol=1e-9)
+        assert np.allclose(joint6.homogeneous, ch.data.oMi[j6].homogeneous, atol=1e-9)
+
+    m = 0.014
+    found = {True: 0, False: 0}
+    for _ in range(400):  # hand poses around the cups, approach roughly horizontal
+        cup = est[rng.integers(len(est))]
+        yaw = rng.uniform(-np.pi, np.pi)
+        at = cup.position_m + np.array([*(0.09 * rng.uniform(0.5, 1.5) * np.array([np.cos(yaw), np.sin(yaw)])),
+                                        rng.uniform(0.02, 0.1)])
+        rot = pin.utils.rpyToMatrix(rng.normal(0, 0.3), rng.normal(0, 0.3), yaw + np.pi)
+        pose = pin.SE3(rot, at)
+        if ch.hand_clearance(pose, query_m=m + 0.011, with_target=False) < m:
+            continue  # (the hand alone decides those)
+        blocked = ch.forearm_blocked(pose, m, query_m=m + 0.011, with_target=False)
+        if found[blocked] >= 3:
+            continue
+        found[blocked] += 1
+        if blocked:  # every wrist posture on a grid far finer than the proof's cells collides
+            for q6 in np.linspace(lo6, hi6, 41):
+                for q7 in np.linspace(lo7, hi7, 61):
+                    joint5, joint6 = wrist_links(pose, q6, q7)
+                    d5 = ch._nearest(None, ch._centre_h[ch._subset_elements["arm_5"]] @ joint5.homogeneous[:3].T,
+                                     "arm_5", 0.05, False, joint5)
+                    d6 = ch._nearest(None, ch._centre_h[ch._subset_elements["arm_6"]] @ joint6.homogeneous[:3].T,
+                                     "arm_6", 0.05, False, joint6)
+                    assert min(d5, d6) < m
+        if found[True] >= 3 and found[False] >= 3:
+            break
+    assert found[True] >= 1 and found[False] >= 3  # both answers occur among these poses
+    ch.close()
+
+
 def test_remembered_clearance_answers_equal_fresh_queries(scene):
     """Repeated questions are answered from memory, for the same target and slack only, and
     every question still counts as a query (the work-counted planning limit)."""
