@@ -51,6 +51,25 @@ def test_clearance_matches_pybullet_closest_points(scene):
     ch.close()
 
 
+def _checker_for_cup_1(scene):
+    """The perceived cups of scene 1004, an executor and its checker set up for reaching cup 1."""
+    est = estimate_cups(scene.reset(1004))
+    ex = PickExecutor(scene)
+    ch = ex.checker_for(est)
+    ch.set_target(1)
+    return est, ex, ch
+
+
+def _forward_kinematics(ch, d) -> None:
+    """The checker's model placed at the 11 dofs ``d`` (its joints in ``ch.data``)."""
+    import pinocchio as pin
+
+    q = ch._q.copy()
+    q[ch._root_iq:ch._root_iq + 4] = [d[0], d[1], np.cos(d[2]), np.sin(d[2])]
+    q[ch._arm_iq] = d[3:]
+    pin.forwardKinematics(ch.model, ch.data, q)
+
+
 def test_hand_clearance_is_the_hands_share_of_the_clearance(scene):
     """hand_clearance(hand pose) is the exact distance of the hand's own elements (wrist, palm,
     fingers) to the obstacles -- so no configuration with that hand pose has more clearance --
@@ -59,10 +78,7 @@ def test_hand_clearance_is_the_hands_share_of_the_clearance(scene):
 
     from control.executor import HAND_POSE_TOLERANCE_M
 
-    est = estimate_cups(scene.reset(1004))
-    ex = PickExecutor(scene)
-    ch = ex.checker_for(est)
-    ch.set_target(1)
+    est, ex, ch = _checker_for_cup_1(scene)
     kin = ex.kin
     rng = np.random.default_rng(2)
     slack = ch._slack(False)[0]
@@ -73,10 +89,7 @@ def test_hand_clearance_is_the_hands_share_of_the_clearance(scene):
         hand = ch.hand_clearance(pose, query_m=0.05, with_target=False)
         assert hand >= ch.clearance(d, query_m=0.05, with_target=False) - 2e-6
         # exhaustively, over the hand's elements at this configuration
-        q = ch._q.copy()
-        q[ch._root_iq:ch._root_iq + 4] = [d[0], d[1], np.cos(d[2]), np.sin(d[2])]
-        q[ch._arm_iq] = d[3:]
-        pin.forwardKinematics(ch.model, ch.data, q)
+        _forward_kinematics(ch, d)
         pin.updateGeometryPlacements(ch.model, ch.data, ch.gmodel, ch.gdata)
         exact = min([0.05] + [pin.computeDistance(ch.gmodel, ch.gdata, int(ch._pair[g, k])).min_distance - ch._margin[g] + slack[k]
                               for g in ch._hand_elements for k in range(len(ch.obstacles)) if ch._has_pair[g, k]])
@@ -96,10 +109,7 @@ def test_forearm_blocked_only_where_every_wrist_posture_collides(scene):
     postures), so a grasp it drops has no configuration that clears it."""
     import pinocchio as pin
 
-    est = estimate_cups(scene.reset(1004))
-    ex = PickExecutor(scene)
-    ch = ex.checker_for(est)
-    ch.set_target(1)
+    est, ex, ch = _checker_for_cup_1(scene)
     kin = ex.kin
     rng = np.random.default_rng(5)
     j5, j6, j7 = ch._wrist_joints
@@ -112,10 +122,7 @@ def test_forearm_blocked_only_where_every_wrist_posture_collides(scene):
 
     for _ in range(20):  # the placement formula is the forward kinematics'
         d = np.concatenate([rng.uniform(-0.2, 0.2, 3), rng.uniform(kin.lower[3:], kin.upper[3:])])
-        q = ch._q.copy()
-        q[ch._root_iq:ch._root_iq + 4] = [d[0], d[1], np.cos(d[2]), np.sin(d[2])]
-        q[ch._arm_iq] = d[3:]
-        pin.forwardKinematics(ch.model, ch.data, q)
+        _forward_kinematics(ch, d)
         pin.updateFramePlacements(ch.model, ch.data)
         joint5, joint6 = wrist_links(ch.data.oMf[hand_id], d[9], d[10])
         assert np.allclose(joint5.homogeneous, ch.data.oMi[j5].homogeneous, atol=1e-9)
