@@ -6,7 +6,8 @@ Runs trial ``--trial`` of ``python -m scenarios.pickup --seed S`` (default setti
 planner experience restored first, as a fresh process has it) and prints one line per
 ``PickExecutor.plan_pick`` call: the cup and grasp affordance, from a standstill or from a moving state,
 the outcome, IK calls and iterations, collision queries, and wall time; then the episode's
-completion and wall time. IK iterations and queries are deterministic (the same on any machine
+completion and wall time, and how much of the planning was for the user's cup and how much for
+the others (early commits to a wrong cup and their re-targets). IK iterations and queries are deterministic (the same on any machine
 and load); wall times are not. docs/notes/issue-7.md uses it for the slow episodes' searches.
 """
 
@@ -76,9 +77,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"seed {cfg.seed} trial {cfg.trial} {cfg.mode}: completion {ep['completion_s']} s, wall {wall:.2f} s, "
           f"{len(plans)} plans, IK iterations {sum(p['ik_iterations'] for p in plans)}, "
           f"planning wall {sum(p['wall_s'] for p in plans):.2f} s")
+    # the plans for the user's cup, and for the others (early commits to a wrong cup, re-targets)
+    target = ep.get("target_perceived")  # (the plans number the cups as perceived)
+    other = [p for p in plans if p["cup"] != target]
+    print(f"  for the target (perceived cup {target}): {len(plans) - len(other)} plans, "
+          f"{sum(p['wall_s'] for p in plans if p not in other):.2f} s; for other cups: {len(other)} plans, "
+          f"{sum(p['wall_s'] for p in other):.2f} s, IK iterations {sum(p['ik_iterations'] for p in other)}")
     if cfg.json:
         cfg.json.write_text(json.dumps({"config": {**vars(cfg), "json": str(cfg.json)}, "completion_s": ep["completion_s"],
-                                        "wall_s": wall, "plans": plans}, indent=1))
+                                        "target_perceived": ep.get("target_perceived"), "wall_s": wall, "plans": plans}, indent=1))
     return 0
 
 
