@@ -356,7 +356,11 @@ class BasePlacementConfig:
     standoffs_m: tuple[float, ...] = (0.0, 0.1, 0.2)
     lateral_offsets_m: tuple[float, ...] = (0.0, 0.15, -0.15, 0.3, -0.3)
     yaw_offsets_rad: tuple[float, ...] = (0.0, -0.5, 0.5)
-    ik_iterations: int = 35
+    # an arm solve gives up after this many iterations: of the 3,142 solves of seed 300 trial 7
+    # (proactive), the 1,458 that converged took 5 iterations median and at most 25 in 96 %, the
+    # failing ones 32 median; 35 -> 25 left the 150 benchmark episodes identical and changed one
+    # of bench_control's 72 picks (faster); 20 slowed two episodes (docs/notes/issue-7.md)
+    ik_iterations: int = 25
 
 
 @dataclasses.dataclass
