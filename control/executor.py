@@ -445,10 +445,30 @@ class ClearanceChecker:
                 d = pin.computeDistance(self.gmodel, self.gdata, int(self._pair[g, k])).min_distance
                 best = min(best, d - self._margin[g] + slack[k])
         if key is not None:
-            if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
-                self._answers.clear()
-            self._answers[key] = float(best)
+            self._remember(key, best)
         return float(best)
+
+    def _remember(self, key: tuple, answer: float) -> None:
+        """Keeps ``answer`` under ``key`` (the memory is emptied when it is full)."""
+        if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
+            self._answers.clear()
+        self._answers[key] = float(answer)
+
+    def _arm6_joint(self, joint7: pin.SE3, q7: float) -> pin.SE3:
+        """World placement of the arm_6 joint (the arm_6 link's frame) when the arm_7 joint's
+        frame is ``joint7`` and arm_7 is at ``q7``."""
+        return joint7 * (self._wrist_placements[1] * pin.SE3(pin.utils.rotate("z", q7), np.zeros(3))).inverse()
+
+    def _arm5_joint(self, joint6: pin.SE3, q6: float) -> pin.SE3:
+        """World placement of the arm_5 joint (the arm_5 link's frame) when the arm_6 joint's
+        frame is ``joint6`` and arm_6 is at ``q6``."""
+        return joint6 * (self._wrist_placements[0] * pin.SE3(pin.utils.rotate("z", q6), np.zeros(3))).inverse()
+
+    def _link_distance(self, link: str, joint: pin.SE3, query_m: float, with_target: bool) -> float:
+        """:meth:`_nearest` of one link's elements (``"arm_5"``, ``"arm_6"``) with its frame at ``joint``
+        (not remembered)."""
+        centre = self._centre_h[self._subset_elements[link]] @ joint.homogeneous[:3].T
+        return self._nearest(None, centre, link, query_m, with_target, joint)
 
     def hand_clearance(self, hand_pose: pin.SE3, query_m: float = 0.1, with_target: bool = True) -> float:
         """Smallest distance from the hand's own elements (those its frame's parent joint carries:
@@ -485,21 +505,17 @@ class ClearanceChecker:
         known = self._answers.get(key)
         if known is not None:
             return bool(known)
-        (p6, p7), ((lo6, hi6), (lo7, hi7)) = self._wrist_placements, self._wrist_limits
+        (lo6, hi6), (lo7, hi7) = self._wrist_limits
         reach5, reach6 = self._wrist_reach_m["arm_5"], self._wrist_reach_m["arm_6"]
         joint7 = hand_pose * self._joint_in_hand
-        centre5, centre6 = self._centre_h[self._subset_elements["arm_5"]], self._centre_h[self._subset_elements["arm_6"]]
         arm6_at: dict[float, tuple[float, pin.SE3]] = {}  # arm_6 link distance and joint placement, per arm_7 angle
 
         def distances(q6: float, q7: float) -> tuple[float, float]:
             if q7 not in arm6_at:
-                joint6 = joint7 * (p7 * pin.SE3(pin.utils.rotate("z", q7), np.zeros(3))).inverse()
-                d6 = self._nearest(None, centre6 @ joint6.homogeneous[:3].T, "arm_6", query_m, with_target, joint6)
-                arm6_at[q7] = (d6, joint6)
+                joint6 = self._arm6_joint(joint7, q7)
+                arm6_at[q7] = (self._link_distance("arm_6", joint6, query_m, with_target), joint6)
             d6, joint6 = arm6_at[q7]
-            joint5 = joint6 * (p6 * pin.SE3(pin.utils.rotate("z", q6), np.zeros(3))).inverse()
-            d5 = self._nearest(None, centre5 @ joint5.homogeneous[:3].T, "arm_5", query_m, with_target, joint5)
-            return d5, d6
+            return self._link_distance("arm_5", self._arm5_joint(joint6, q6), query_m, with_target), d6
 
         n6, n7 = 4, 6  # the first cells: about 0.7 rad square
         h6, h7 = (hi6 - lo6) / (2 * n6), (hi7 - lo7) / (2 * n7)
@@ -519,9 +535,7 @@ class ClearanceChecker:
                 blocked = False  # undecided: not proved
                 break
             cells.extend((c6 + s6 * h6 / 2, c7 + s7 * h7 / 2, h6 / 2, h7 / 2) for s6 in (-1, 1) for s7 in (-1, 1))
-        if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
-            self._answers.clear()
-        self._answers[key] = float(blocked)
+        self._remember(key, blocked)
         return blocked
 
     def segment_clearance(self, d0: np.ndarray, d1: np.ndarray, n: int = 24) -> float:

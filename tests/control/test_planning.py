@@ -113,12 +113,12 @@ def test_forearm_blocked_only_where_every_wrist_posture_collides(scene):
     kin = ex.kin
     rng = np.random.default_rng(5)
     j5, j6, j7 = ch._wrist_joints
-    (p6, p7), ((lo6, hi6), (lo7, hi7)) = ch._wrist_placements, ch._wrist_limits
+    (lo6, hi6), (lo7, hi7) = ch._wrist_limits
     hand_id = ch.model.getFrameId("hand_grasping_frame")
 
-    def wrist_links(hand, q6, q7):
-        joint6 = hand * ch._joint_in_hand * (p7 * pin.SE3(pin.utils.rotate("z", q7), np.zeros(3))).inverse()
-        return joint6 * (p6 * pin.SE3(pin.utils.rotate("z", q6), np.zeros(3))).inverse(), joint6
+    def wrist_links(hand, q6, q7):  # the placements forearm_blocked uses
+        joint6 = ch._arm6_joint(hand * ch._joint_in_hand, q7)
+        return ch._arm5_joint(joint6, q6), joint6
 
     for _ in range(20):  # the placement formula is the forward kinematics'
         d = np.concatenate([rng.uniform(-0.2, 0.2, 3), rng.uniform(kin.lower[3:], kin.upper[3:])])
@@ -147,11 +147,8 @@ def test_forearm_blocked_only_where_every_wrist_posture_collides(scene):
             for q6 in np.linspace(lo6, hi6, 41):
                 for q7 in np.linspace(lo7, hi7, 61):
                     joint5, joint6 = wrist_links(pose, q6, q7)
-                    d5 = ch._nearest(None, ch._centre_h[ch._subset_elements["arm_5"]] @ joint5.homogeneous[:3].T,
-                                     "arm_5", 0.05, False, joint5)
-                    d6 = ch._nearest(None, ch._centre_h[ch._subset_elements["arm_6"]] @ joint6.homogeneous[:3].T,
-                                     "arm_6", 0.05, False, joint6)
-                    assert min(d5, d6) < m
+                    assert min(ch._link_distance("arm_5", joint5, 0.05, False),
+                               ch._link_distance("arm_6", joint6, 0.05, False)) < m
         if found[True] >= 3 and found[False] >= 3:
             break
     assert found[True] >= 1 and found[False] >= 3  # both answers occur among these poses
