@@ -36,6 +36,8 @@ other cups.
 from __future__ import annotations
 
 import collections
+import contextlib
+import copy
 import dataclasses
 import time
 
@@ -70,6 +72,7 @@ from control.motion import (
 )
 from control.motion import plan as ruckig_plan
 from control.perception import CupEstimate, estimate_cups, estimation_errors
+from control.plan_ahead import PlanAhead
 
 MAX_REMEMBERED_ANSWERS = 200_000  # clearance answers a checker keeps (~60 MB at most; an episode asks < 100k)
 # How far the hand's collision elements can lie from where a grasp pose puts them once the IK has
@@ -556,6 +559,19 @@ class ClearanceChecker:
                 return False
         return True
 
+    def fresh_copy(self) -> ClearanceChecker:
+        """The same collision model with query state of its own: new Coal solver state per pair
+        (its warm starts make an overlapping pair's distance depend, by ~1e-6 m, on what was asked
+        before), nothing remembered, nothing counted. Plans on a fresh copy answer the same
+        whatever was planned before, in this process or in a forked one (``PickSession.rest_plan``)."""
+        c = copy.copy(self)
+        c.data = self.model.createData()
+        c.gdata = pin.GeometryData(self.gmodel)
+        pin.updateGeometryPlacements(self.model, c.data, self.gmodel, c.gdata, pin.neutral(self.model))
+        c._q, c._placements = self._q.copy(), self._placements.copy()
+        c._answers, c._slack_cache, c.n_queries = {}, {}, 0
+        return c
+
     def close(self) -> None:
         """Frees the remembered answers (the model itself holds no external resource)."""
         self._answers.clear()
@@ -629,6 +645,17 @@ class PickExecutor:
                                              table_z, estimates, target=None)
             self._checker_key, self._checker_estimates = key, estimates  # (keep the list alive: its id is the key)
         return self._checker
+
+    @contextlib.contextmanager
+    def fresh_checker(self, estimates: list[CupEstimate | None]):
+        """Plans inside use a :meth:`ClearanceChecker.fresh_copy` of the checker of
+        ``estimates``; the shared one is back afterwards, as if they had not asked it anything."""
+        shared = self.checker_for(estimates)
+        self._checker = shared.fresh_copy()
+        try:
+            yield self._checker
+        finally:
+            self._checker = shared
 
     def reach_checker(self, estimates: list[CupEstimate | None], cup_index: int) -> ClearanceChecker:
         """The collision model set up for reaching cup ``cup_index``: keep
@@ -1553,6 +1580,9 @@ class PickSession:
         # the join is there already, so a search from the moving state is worth only a short one
         self.replan_work_s = replan_work_s
         self.replanned_retargets = 0  # re-targets whose plan from the moving state beat the join
+        self._ahead: PlanAhead | None = None  # the rest plans' worker process (plan_ahead)
+        self.plans_ahead = 0  # rest plans taken from it
+        self.plan_ahead_wall_s = 0.0  # the worker's planning wall time of those
 
     # ------------------------------------------------------------------ goals
     def _plan(self, cup: int, affordance: str, from_rest: bool = False) -> PickPlan:
@@ -1594,20 +1624,73 @@ class PickSession:
 
     def rest_plan(self, cup: int, affordance: str) -> PickPlan:
         """The plan for (cup, affordance) from the robot at rest where the session started
-        (planned once, on first use)."""
+        (planned once, on first use; by the :meth:`plan_ahead` worker if it has it)."""
         key = (cup, affordance)
         if key not in self._rest_plans:
-            # with the experience the planner had at the start: the plan is the one a robot
-            # that knew this goal at rest would make, whatever other goals were planned since
-            live = (via_library_snapshot(), self.ex._seed_cache)
-            restore_via_library(self._rest_experience[0])
-            self.ex._seed_cache = [d.copy() for d in self._rest_experience[1]]
-            try:
-                self._rest_plans[key] = self._plan(cup, affordance, from_rest=True)
-            finally:
-                restore_via_library(live[0])
-                self.ex._seed_cache = live[1]
+            t0 = time.perf_counter()
+            ahead, answer = self._ahead.take(key) if self._ahead is not None else (False, None)
+            plan, effects = answer if ahead else self._rest_plan_now(key)
+            self._rest_plans[key] = plan
+            for c, why in effects["handle_unplannable"].items():
+                self._handle_unplannable.setdefault(c, why)
+            self.fallbacks += effects["fallbacks"]
+            self.wrap_to_handle_fallbacks += effects["wrap_to_handle_fallbacks"]
+            self.n_plans += effects["plans"]
+            self.plan_wall_s += time.perf_counter() - t0  # (here: waiting for the worker's answer)
+            if ahead:
+                self.plans_ahead += 1
+                self.plan_ahead_wall_s += effects["wall_s"]
         return self._rest_plans[key]
+
+    def _rest_plan_now(self, key: tuple[int, str]) -> tuple[PickPlan, dict]:
+        """Plans ``key`` from rest as a pure function of the session's start: with the
+        experience the planner had then (the plan a robot that knew this goal at rest would
+        make, whatever was planned since), no handle marked unplannable yet, and a fresh copy
+        of the collision checker -- so the :meth:`plan_ahead` worker and this process make the
+        same plan. Returns it with what it changed in the session (applied by :meth:`rest_plan`)."""
+        live = (via_library_snapshot(), self.ex._seed_cache, self._handle_unplannable,
+                self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s)
+        restore_via_library(self._rest_experience[0])
+        self.ex._seed_cache = [d.copy() for d in self._rest_experience[1]]
+        self._handle_unplannable = {}
+        t0 = time.perf_counter()
+        try:
+            with self.ex.fresh_checker(self.estimates):
+                plan = self._plan(*key, from_rest=True)
+            effects = {"handle_unplannable": self._handle_unplannable, "fallbacks": self.fallbacks - live[3],
+                       "wrap_to_handle_fallbacks": self.wrap_to_handle_fallbacks - live[4],
+                       "plans": self.n_plans - live[5], "wall_s": time.perf_counter() - t0}
+        finally:
+            restore_via_library(live[0])
+            self.ex._seed_cache, self._handle_unplannable = live[1], live[2]
+            self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s = live[3:]
+        return plan, effects
+
+    def plan_ahead(self, goals: list[tuple[int, str]], order: list[int] = ()) -> None:
+        """Starts a worker process that computes the rest plans of ``goals`` (cup, affordance)
+        while this process goes on (:class:`control.plan_ahead.PlanAhead`): those of the cups
+        in ``order`` first (see :meth:`prefer`), else in the order given; :meth:`rest_plan`
+        takes its answers. The plans are the same as without it; only the wall time changes
+        (a second core plans). Call once, before any goal is planned."""
+        if self._ahead is not None or self.goal is not None or self._rest_plans:
+            raise RuntimeError("plan_ahead: call once, before any goal is planned")
+        self.ex.checker_for(self.estimates)  # (built here, so the worker inherits it)
+        self._ahead = PlanAhead(self._rest_plan_now, goals, order)
+
+    @property
+    def planning_ahead(self) -> bool:
+        return self._ahead is not None
+
+    def prefer(self, order: list[int]) -> None:
+        """The :meth:`plan_ahead` worker's next plans: the cups in ``order`` first, in that order."""
+        if self._ahead is not None:
+            self._ahead.prefer(order)
+
+    def close(self) -> None:
+        """Stops the :meth:`plan_ahead` worker, if any (the session itself holds nothing else)."""
+        if self._ahead is not None:
+            self._ahead.close()
+            self._ahead = None
 
     def _join_rest_plan(self, cup: int, affordance: str) -> PickPlan | None:
         """The rest plan for (cup, affordance), entered from the current reference at one of
@@ -1766,17 +1849,20 @@ class PickSession:
         goal that fell back to a wrap-grasp of the same cup stays). If the confirmed cup
         cannot be planned for, the session fails: it never grasps an unconfirmed cup."""
         self.confirmed = True
-        same_cup = self.goal is not None and self.goal[0] == cup and self.plan is not None
-        same_grasp = same_cup and (self.goal[1] == affordance or self.plan.affordance == "wrap")
-        if not same_grasp:
-            if self.phase in ("close", "lift", "held"):
-                self.phase, self.message = "failed", "confirmation came after the hand closed on another goal"
-                return False
-            if not self.set_goal(cup, affordance):  # (a failed session never closes the hand)
-                self.phase = "failed"
-                self.message = f"confirmed cup {cup} ({affordance}): {self.message}"
-                return False
-        return True
+        try:
+            same_cup = self.goal is not None and self.goal[0] == cup and self.plan is not None
+            same_grasp = same_cup and (self.goal[1] == affordance or self.plan.affordance == "wrap")
+            if not same_grasp:
+                if self.phase in ("close", "lift", "held"):
+                    self.phase, self.message = "failed", "confirmation came after the hand closed on another goal"
+                    return False
+                if not self.set_goal(cup, affordance):  # (a failed session never closes the hand)
+                    self.phase = "failed"
+                    self.message = f"confirmed cup {cup} ({affordance}): {self.message}"
+                    return False
+            return True
+        finally:
+            self.close()  # the goal is final: no other rest plan is needed (the worker's core is free again)
 
     # ------------------------------------------------------------------ control tick
     def _try_attach(self) -> None:
@@ -1891,6 +1977,7 @@ class PickSession:
                 "limit_violation_ticks": self.violation_ticks, "grasp_helper_engaged": self.helper is not None,
                 "regrasps": self.regrasps, "joined_rest_plans": self.joined_plans,
                 "replanned_retargets": self.replanned_retargets,
+                "plans_ahead": self.plans_ahead, "plan_ahead_wall_s": round(self.plan_ahead_wall_s, 3),
                 "reach_vias": len(self.plan.dofs_via) if self.plan is not None else None,
                 "blend_rad": list(self.plan.blend_rad) if self.plan is not None else None,
                 "goal": list(self.goal) if self.goal else None}

@@ -78,6 +78,9 @@ class PickupConfig:
     ien_horizon_frames: int = 10  # history the streaming IEN rests on at most (its training window, the paper's 10 frames); 0 = unbounded
     commit_frames: int = 2  # consecutive frames a cup must exceed th_target before the robot commits / re-targets to it (1 = at the first crossing)
     max_episode_s: float = 25.0
+    # the rest plans of every perceived cup computed by a second process (the robot's second
+    # core) while the episode runs (control.plan_ahead): the same plans, less wall time
+    serial_planning: bool = False
     json: Path | None = None
     video: Path | None = None
     plot: Path | None = None
@@ -242,6 +245,7 @@ class Models:
 
 
 def load_models(cfg: PickupConfig) -> Models:
+    import threadpoolctl
     import torch
 
     from intent.ien import IEN
@@ -252,6 +256,11 @@ def load_models(cfg: PickupConfig) -> Models:
     # the cores are busy, where two threads spin against each other (measured 5 ms vs 176 ms
     # per step with other jobs running on this 2-core machine).
     torch.set_num_threads(1)
+    # NumPy's OpenBLAS likewise: the planner's small matrix products gain nothing from a second
+    # thread, and with the plan-ahead worker (control.plan_ahead) on the other core two threads
+    # per process spin against each other (rest plans of seed 500 trial 7: 3.3-3.5 s serial
+    # with one thread, 3.7-4.4 s with two; in parallel the first plan 2.0-2.2 s vs 2.3-2.9 s)
+    threadpoolctl.threadpool_limits(1, user_api="blas")
 
     try:
         estimator = StreamingEstimator(IEN.from_pretrained(cfg.checkpoint),
@@ -295,6 +304,7 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
           "path_length_m": 0.0, "reason": "", "target": int(trial["target_index"]),
           "grasp_type": str(trial["grasp_type"])}
     scene = TableScene(scene_config_from_trial(trial), gui=cfg.gui)
+    session = None
     try:
         obs = scene.reset(int(trial["scene_seed"]))
         ep["scene_matches_recording"] = bool(np.array_equal(obs["rgb"], trial["robot_rgb"]))
@@ -331,6 +341,13 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
         # each goal is planned once from the resting robot; a re-target joins that path
         # (control.executor.PickSession) instead of searching anew from a moving robot
         session = PickSession(executor, percept.estimates)
+        # the rest plans a second process computes ahead (PickSession.plan_ahead): each perceived
+        # cup's predicted grasp, then its other one; with the IEN, from its first estimate on
+        ahead_goals = [] if cfg.serial_planning else [(i, percept.grasp_affordance[i]) for i in seen] + [
+            (i, a) for i in seen for a in ("wrap", "handle")
+            if a != percept.grasp_affordance[i] and (a == "wrap" or percept.estimates[i].has_handle)]
+        if ahead_goals and estimator is None:
+            session.plan_ahead(ahead_goals)
         z0 = np.array([c["position_m"][2] for c in scene.cup_poses()])
         committed: int | None = None
         above = np.zeros(len(percept.cup_bboxes_px), int)  # consecutive frames each cup exceeded th_target
@@ -358,6 +375,12 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
                     if confirmed:
                         continue
                     best = int(np.argmax(probs))
+                    if ahead_goals:  # the worker plans the alternatives to the cup the robot heads (or is about to head) for
+                        heading = committed if committed is not None else best
+                        alternatives = [int(c) for c in np.argsort(-probs, kind="stable") if c != heading]
+                        if not session.planning_ahead and session.goal is None:
+                            session.plan_ahead(ahead_goals, alternatives)
+                        session.prefer(alternatives)
                     above = np.where(probs > cfg.th_target, above + 1, 0)
                     if above[best] >= cfg.commit_frames and percept.estimates[best] is not None:
                         if committed != best:
@@ -411,6 +434,8 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
         ep["hand_path_m"] = float(np.linalg.norm(scene.robot.link_pose("hand_palm_link")[:3, 3] - hand0))
         ep["control"] = session.summary()
     finally:
+        if session is not None:
+            session.close()
         scene.close()
         ep["wall_s"] = time.perf_counter() - wall0
     return ep
@@ -522,6 +547,8 @@ def parse_args(argv: list[str] | None = None) -> PickupConfig:
     ap.add_argument("--commit-frames", type=int, default=d.commit_frames,
                     help="consecutive frames above th_target before committing or re-targeting")
     ap.add_argument("--max-episode-s", type=float, default=d.max_episode_s)
+    ap.add_argument("--serial-planning", action="store_true",
+                    help="plan in this process only (default: a second process plans each cup ahead; same plans)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--video", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
