@@ -36,8 +36,6 @@ other cups.
 from __future__ import annotations
 
 import collections
-import contextlib
-import copy
 import dataclasses
 import time
 
@@ -298,6 +296,14 @@ class ClearanceChecker:
                 n_pairs += 1
         self._has_pair = self._pair >= 0
         self.gdata = pin.GeometryData(self.gmodel)
+        # Coal warm-starts a pair's distance from where the last one of that pair ended (the
+        # support vertices of its convex hulls), which moves an overlapping pair's answer by up
+        # to ~2e-6 m with what was asked before; every distance starts from the default guess
+        # instead, so an answer is a function of the configuration alone: the same in any order,
+        # any process (control.plan_ahead) and with or without the memory below
+        self._requests = [self.gdata.distanceRequests[k] for k in range(len(self.gdata.distanceRequests))]
+        self._support_guess0 = np.array(self._requests[0].cached_support_func_guess)
+        self._gjk_guess0 = np.array(self._requests[0].cached_gjk_guess)
         # the obstacles never move: placed once (a query places the robot's elements)
         pin.updateGeometryPlacements(self.model, self.data, self.gmodel, self.gdata, pin.neutral(self.model))
         self._obstacle_lo3, self._obstacle_hi3 = self._obstacle_lo[:, None, :], self._obstacle_hi[:, None, :]
@@ -445,7 +451,10 @@ class ClearanceChecker:
                 g, k = (rows[n] if elements is None else int(elements[rows[n]])), obstacles[n]
                 if joint is not None:
                     self.gdata.oMg[g] = joint * self._element_placement[g]
-                d = pin.computeDistance(self.gmodel, self.gdata, int(self._pair[g, k])).min_distance
+                pair = int(self._pair[g, k])
+                request = self._requests[pair]  # Coal starts from its default guess (see __init__)
+                request.cached_support_func_guess, request.cached_gjk_guess = self._support_guess0, self._gjk_guess0
+                d = pin.computeDistance(self.gmodel, self.gdata, pair).min_distance
                 best = min(best, d - self._margin[g] + slack[k])
         if key is not None:
             self._remember(key, best)
@@ -559,19 +568,6 @@ class ClearanceChecker:
                 return False
         return True
 
-    def fresh_copy(self) -> ClearanceChecker:
-        """The same collision model with query state of its own: new Coal solver state per pair
-        (its warm starts make an overlapping pair's distance depend, by ~1e-6 m, on what was asked
-        before), nothing remembered, nothing counted. Plans on a fresh copy answer the same
-        whatever was planned before, in this process or in a forked one (``PickSession.rest_plan``)."""
-        c = copy.copy(self)
-        c.data = self.model.createData()
-        c.gdata = pin.GeometryData(self.gmodel)
-        pin.updateGeometryPlacements(self.model, c.data, self.gmodel, c.gdata, pin.neutral(self.model))
-        c._q, c._placements = self._q.copy(), self._placements.copy()
-        c._answers, c._slack_cache, c.n_queries = {}, {}, 0
-        return c
-
     def close(self) -> None:
         """Frees the remembered answers (the model itself holds no external resource)."""
         self._answers.clear()
@@ -645,17 +641,6 @@ class PickExecutor:
                                              table_z, estimates, target=None)
             self._checker_key, self._checker_estimates = key, estimates  # (keep the list alive: its id is the key)
         return self._checker
-
-    @contextlib.contextmanager
-    def fresh_checker(self, estimates: list[CupEstimate | None]):
-        """Plans inside use a :meth:`ClearanceChecker.fresh_copy` of the checker of
-        ``estimates``; the shared one is back afterwards, as if they had not asked it anything."""
-        shared = self.checker_for(estimates)
-        self._checker = shared.fresh_copy()
-        try:
-            yield self._checker
-        finally:
-            self._checker = shared
 
     def reach_checker(self, estimates: list[CupEstimate | None], cup_index: int) -> ClearanceChecker:
         """The collision model set up for reaching cup ``cup_index``: keep
@@ -1645,9 +1630,9 @@ class PickSession:
     def _rest_plan_now(self, key: tuple[int, str]) -> tuple[PickPlan, dict]:
         """Plans ``key`` from rest as a pure function of the session's start: with the
         experience the planner had then (the plan a robot that knew this goal at rest would
-        make, whatever was planned since), no handle marked unplannable yet, and a fresh copy
-        of the collision checker -- so the :meth:`plan_ahead` worker and this process make the
-        same plan. Returns it with what it changed in the session (applied by :meth:`rest_plan`)."""
+        make, whatever was planned since) and no handle marked unplannable yet (the collision
+        checker's answers depend on nothing asked before) -- so the :meth:`plan_ahead` worker and
+        this process make the same plan. Returns it with what it changed in the session (applied by :meth:`rest_plan`)."""
         live = (via_library_snapshot(), self.ex._seed_cache, self._handle_unplannable,
                 self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s)
         restore_via_library(self._rest_experience[0])
@@ -1655,8 +1640,7 @@ class PickSession:
         self._handle_unplannable = {}
         t0 = time.perf_counter()
         try:
-            with self.ex.fresh_checker(self.estimates):
-                plan = self._plan(*key, from_rest=True)
+            plan = self._plan(*key, from_rest=True)
             effects = {"handle_unplannable": self._handle_unplannable, "fallbacks": self.fallbacks - live[3],
                        "wrap_to_handle_fallbacks": self.wrap_to_handle_fallbacks - live[4],
                        "plans": self.n_plans - live[5], "wall_s": time.perf_counter() - t0}
@@ -1766,8 +1750,20 @@ class PickSession:
             return True
         plan = None
         if self.join_rest_plans and self.phase not in ("approach", "wait"):  # (beside another cup: back out, plan anew)
-            plan = joined = self._join_rest_plan(cup, affordance)
             at_rest = self.traj.finished and np.allclose(self.traj.position, self._rest_dofs, atol=1e-9)
+            early = None
+            if not at_rest and self.replan_retargets and self._ahead is not None \
+                    and (cup, affordance) not in self._rest_plans:
+                # the plan from here first, while the plan_ahead worker finishes the rest plan
+                # (a pure function of the state; what it leaves in the planner's experience is
+                # put there only if and when it is used, below: the order changes no plan)
+                before = (via_library_snapshot(), self.ex._seed_cache)
+                self.prefer([cup])
+                early = (self._plan_from_here(cup, affordance, self.replan_work_s),
+                         via_library_snapshot(), self.ex._seed_cache)
+                restore_via_library(before[0])
+                self.ex._seed_cache = before[1]
+            plan = joined = self._join_rest_plan(cup, affordance)
             if plan is None and at_rest:
                 plan = self._rest_plans[(cup, affordance)]  # failed from here already: the same search again would too
             elif plan is not None and not at_rest and self.replan_retargets:
@@ -1776,7 +1772,12 @@ class PickSession:
                 # much shorter (seed 100 trial 7: the reach ends at 3.4 s instead of 5.2 s); the
                 # faster of the two, both previewed as executed from this motion state
                 t_join = self._reach_ticks_from_here(plan)
-                fresh = self._plan_from_here(cup, plan.affordance, self.replan_work_s)
+                if early is not None and plan.affordance == affordance:
+                    fresh = early[0]
+                    restore_via_library(early[1])
+                    self.ex._seed_cache = early[2]
+                else:
+                    fresh = self._plan_from_here(cup, plan.affordance, self.replan_work_s)
                 t_fresh = self._reach_ticks_from_here(fresh) if fresh.success else 0
                 if t_fresh and (not t_join or t_fresh < t_join):
                     plan = fresh

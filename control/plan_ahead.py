@@ -9,7 +9,8 @@ the worker is computing that key right now) or, if the worker has not started it
 the key and computes it itself. Each key is computed once, by whichever process gets to it
 first, so the answers must not depend on which one that is: ``compute`` must be a pure
 function of the key and of the state both processes share at the fork (``PickSession``'s rest
-plans are: their planner experience and collision checker are reset for each).
+plans are: each starts from the planner experience of the session's start, and the collision
+checker's answers do not depend on what was asked before).
 
 The worker is a ``fork`` of the parent (no pickling of the planner: it inherits it; answers
 come back pickled over a pipe between these two processes only, never from a file). Where

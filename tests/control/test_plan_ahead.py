@@ -69,6 +69,28 @@ def test_without_fork_the_parent_computes_everything(monkeypatch):
     assert not ahead.running and ahead.take((0, 1)) == (False, None)
 
 
+def test_a_clearance_answer_depends_on_the_configuration_alone():
+    """Coal would warm-start each pair from its last answer (~2e-6 m on overlapping pairs): the
+    checker starts every distance from the default guess, so the order of the questions is moot."""
+    with TableScene(SceneConfig(n_cups=3)) as scene:
+        estimates = estimate_cups(scene.reset(1001))
+        ex = PickExecutor(scene)
+        rng = np.random.default_rng(3)
+        lower, upper = ex.kin.lower, ex.kin.upper
+        configs = []
+        for _ in range(150):  # arm postures over and into the table, cups and floor
+            d = ex.kin.neutral_dofs().copy()
+            d[:3] = [0.2, rng.uniform(-0.3, 0.3), rng.uniform(-0.5, 0.5)]
+            d[3:] = rng.uniform(lower[3:], upper[3:])
+            configs.append(d)
+        answers = []
+        for order in (range(150), range(149, -1, -1)):
+            checker = ex.checker_for(list(estimates))  # (a new list: a new checker, nothing remembered)
+            answers.append({n: checker.clearance(configs[n], query_m=0.3) for n in order})
+        assert answers[0] == answers[1]
+        assert min(answers[0].values()) < 0  # (overlapping pairs were asked)
+
+
 def _same_plan(a, b) -> None:
     assert (a.success, a.message, a.cup_index, a.affordance) == (b.success, b.message, b.cup_index, b.affordance)
     for name in ("base_xyyaw", "dofs_pregrasp", "dofs_grasp", "dofs_lift"):
