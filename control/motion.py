@@ -113,6 +113,33 @@ class PlannedTrajectory:
         return np.array(p), np.array(v), np.array(a)
 
 
+RANGE_MARGIN = 1e-6  # rad / m: how close a closed-form range may come to a limit before the trajectory is sampled
+
+
+def position_ranges(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Each dof's smallest and largest position over ``traj`` (a single-section Ruckig
+    trajectory), from its pieces in closed form: the brake phases, the seven constant-jerk
+    phases and the constant-acceleration rest up to the trajectory's end, each a cubic whose
+    extremes lie at its ends or where its velocity (a quadratic) is zero. Every position
+    ``traj.at_time`` gives lies in this range (up to rounding, ~1e-15)."""
+    rows = []
+    for q in traj.profiles[0]:  # per dof, its 10 pieces' durations, start states and jerks
+        b = q.brake
+        rows.append([*b.t, *q.t, max(traj.duration - b.duration - sum(q.t), 0.0),  # (the rest)
+                     *b.p, *q.p, *b.v, *q.v, *b.a, *q.a, *b.j, *q.j, 0.0])
+    m = np.array(rows)
+    T, P0, V0, A0, J = m[:, :10], m[:, 10:20], m[:, 20:30], m[:, 30:40], m[:, 40:50]
+    # where the velocity is zero inside a piece: J/2 s^2 + A0 s + V0 = 0 (A0 s + V0 = 0 when J = 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = A0 * A0 - 2.0 * J * V0
+        sq = np.sqrt(disc)  # (NaN where negative: no root)
+        quad = J != 0
+        s = np.stack([T, np.where(quad, (-A0 + sq) / J, -V0 / A0), np.where(quad, (-A0 - sq) / J, np.nan)])
+    s[1:][~((s[1:] > 0) & (s[1:] < T))] = 0.0  # roots outside the piece (or none): its start instead
+    x = P0 + s * (V0 + s * (A0 / 2 + s * J / 6))  # (3, dofs, 10): each piece's end and velocity roots
+    return np.minimum(x.min(axis=(0, 2)), P0.min(axis=1)), np.maximum(x.max(axis=(0, 2)), P0.max(axis=1))
+
+
 def _position_limit_violations(limits: MotionLimits, traj: Trajectory, tol: float = 1e-9,
                                sample: bool = True) -> list[int]:
     """Dofs that leave their position limits anywhere on the trajectory (Ruckig's position
@@ -120,6 +147,12 @@ def _position_limit_violations(limits: MotionLimits, traj: Trajectory, tol: floa
     from a moving start were seen to miss the sampled minimum by ~2 cm)."""
     lo, hi = limits.min_position - tol, limits.max_position + tol
     bad = {i for i, e in enumerate(traj.position_extrema) if e.min < lo[i] or e.max > hi[i]}
+    if sample and len(traj.profiles) == 1:
+        # a sample can only leave the limits where the closed-form range comes within
+        # RANGE_MARGIN of them: elsewhere the samples add nothing (the same dofs come out;
+        # checked on random trajectories in tests/control/test_motion.py)
+        r_lo, r_hi = position_ranges(traj)
+        sample = bool(np.any((r_lo < lo + RANGE_MARGIN) | (r_hi > hi - RANGE_MARGIN)))
     if sample:  # (one array of all samples: the per-sample test was most of a re-target's cost)
         at = traj.at_time
         p = np.array([at(float(t))[0] for t in np.linspace(0.0, traj.duration, max(50, int(traj.duration / 0.002)))])

@@ -200,3 +200,46 @@ def test_straighten_dofs_moves_a_group_part_way_and_stays_within_the_path_values
     lo, hi = np.minimum(a, full), np.maximum(a, full)
     assert np.all(half >= lo - 1e-12) and np.all(half <= hi + 1e-12)
     np.testing.assert_allclose(np.array(straighten_dofs(path, [2])), np.array(straighten_dof(path, 2)))
+
+
+def test_closed_form_ranges_hold_every_sample_and_leave_the_limit_test_unchanged(monkeypatch):
+    """position_ranges bounds every at_time sample (brake phases, unsynchronised dofs and the
+    rest included), so the limit test samples only trajectories near a limit and finds the same
+    dofs as sampling every one: limits put right at, just inside and just outside the samples'
+    extremes."""
+    from ruckig import Result, Ruckig, Synchronization, Trajectory
+
+    from control import motion
+
+    rng = np.random.default_rng(7)
+    n = 11
+    otg = Ruckig(n)
+    checked = 0
+    for _ in range(250):
+        inp = InputParameter(n)
+        inp.current_position = rng.uniform(-1, 1, n).tolist()
+        inp.current_velocity = (rng.uniform(-1.5, 1.5, n) * (rng.random(n) < 0.7)).tolist()  # (above the limits: brake)
+        inp.current_acceleration = (rng.uniform(-3, 3, n) * (rng.random(n) < 0.5)).tolist()
+        inp.target_position = rng.uniform(-1, 1, n).tolist()
+        inp.max_velocity = rng.uniform(0.3, 1.2, n).tolist()
+        inp.max_acceleration = rng.uniform(0.5, 3, n).tolist()
+        inp.max_jerk = rng.uniform(2, 20, n).tolist()
+        inp.per_dof_synchronization = [Synchronization.No if rng.random() < 0.3 else Synchronization.Time
+                                       for _ in range(n)]
+        traj = Trajectory(n)
+        if otg.calculate(inp, traj) not in (Result.Working, Result.Finished):
+            continue
+        times = np.linspace(0.0, traj.duration, max(50, int(traj.duration / 0.002)))
+        samples = np.array([traj.at_time(float(t))[0] for t in times])
+        lo, hi = motion.position_ranges(traj)
+        assert np.all(lo <= samples.min(axis=0)) and np.all(samples.max(axis=0) <= hi)
+        offsets = [0.0, 1e-9, -1e-9, 1e-3, -1e-3]
+        ones = np.ones(n)
+        limits = MotionLimits(samples.min(axis=0) + rng.choice(offsets, n), samples.max(axis=0) + rng.choice(offsets, n),
+                              ones, ones, ones)
+        fast = motion._position_limit_violations(limits, traj)
+        monkeypatch.setattr(motion, "RANGE_MARGIN", np.inf)  # (always sample)
+        assert fast == motion._position_limit_violations(limits, traj)
+        monkeypatch.setattr(motion, "RANGE_MARGIN", 1e-6)
+        checked += 1
+    assert checked > 200
