@@ -1632,7 +1632,8 @@ class PickSession:
         experience the planner had then (the plan a robot that knew this goal at rest would
         make, whatever was planned since) and no handle marked unplannable yet (the collision
         checker's answers depend on nothing asked before) -- so the :meth:`plan_ahead` worker and
-        this process make the same plan. Returns it with what it changed in the session (applied by :meth:`rest_plan`)."""
+        this process make the same plan. Returns it with what it changed in the session
+        (applied by :meth:`rest_plan`)."""
         live = (via_library_snapshot(), self.ex._seed_cache, self._handle_unplannable,
                 self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s)
         restore_via_library(self._rest_experience[0])

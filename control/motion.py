@@ -130,7 +130,7 @@ def position_ranges(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     m = np.array(rows)
     T, P0, V0, A0, J = m[:, :10], m[:, 10:20], m[:, 20:30], m[:, 30:40], m[:, 40:50]
     # where the velocity is zero inside a piece: J/2 s^2 + A0 s + V0 = 0 (A0 s + V0 = 0 when J = 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # (inf / NaN roots are dropped below)
         disc = A0 * A0 - 2.0 * J * V0
         sq = np.sqrt(disc)  # (NaN where negative: no root)
         quad = J != 0

@@ -48,7 +48,7 @@ class PlanAhead:
         ctx = mp.get_context("fork")
         self._claims = ctx.Array("b", len(self.keys))  # FREE / WORKER / PARENT per key
         self._rank = ctx.RawArray("q", len(self.keys))  # per key: its group's place in the preferred order
-        self.prefer(order, started=False)
+        self._set_rank(order)
         receive, send = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(target=_work, args=(compute, self.keys, self._claims, self._rank, send), daemon=True)
         self._proc.start()
@@ -59,11 +59,13 @@ class PlanAhead:
     def running(self) -> bool:
         return self._proc is not None
 
-    def prefer(self, order: Sequence[int], started: bool = True) -> None:
+    def prefer(self, order: Sequence[int]) -> None:
         """The worker's next keys: those of the groups in ``order`` first, in that order (then
         the others, in key order). Takes effect at the worker's next key."""
-        if started and self._proc is None:
-            return
+        if self._proc is not None:
+            self._set_rank(order)
+
+    def _set_rank(self, order: Sequence[int]) -> None:
         place = {g: n for n, g in enumerate(order)}
         for i, k in enumerate(self.keys):
             self._rank[i] = place.get(k[0], len(place))

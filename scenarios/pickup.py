@@ -78,8 +78,8 @@ class PickupConfig:
     ien_horizon_frames: int = 10  # history the streaming IEN rests on at most (its training window, the paper's 10 frames); 0 = unbounded
     commit_frames: int = 2  # consecutive frames a cup must exceed th_target before the robot commits / re-targets to it (1 = at the first crossing)
     max_episode_s: float = 25.0
-    # the rest plans of every perceived cup computed by a second process (the robot's second
-    # core) while the episode runs (control.plan_ahead): the same plans, less wall time
+    # proactive / hedge: the rest plans of the perceived cups computed by a second process (the
+    # robot's second core) while the episode runs (control.plan_ahead): the same plans
     serial_planning: bool = False
     json: Path | None = None
     video: Path | None = None
@@ -341,13 +341,13 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
         # each goal is planned once from the resting robot; a re-target joins that path
         # (control.executor.PickSession) instead of searching anew from a moving robot
         session = PickSession(executor, percept.estimates)
-        # the rest plans a second process computes ahead (PickSession.plan_ahead): each perceived
-        # cup's predicted grasp, then its other one; with the IEN, from its first estimate on
-        ahead_goals = [] if cfg.serial_planning else [(i, percept.grasp_affordance[i]) for i in seen] + [
-            (i, a) for i in seen for a in ("wrap", "handle")
-            if a != percept.grasp_affordance[i] and (a == "wrap" or percept.estimates[i].has_handle)]
-        if ahead_goals and estimator is None:
-            session.plan_ahead(ahead_goals)
+        # with the IEN, a second process plans each perceived cup's predicted grasp from rest
+        # from the first estimate on (PickSession.plan_ahead), the likely re-targets first. Not
+        # for reactive / oracle runs: their one goal is planned here at once, and a worker
+        # planning the other cups beside it only slows it (the two cores share caches: oracle
+        # wall +0.2 s per episode, measured)
+        ahead_goals = [] if cfg.serial_planning or estimator is None else [
+            (i, percept.grasp_affordance[i]) for i in seen]
         z0 = np.array([c["position_m"][2] for c in scene.cup_poses()])
         committed: int | None = None
         above = np.zeros(len(percept.cup_bboxes_px), int)  # consecutive frames each cup exceeded th_target
@@ -548,7 +548,7 @@ def parse_args(argv: list[str] | None = None) -> PickupConfig:
                     help="consecutive frames above th_target before committing or re-targeting")
     ap.add_argument("--max-episode-s", type=float, default=d.max_episode_s)
     ap.add_argument("--serial-planning", action="store_true",
-                    help="plan in this process only (default: a second process plans each cup ahead; same plans)")
+                    help="plan in this process only (default with the IEN: a second process plans the cups ahead; same plans)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--video", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
