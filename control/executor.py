@@ -64,6 +64,7 @@ from control.motion import (
     PlanningError,
     blend_due,
     greedy_shortcut,
+    min_duration_s,
     rrt_connect,
     straighten_dof,
     straighten_dofs,
@@ -657,7 +658,7 @@ class PickExecutor:
                   exclude_approach: list[np.ndarray] | None = None,
                   skip_handle_in_the_way: bool = False,
                   exclude_hooks: tuple[str, ...] = (),
-                  max_work_s: float | None = None) -> PickPlan:
+                  max_work_s: float | None = None, polish_reach: bool = True) -> PickPlan:
         """Grasp, base placement, IK and a collision-checked joint path for one cup, within
         ``max_work_s`` of planning work (default and upper bound ``ExecutorConfig.max_plan_work_s``).
 
@@ -666,7 +667,9 @@ class PickExecutor:
         (3) the torso moves too. Within a tier, grasp candidates in their order; per
         candidate the arm IK is seeded by the last successful grasp posture, then the ready
         postures. The first candidate whose poses clear the obstacles and that has a
-        collision-free reach path (direct, via a raised pre-grasp, or RRT-Connect) wins."""
+        collision-free reach path (direct, via a raised pre-grasp, or RRT-Connect) wins.
+        ``polish_reach=False``: its vias are returned as found, without :meth:`polish_reach`
+        (which the caller may apply later: the same plan)."""
         t_plan0 = time.perf_counter()
         work_limit_s = self.cfg.max_plan_work_s if max_work_s is None else min(max_work_s, self.cfg.max_plan_work_s)
         if affordance not in AFFORDANCES:
@@ -753,10 +756,8 @@ class PickExecutor:
 
         def finish(plan: PickPlan) -> PickPlan:
             self._seed_cache = [plan.dofs_grasp[3:].copy()]
-            if plan.dofs_via:
-                plan.dofs_via, plan.blend_rad = self._faster_reach(checker, start, start_velocity,
-                                                                   start_acceleration, plan.dofs_via,
-                                                                   plan.dofs_pregrasp)
+            if polish_reach:
+                self.polish_reach(plan, estimates, start, start_velocity, start_acceleration)
             return plan
 
         for group, group_tiers in stages:
@@ -814,6 +815,17 @@ class PickExecutor:
             return finish(slow[1])
         return PickPlan(False, f"no reachable, collision-free {affordance} grasp for cup {cup_index}: {msg}",
                         cup_index, affordance)
+
+    def polish_reach(self, plan: PickPlan, estimates: list[CupEstimate | None], start, velocity=None,
+                     acceleration=None) -> PickPlan:
+        """The last step of :meth:`plan_pick` (in place): a reach with vias straightened where
+        that is faster and stays clear, and each via's blend (:meth:`_faster_reach`), for the
+        motion state the plan was made from. A pure function of the plan and that state."""
+        if plan.success and plan.dofs_via:
+            checker = self.reach_checker(estimates, plan.cup_index)
+            plan.dofs_via, plan.blend_rad = self._faster_reach(checker, np.asarray(start, float), velocity,
+                                                               acceleration, plan.dofs_via, plan.dofs_pregrasp)
+        return plan
 
     def _via_blends(self, checker: ClearanceChecker, start, velocity, acceleration, targets
                     ) -> tuple[int, tuple[float, ...]]:
@@ -1722,16 +1734,36 @@ class PickSession:
         self.plan_wall_s += time.perf_counter() - t0
         return found
 
-    def _plan_from_here(self, cup: int, affordance: str, max_work_s: float) -> PickPlan:
+    def _plan_from_here(self, cup: int, affordance: str, max_work_s: float, polish_reach: bool = True) -> PickPlan:
         """``plan_pick`` of exactly (cup, affordance) from the current motion state within
-        ``max_work_s`` of planning work (no fallback, and a failure marks nothing)."""
+        ``max_work_s`` of planning work (no fallback, and a failure marks nothing); with
+        ``polish_reach=False`` its reach is left for :meth:`_polish_from_here`."""
         t0 = time.perf_counter()
-        moving = (self.traj.velocity, self.traj.acceleration) if not self.traj.finished else (None, None)
-        plan = self.ex.plan_pick(self.estimates[cup], affordance, self.traj.position, cup, self.estimates, *moving,
-                                 max_work_s=max_work_s)
+        plan = self.ex.plan_pick(self.estimates[cup], affordance, self.traj.position, cup, self.estimates,
+                                 *self._motion_state(), max_work_s=max_work_s, polish_reach=polish_reach)
         self.n_plans += 1
         self.plan_wall_s += time.perf_counter() - t0
         return plan
+
+    def _motion_state(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(velocity, acceleration) a plan from the current reference starts with (None at rest)."""
+        return (self.traj.velocity, self.traj.acceleration) if not self.traj.finished else (None, None)
+
+    def _polish_from_here(self, plan: PickPlan) -> PickPlan:
+        """:meth:`PickExecutor.polish_reach` of a plan made from the current motion state."""
+        t0 = time.perf_counter()
+        self.ex.polish_reach(plan, self.estimates, self.traj.position, *self._motion_state())
+        self.plan_wall_s += time.perf_counter() - t0
+        return plan
+
+    def _cannot_beat(self, plan: PickPlan, ticks: int) -> bool:
+        """True if ``plan``'s reach, however it is executed from the current motion state, takes
+        more than ``ticks`` control ticks: its slowest dof alone needs longer
+        (:func:`control.motion.min_duration_s`, a bound on any path within the limits)."""
+        moving = not self.traj.finished and bool(np.any(np.abs(self.traj.velocity) > 1e-9))
+        v0, a0 = (self.traj.velocity, self.traj.acceleration) if moving else (None, None)
+        bound_s = min_duration_s(self.ex.limits, self.traj.position, plan.dofs_pregrasp, v0, a0)
+        return bound_s >= (ticks + 2) * CONTROL_DT_S
 
     def _reach_ticks_from_here(self, plan: PickPlan) -> int:
         """Control ticks ``plan``'s reach takes from the current motion state, previewed as it
@@ -1760,7 +1792,7 @@ class PickSession:
                 # put there only if and when it is used, below: the order changes no plan)
                 before = (via_library_snapshot(), self.ex._seed_cache)
                 self.prefer([cup])
-                early = (self._plan_from_here(cup, affordance, self.replan_work_s),
+                early = (self._plan_from_here(cup, affordance, self.replan_work_s, polish_reach=False),
                          via_library_snapshot(), self.ex._seed_cache)
                 restore_via_library(before[0])
                 self.ex._seed_cache = before[1]
@@ -1778,8 +1810,13 @@ class PickSession:
                     restore_via_library(early[1])
                     self.ex._seed_cache = early[2]
                 else:
-                    fresh = self._plan_from_here(cup, plan.affordance, self.replan_work_s)
-                t_fresh = self._reach_ticks_from_here(fresh) if fresh.success else 0
+                    fresh = self._plan_from_here(cup, plan.affordance, self.replan_work_s, polish_reach=False)
+                # a reach that cannot beat the join's however it is executed loses to it, polished
+                # or not: its polish (straightening, blend previews: about half a plan's work) is skipped
+                can_win = fresh.success and not (t_join and self._cannot_beat(fresh, t_join))
+                if can_win:
+                    self._polish_from_here(fresh)
+                t_fresh = self._reach_ticks_from_here(fresh) if can_win else 0
                 if t_fresh and (not t_join or t_fresh < t_join):
                     plan = fresh
                     self.replanned_retargets += 1

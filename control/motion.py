@@ -199,6 +199,22 @@ def plan(limits: MotionLimits, start_position, target_position, start_velocity=N
     return PlannedTrajectory(traj, float(traj.duration), dt_us)
 
 
+def min_duration_s(limits: MotionLimits, start_position, target_position, start_velocity=None,
+                   start_acceleration=None) -> float:
+    """A lower bound on how long any motion within ``limits`` takes from the start state to the
+    target at rest, whatever its path (vias, blends, re-targets): the slowest dof's own
+    time-optimal duration (Ruckig's ``independent_min_durations``, before synchronisation)."""
+    n = limits.n_dof
+    vel = np.zeros(n) if start_velocity is None else start_velocity
+    acc = np.zeros(n) if start_acceleration is None else start_acceleration
+    inp = InputParameter(n)
+    _fill_input(inp, limits, start_position, vel, acc, target_position)
+    traj = Trajectory(n)
+    if Ruckig(n).calculate(inp, traj) not in (Result.Working, Result.Finished):
+        return 0.0  # (no bound)
+    return float(max(traj.independent_min_durations))
+
+
 def plan_chain(limits: MotionLimits, start_position, targets) -> list[PlannedTrajectory]:
     """Consecutive segments through ``targets`` (each ends at rest; no Ruckig waypoints)."""
     out, pos = [], np.asarray(start_position, float)

@@ -243,3 +243,38 @@ def test_closed_form_ranges_hold_every_sample_and_leave_the_limit_test_unchanged
         monkeypatch.setattr(motion, "RANGE_MARGIN", 1e-6)
         checked += 1
     assert checked > 200
+
+
+def test_min_duration_bounds_every_executed_chain_from_a_moving_state(kin):
+    """min_duration_s (the slowest dof's own time-optimal duration) is a lower bound on any
+    executed reach: from a moving state, through random vias switched early (blends), to the goal."""
+    from control.motion import blend_due, min_duration_s
+
+    L = _limits(kin)
+    rng = np.random.default_rng(5)
+    lo, span = L.min_position, L.max_position - L.min_position
+    checked = 0
+    for _ in range(60):
+        traj = OnlineTrajectory(L, lo + (0.2 + 0.6 * rng.random(N_DOF)) * span)
+        traj.set_target(lo + (0.2 + 0.6 * rng.random(N_DOF)) * span)
+        for _ in range(int(rng.integers(10, 120))):
+            traj.step()
+        if traj.finished:
+            continue
+        goal = lo + (0.2 + 0.6 * rng.random(N_DOF)) * span
+        bound = min_duration_s(L, traj.position, goal, traj.velocity, traj.acceleration)
+        assert bound > 0.1  # (a real bound: every goal is tenths of the span away)
+        targets = [*(lo + (0.2 + 0.6 * rng.random(N_DOF)) * span for _ in range(int(rng.integers(0, 3)))), goal]
+        blend = 0.5 * rng.random()
+        traj.set_target(targets.pop(0))
+        ticks = 0
+        while True:
+            s = traj.step()
+            ticks += 1
+            if targets and (s.finished or blend_due(traj, blend)):
+                traj.set_target(targets.pop(0))
+            elif s.finished:
+                break
+        assert ticks * CONTROL_DT_S >= bound - 1e-9
+        checked += 1
+    assert checked > 40
