@@ -1,6 +1,6 @@
 """Plans computed ahead, in a forked process, while this process goes on.
 
-A tele-operation episode spends most of its planning on plans that depend only on what the
+A tele-operation episode spends much of its planning on plans that depend only on what the
 robot saw at the start: the pick of each perceived cup from the robot at rest
 (:meth:`control.executor.PickSession.rest_plan`). :class:`PlanAhead` forks one worker that
 computes such plans, one key after another, while the parent runs the simulation and the
@@ -14,8 +14,11 @@ checker's answers do not depend on what was asked before).
 
 The worker is a ``fork`` of the parent (no pickling of the planner: it inherits it; answers
 come back pickled over a pipe between these two processes only, never from a file). Where
-``fork`` is unavailable the parent computes every key itself. A worker that dies or fails on
-a key costs nothing but time: the parent then computes that key.
+``fork`` (or shared memory, or a new process) is unavailable the parent computes every key
+itself. A worker that dies or fails on a key costs nothing but time: the parent then computes
+that key. On this 2-vCPU machine the gain is small (the two cores slow each other's planning:
+docs/control.md), so the pickup scenario uses it only where the intention estimate can say
+which plans are worth making ahead.
 """
 
 from __future__ import annotations
@@ -46,12 +49,16 @@ class PlanAhead:
         if not fork_available() or not self.keys:
             return
         ctx = mp.get_context("fork")
-        self._claims = ctx.Array("b", len(self.keys))  # FREE / WORKER / PARENT per key
-        self._rank = ctx.RawArray("q", len(self.keys))  # per key: its group's place in the preferred order
-        self._set_rank(order)
-        receive, send = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_work, args=(compute, self.keys, self._claims, self._rank, send), daemon=True)
-        self._proc.start()
+        try:
+            self._claims = ctx.Array("b", len(self.keys))  # FREE / WORKER / PARENT per key
+            self._rank = ctx.RawArray("q", len(self.keys))  # per key: its group's place in the preferred order
+            self._set_rank(order)
+            receive, send = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_work, args=(compute, self.keys, self._claims, self._rank, send), daemon=True)
+            proc.start()
+        except OSError:  # no shared memory, semaphores or processes to be had here: the parent computes
+            return
+        self._proc = proc
         send.close()  # (the worker holds the only writing end: its exit ends our reads)
         self._conn = receive
 
