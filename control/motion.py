@@ -113,7 +113,7 @@ class PlannedTrajectory:
         return np.array(p), np.array(v), np.array(a)
 
 
-RANGE_MARGIN = 1e-6  # rad / m: how close a closed-form range may come to a limit before the trajectory is sampled
+RANGE_MARGIN = 1e-12  # rad / m: how close a closed-form range may come to a limit (beyond the test's own tolerance) before the trajectory is sampled
 
 
 def position_ranges(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:

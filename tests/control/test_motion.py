@@ -206,7 +206,7 @@ def test_closed_form_ranges_hold_every_sample_and_leave_the_limit_test_unchanged
     """position_ranges bounds every at_time sample (brake phases, unsynchronised dofs and the
     rest included), so the limit test samples only trajectories near a limit and finds the same
     dofs as sampling every one: limits put right at, just inside and just outside the samples'
-    extremes."""
+    extremes, and around the test's own 1e-9 tolerance."""
     from ruckig import Result, Ruckig, Synchronization, Trajectory
 
     from control import motion
@@ -233,14 +233,14 @@ def test_closed_form_ranges_hold_every_sample_and_leave_the_limit_test_unchanged
         samples = np.array([traj.at_time(float(t))[0] for t in times])
         lo, hi = motion.position_ranges(traj)
         assert np.all(lo <= samples.min(axis=0)) and np.all(samples.max(axis=0) <= hi)
-        offsets = [0.0, 1e-9, -1e-9, 1e-3, -1e-3]
+        offsets = [0.0, 1e-9, -1e-9, 1.0001e-9, 0.9999e-9, -1.0001e-9, -0.9999e-9, 1e-12, -1e-12, 1e-3, -1e-3]
         ones = np.ones(n)
         limits = MotionLimits(samples.min(axis=0) + rng.choice(offsets, n), samples.max(axis=0) + rng.choice(offsets, n),
                               ones, ones, ones)
         fast = motion._position_limit_violations(limits, traj)
-        monkeypatch.setattr(motion, "RANGE_MARGIN", np.inf)  # (always sample)
-        assert fast == motion._position_limit_violations(limits, traj)
-        monkeypatch.setattr(motion, "RANGE_MARGIN", 1e-6)
+        with monkeypatch.context() as m:
+            m.setattr(motion, "RANGE_MARGIN", np.inf)  # (always sample)
+            assert fast == motion._position_limit_violations(limits, traj)
         checked += 1
     assert checked > 200
 
