@@ -3,8 +3,9 @@
     python -m benchmarks.bench_planner_ops [--seed 300] [--trial 7] [--mode proactive]
         [--repeats 5] [--save ANSWERS.npz] [--check ANSWERS.npz] [--json OUT]
 
-Runs trial ``--trial`` of ``python -m scenarios.pickup --seed S`` (default settings, the shipped
-planner experience restored first) and records every IK solve (``TiagoKinematics._ik``: the
+Runs trial ``--trial`` of ``python -m scenarios.pickup --seed S`` (default settings but
+``--serial-planning``, so every question is asked in this process; the shipped planner
+experience restored first: ``bench_plans.serial_episode``) and records every IK solve (``TiagoKinematics._ik``: the
 solves the memory did not answer) and every collision query (``ClearanceChecker.clearance``)
 with its answer. Then it replays them ``--repeats`` times -- the solves on a fresh
 ``TiagoKinematics``, the queries on the episode's own checkers with their memories emptied --
@@ -30,10 +31,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from benchmarks.bench_plans import serial_episode
 from control import executor as executor_module
 from control import kinematics as kinematics_module
-from control.executor import restore_via_library
-from control.experience import shipped_experience
 from scenarios import pickup
 
 
@@ -50,9 +50,7 @@ class PlannerOpsConfig:
 
 def record_episode(cfg: PlannerOpsConfig):
     """The episode's IK solves and clearance queries, each with its answer, in the order asked."""
-    run_cfg = pickup.parse_args(["--seed", str(cfg.seed), "--trials", str(cfg.trial + 1)])
-    models, trials = pickup.load_models(run_cfg), pickup.load_trials(run_cfg)
-    restore_via_library(shipped_experience())
+    run_cfg, trial, models = serial_episode(cfg.seed, cfg.trial)
     solves, queries = [], []
     ik, clearance = kinematics_module.TiagoKinematics._ik, executor_module.ClearanceChecker.clearance
 
@@ -69,7 +67,7 @@ def record_episode(cfg: PlannerOpsConfig):
     kinematics_module.TiagoKinematics._ik = recorded_ik
     executor_module.ClearanceChecker.clearance = recorded_clearance
     try:
-        episode = pickup.run_episode(trials[cfg.trial], cfg.trial, cfg.mode, run_cfg, models)
+        episode = pickup.run_episode(trial, cfg.trial, cfg.mode, run_cfg, models)
     finally:
         kinematics_module.TiagoKinematics._ik = ik
         executor_module.ClearanceChecker.clearance = clearance

@@ -1591,7 +1591,7 @@ class PickSession:
             start, moving = self._rest_dofs, (None, None)
         else:
             start = self.traj.position
-            moving = (self.traj.velocity, self.traj.acceleration) if not self.traj.finished else (None, None)
+            moving = self._motion_state()
         if affordance == "handle" and cup in self._handle_unplannable:
             # a handle that could not be planned for once (it points to the side the wrist
             # cannot come from, or at the other cup) is not searched again in this session
@@ -1707,10 +1707,8 @@ class PickSession:
         ex, cfg = self.ex, self.ex.cfg
         checker = ex.reach_checker(self.estimates, sp.cup_index)
         m = cfg.min_reach_clearance_m
-        moving = not self.traj.finished and bool(np.any(np.abs(self.traj.velocity) > 1e-9))
+        v0, a0 = self._preview_state()
         chain = [self._rest_dofs, *sp.reach_targets()]
-        v0 = self.traj.velocity if moving else None
-        a0 = self.traj.acceleration if moving else None
         clear = [j for j in range(len(chain)) if checker.segment_free(pos, chain[j], m)]
         # the junction whose path (from the current motion state) is shortest first
         clear.sort(key=lambda j: ex.path_duration_s([pos, *chain[j:]], v0, a0))
@@ -1719,7 +1717,7 @@ class PickSession:
         options: list[tuple[int, int, tuple[float, ...]]] = []  # (ticks, junction, blends)
         for j in clear:
             rest = chain[j:]
-            if not moving and len(rest) == 1:  # a checked straight segment from rest
+            if v0 is None and len(rest) == 1:  # a checked straight segment from rest
                 options.append((int(ex.path_duration_s([pos, *rest]) / CONTROL_DT_S), j, ()))
             else:
                 ticks, blends = ex._via_blends(checker, pos, v0, a0, rest)
@@ -1749,6 +1747,12 @@ class PickSession:
         """(velocity, acceleration) a plan from the current reference starts with (None at rest)."""
         return (self.traj.velocity, self.traj.acceleration) if not self.traj.finished else (None, None)
 
+    def _preview_state(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(velocity, acceleration) a preview of a reach from the current reference starts with
+        (None at a standstill, where the preview starts from rest)."""
+        moving = not self.traj.finished and bool(np.any(np.abs(self.traj.velocity) > 1e-9))
+        return (self.traj.velocity, self.traj.acceleration) if moving else (None, None)
+
     def _polish_from_here(self, plan: PickPlan) -> PickPlan:
         """:meth:`PickExecutor.polish_reach` of a plan made from the current motion state."""
         t0 = time.perf_counter()
@@ -1760,8 +1764,7 @@ class PickSession:
         """True if ``plan``'s reach, however it is executed from the current motion state, takes
         more than ``ticks`` control ticks: its slowest dof alone needs longer
         (:func:`control.motion.min_duration_s`, a bound on any path within the limits)."""
-        moving = not self.traj.finished and bool(np.any(np.abs(self.traj.velocity) > 1e-9))
-        v0, a0 = (self.traj.velocity, self.traj.acceleration) if moving else (None, None)
+        v0, a0 = self._preview_state()
         bound_s = min_duration_s(self.ex.limits, self.traj.position, plan.dofs_pregrasp, v0, a0)
         return bound_s >= (ticks + 2) * CONTROL_DT_S
 
@@ -1769,8 +1772,7 @@ class PickSession:
         """Control ticks ``plan``'s reach takes from the current motion state, previewed as it
         will be executed (its vias with their blends); 0 if that execution does not stay clear."""
         ex = self.ex
-        moving = not self.traj.finished and bool(np.any(np.abs(self.traj.velocity) > 1e-9))
-        v0, a0 = (self.traj.velocity, self.traj.acceleration) if moving else (None, None)
+        v0, a0 = self._preview_state()
         ticks, _ = ex._preview_clear(ex.reach_checker(self.estimates, plan.cup_index), self.traj.position,
                                      v0, a0, plan.reach_targets(), plan.blend_rad, ex.cfg.min_plan_clearance_m)
         return ticks
