@@ -258,7 +258,7 @@ def load_models(cfg: PickupConfig) -> Models:
     torch.set_num_threads(1)
     # NumPy's OpenBLAS likewise: the planner's small matrix products gain nothing from a second
     # thread, and with the plan-ahead worker (control.plan_ahead) on the other core two threads
-    # per process spin against each other (rest plans of seed 500 trial 7: 3.3-3.5 s serial
+    # per process spin against each other (one-off timing, rest plans of seed 500 trial 7: 3.3-3.5 s serial
     # with one thread, 3.7-4.4 s with two; in parallel the first plan 2.0-2.2 s vs 2.3-2.9 s)
     threadpoolctl.threadpool_limits(1, user_api="blas")
 
