@@ -114,6 +114,52 @@ class TiagoKinematics:
         self.max_jerk = np.array(
             [BASE_LINEAR_LIMITS[2] / s2] * 2 + [BASE_ANGULAR_LIMITS[2], TORSO_JERK_LIMIT]
             + [ARM_JERK_LIMIT] * 7)
+        self._reach = self._reach_bound()
+
+    def _reach_bound(self) -> tuple | None:
+        """What :meth:`wrist_beyond_reach` needs, from the model: the arm_1 axis (vertical
+        through a point of the base frame at torso 0), the circle arm_2's origin turns on about
+        it (radius, height), and the arm's longest possible stretch from arm_2's origin to
+        arm_7's (the sum of the joint offsets in between: no posture stretches it further).
+        None (the test then never answers True) where the model is not shaped so."""
+        m = self.model
+        ids = [m.getJointId(n) for n in ARM_JOINT_NAMES]
+        torso, arm1, arm2 = ids[:3]
+        if (m.parents[torso] != m.getJointId("root_joint") or m.parents[arm1] != torso
+                or m.joints[torso].shortname() != "JointModelPZ" or m.joints[arm1].shortname() != "JointModelRZ"
+                or any(m.parents[b] != a for a, b in zip(ids[1:], ids[2:]))
+                or m.frames[self.hand_frame_id].parentJoint != ids[-1]):
+            return None
+        arm1_in_base = m.jointPlacements[torso] * m.jointPlacements[arm1]  # at torso 0
+        if not np.allclose(arm1_in_base.rotation[:, 2], [0.0, 0.0, 1.0], atol=1e-9):
+            return None
+        t2 = m.jointPlacements[arm2].translation  # in the arm_1 joint's frame: turns about its z
+        stretch = float(sum(np.linalg.norm(m.jointPlacements[j].translation) for j in ids[3:]))
+        return (arm1_in_base.translation[:2].copy(), float(np.hypot(t2[0], t2[1])),
+                float(arm1_in_base.translation[2] + t2[2]), stretch,
+                m.frames[self.hand_frame_id].placement.inverse())
+
+    def wrist_beyond_reach(self, pose: pin.SE3, base_xyyaw, torso_m: float | None = None,
+                           margin_m: float = 0.01) -> bool:
+        """True only if no arm posture puts the hand frame at ``pose`` from this base pose:
+        the wrist (arm_7's joint origin, fixed by ``pose`` whatever arm_7 does) lies more
+        than the arm's longest stretch (plus ``margin_m``) from every point arm_2's origin
+        can take, with the torso at ``torso_m`` or, if None, anywhere in its range. A
+        necessary condition of any IK success (a cheap test before one); False when unsure."""
+        if self._reach is None:
+            return False
+        axis_xy, radius, height, stretch, joint_in_hand = self._reach
+        wrist = (pose * joint_in_hand).translation
+        x, y, yaw = (float(v) for v in np.asarray(base_xyyaw, float)[:3])
+        c, s = math.cos(yaw), math.sin(yaw)
+        ax = x + c * axis_xy[0] - s * axis_xy[1]
+        ay = y + s * axis_xy[0] + c * axis_xy[1]
+        if torso_m is None:
+            lo, hi = height + self.lower[3], height + self.upper[3]
+        else:
+            lo = hi = height + float(torso_m)
+        dz = max(lo - wrist[2], wrist[2] - hi, 0.0)
+        return math.hypot(math.hypot(wrist[0] - ax, wrist[1] - ay) - radius, dz) > stretch + margin_m
 
     # ---------------------------------------------------------------- conversions
     def q_from_dofs(self, dofs: np.ndarray) -> np.ndarray:
@@ -450,6 +496,8 @@ def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
     rejected = 0
     calls = 0
     for base in cands:
+        if kin.wrist_beyond_reach(poses[0], base, torso_m):
+            continue  # every solve of the first pose from here would fail (and nothing else would change)
         for ready in seeds:
             seed = np.concatenate([np.asarray(base, float)[:3], ready])
             if not move_torso:

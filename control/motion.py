@@ -52,19 +52,30 @@ class MotionLimits:
 
     def violations(self, position, velocity, acceleration, jerk=None, tol: float = 1e-6) -> list[str]:
         """Names of the limits a state breaks (empty when within every limit)."""
-        out = []
-        checks = [("position", position, self.min_position, self.max_position),
-                  ("velocity", velocity, -self.max_velocity, self.max_velocity),
-                  ("acceleration", acceleration, -self.max_acceleration, self.max_acceleration)]
-        if jerk is not None:
-            checks.append(("jerk", jerk, -self.max_jerk, self.max_jerk))
-        for kind, x, lo, hi in checks:
-            x = np.asarray(x)
-            scale = np.maximum(np.abs(hi), 1.0)
-            bad = (x < lo - tol * scale) | (x > hi + tol * scale)
-            out += [f"{DOF_NAMES[i] if len(x) == len(DOF_NAMES) else i}:{kind}"
-                    for i in np.flatnonzero(bad)]
-        return out
+        kinds = ("position", "velocity", "acceleration") + (("jerk",) if jerk is not None else ())
+        lo, hi = self._bounds(tol, len(kinds))
+        x = np.concatenate([np.asarray(v, float).ravel() for v in (position, velocity, acceleration, jerk)[:len(kinds)]])
+        bad = (x < lo) | (x > hi)
+        if not bad.any():  # (the common case, once per control tick: one vectorised test)
+            return []
+        n = len(bad) // len(kinds)
+        return [f"{DOF_NAMES[i % n] if n == len(DOF_NAMES) else i % n}:{kinds[i // n]}" for i in np.flatnonzero(bad)]
+
+    def _bounds(self, tol: float, n_kinds: int) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds :meth:`violations` tests, each limit widened by ``tol`` times max(|limit|, 1),
+        for the first ``n_kinds`` of position, velocity, acceleration, jerk (concatenated);
+        recomputed whenever a limit array changed."""
+        arrays = (self.min_position, self.max_position, self.max_velocity, self.max_acceleration, self.max_jerk)
+        key = (tol, n_kinds, *(np.asarray(a, float).tobytes() for a in arrays))
+        cached = getattr(self, "_bounds_cache", None)
+        if cached is None or cached[0] != key:
+            pairs = [(self.min_position, self.max_position), (-self.max_velocity, self.max_velocity),
+                     (-self.max_acceleration, self.max_acceleration), (-self.max_jerk, self.max_jerk)][:n_kinds]
+            widen = [tol * np.maximum(np.abs(upper), 1.0) for _, upper in pairs]
+            bounds = (np.concatenate([lower - w for (lower, _), w in zip(pairs, widen)]),
+                      np.concatenate([upper + w for (_, upper), w in zip(pairs, widen)]))
+            cached = self._bounds_cache = (key, bounds)
+        return cached[1]
 
 
 def _fill_input(inp: InputParameter, limits: MotionLimits, pos, vel, acc, target) -> None:

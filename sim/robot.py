@@ -203,6 +203,7 @@ class Tiago:
         wheels = [self.joint_index[n] for n in self.movable_joints if n.startswith("wheel_")]
         p.setJointMotorControlArray(self.body_id, wheels, p.VELOCITY_CONTROL, forces=[0.0] * len(wheels),
                                     physicsClientId=client)
+        self.base_xy_yaw: tuple[float, float, float] | None = None
         self.set_base_pose(*base_xy_yaw)
         q0 = {n: 0.0 for n in self.controlled_joints}
         q0.update(HOME_POSTURE if posture is None else posture)
@@ -210,9 +211,12 @@ class Tiago:
 
     # ------------------------------------------------------------------ base
     def set_base_pose(self, x: float, y: float, yaw: float) -> None:
+        pose = (float(x), float(y), float(yaw))
+        if pose == self.base_xy_yaw:
+            return  # already there: the base is fixed in PyBullet and only this moves it (a reset costs ~0.1 ms)
         p.resetBasePositionAndOrientation(self.body_id, [x, y, 0.0], p.getQuaternionFromEuler([0, 0, yaw]),
                                           physicsClientId=self.client)
-        self.base_xy_yaw = (float(x), float(y), float(yaw))
+        self.base_xy_yaw = pose
 
     # ------------------------------------------------------------------ joints
     def reset_joints(self, positions: dict[str, float]) -> None:

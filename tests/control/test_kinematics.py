@@ -177,6 +177,47 @@ def test_place_base_tests_the_first_solution_before_solving_the_others(kin):
             assert "rejected" in early.message and early.dofs == []
 
 
+def test_wrist_beyond_reach_never_rejects_a_reachable_pose_and_prunes_only_doomed_solves(kin, monkeypatch):
+    """The reach bound holds for every configuration's own hand pose (torso fixed there or
+    free), comes within 1 cm of the arm's real stretch, and place_base with it finds the same
+    bases, solutions and messages as without it, with fewer IK solves."""
+    from control.grasps import hand_rotation
+    from control.kinematics import TiagoKinematics, base_candidates
+
+    rng = np.random.default_rng(7)
+    axis_xy, radius, height, stretch, joint_in_hand = kin._reach
+    longest = 0.0
+    for _ in range(3000):
+        d = _random_dofs(kin, rng.uniform(0.0, 1.0, len(DOF_NAMES)))
+        pose = kin.hand_pose(d)
+        assert not kin.wrist_beyond_reach(pose, d[:3], d[3], margin_m=0.0)
+        assert not kin.wrist_beyond_reach(pose, d[:3], None, margin_m=0.0)
+        c, s = np.cos(d[2]), np.sin(d[2])
+        ax = d[:2] + np.array([[c, -s], [s, c]]) @ axis_xy
+        w = (pose * joint_in_hand).translation
+        longest = max(longest, np.hypot(np.linalg.norm(w[:2] - ax) - radius, w[2] - height - d[3]))
+    assert stretch - 0.01 < longest <= stretch
+    R = hand_rotation(np.array([1.0, 0, 0]))
+    cfg = BasePlacementConfig()
+    for at in ([0.62, -0.05, 0.9], [0.75, 0.2, 0.85], [1.9, 0.0, 0.9], [0.7, 0.1, 1.6]):
+        g = pin.SE3(R, np.array(at))
+        poses = [g, pin.SE3(R, g.translation - [0.06, 0, 0])]
+        bases = base_candidates(g.translation[:2], np.zeros(3), cfg)[:40] + [np.array([-0.6, 0.0, 0.0])]
+        for torso in (None, 0.1):
+            fresh = TiagoKinematics()
+            pruned = place_base(fresh, poses, cfg, np.zeros(3), bases=bases, torso_m=torso)
+            with monkeypatch.context() as mp:
+                mp.setattr(TiagoKinematics, "wrist_beyond_reach", lambda *a, **k: False)
+                plain = place_base(TiagoKinematics(), poses, cfg, np.zeros(3), bases=bases, torso_m=torso)
+            assert (pruned.success, pruned.message) == (plain.success, plain.message)
+            if plain.success:
+                assert np.array_equal(pruned.base_xyyaw, plain.base_xyyaw)
+                assert all(np.array_equal(a, b) for a, b in zip(pruned.dofs, plain.dofs, strict=True))
+            assert pruned.ik_calls <= plain.ik_calls
+        if at[0] > 1.5 or at[2] > 1.5:  # beyond reach from every base: not one solve
+            assert pruned.ik_calls == 0 < plain.ik_calls
+
+
 def test_inverted_hook_is_reachable_and_its_thumb_clears_the_table(kin, pb_robot):
     """The inverted handle hook (hand upside down) is reachable from the start pose with joint
     margin via INVERTED_HAND_READY_POSTURES, and its lowest point -- the open thumb -- lies

@@ -278,3 +278,35 @@ def test_min_duration_bounds_every_executed_chain_from_a_moving_state(kin):
         assert ticks * CONTROL_DT_S >= bound - 1e-9
         checked += 1
     assert checked > 40
+
+
+def test_violations_names_each_broken_limit_and_follows_changed_limits(kin):
+    """The vectorised per-tick limit test names exactly the dofs and kinds outside each limit
+    (widened by tol x max(|limit|, 1)), and sees a limit array changed in place."""
+    from control.kinematics import DOF_NAMES
+
+    L = _limits(kin)
+    rng = np.random.default_rng(3)
+
+    def reference(pos, vel, acc, jerk, tol):
+        out = []
+        for kind, x, lo, hi in (("position", pos, L.min_position, L.max_position),
+                                ("velocity", vel, -L.max_velocity, L.max_velocity),
+                                ("acceleration", acc, -L.max_acceleration, L.max_acceleration),
+                                ("jerk", jerk, -L.max_jerk, L.max_jerk))[:4 if jerk is not None else 3]:
+            scale = np.maximum(np.abs(hi), 1.0)
+            out += [f"{DOF_NAMES[i]}:{kind}" for i in range(N_DOF) if x[i] < lo[i] - tol * scale[i] or x[i] > hi[i] + tol * scale[i]]
+        return out
+
+    seen = 0
+    for k in range(4000):
+        if k == 2500:  # a limit changed in place: the cached bounds must follow
+            L.max_velocity[4] *= 0.5
+        pos = rng.uniform(L.min_position - 0.01, L.max_position + 0.01)
+        vel, acc, jerk = (rng.uniform(-1.02, 1.02, N_DOF) * lim for lim in (L.max_velocity, L.max_acceleration, L.max_jerk))
+        j, tol = (jerk, 1e-6) if k % 1000 < 900 else (None, 1e-2)  # (runs of calls alike, as per tick)
+        got = L.violations(pos, vel, acc, j, tol=tol)
+        assert got == reference(pos, vel, acc, j, tol)
+        seen += bool(got)
+    assert 0 < seen < 4000
+    assert L.violations(_inside(L, np.full(N_DOF, 0.5)), np.zeros(N_DOF), np.zeros(N_DOF), np.zeros(N_DOF)) == []

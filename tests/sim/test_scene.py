@@ -109,6 +109,34 @@ def test_robot_stands_still_for_5s():
             assert np.linalg.norm(a - b) < 2e-3  # cups rest on the table
 
 
+def test_setting_the_base_where_it_is_changes_nothing():
+    """Tiago.set_base_pose skips the PyBullet reset when the base is already there: the
+    simulation is bit for bit the one that resets the base every tick (arm moving, base still,
+    then moved)."""
+    import pybullet as p
+
+    def run(reset_every_tick: bool):
+        with TableScene(SceneConfig(n_cups=2)) as s:
+            s.reset(3)
+            r = s.robot
+            states = []
+            for k in range(360):
+                xy_yaw = (0.0, 0.0, 0.0) if k < 240 else (-0.001 * (k - 239), 0.0005 * (k - 239), 0.002 * (k - 239))
+                if reset_every_tick:
+                    p.resetBasePositionAndOrientation(r.body_id, [xy_yaw[0], xy_yaw[1], 0.0],
+                                                      p.getQuaternionFromEuler([0, 0, xy_yaw[2]]), physicsClientId=s.client)
+                    r.base_xy_yaw = xy_yaw
+                else:
+                    r.set_base_pose(*xy_yaw)
+                r.set_joint_targets({"arm_1_joint": 0.2 + 0.3 * np.sin(k / 60), "arm_4_joint": 1.94 - 0.2 * np.sin(k / 40)})
+                s.step(1)
+                states.append([*r.joint_positions().values(), *r.joint_velocities().values(),
+                               *np.concatenate([c["position_m"] for c in s.cup_poses()])])
+            return np.array(states)
+
+    assert np.array_equal(run(False), run(True))
+
+
 def test_hmd_stereo_pair(scene):
     scene.reset(4)
     hmd = scene.hmd_stereo()
