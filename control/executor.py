@@ -625,6 +625,15 @@ class PickExecutor:
                       "rrt_paths": 0}
 
     # ------------------------------------------------------------------ state
+    def experience(self) -> tuple[list[list[np.ndarray]], list[np.ndarray]]:
+        """A copy of what the next plan starts from besides the scene: the remembered via chains
+        and the IK seeds (the last grasp posture); :meth:`restore_experience` puts it back."""
+        return via_library_snapshot(), [d.copy() for d in self._seed_cache]
+
+    def restore_experience(self, experience: tuple[list[list[np.ndarray]], list[np.ndarray]]) -> None:
+        restore_via_library(experience[0])
+        self._seed_cache = [d.copy() for d in experience[1]]
+
     def current_dofs(self) -> np.ndarray:
         q = self.robot.joint_positions(ARM_JOINT_NAMES)
         return self.kin.dofs_from_dict(q, self.robot.base_xy_yaw)
@@ -1569,7 +1578,7 @@ class PickSession:
         self._rest_dofs = self.traj.position.copy()  # where the session started, at rest
         self._rest_plans: dict[tuple[int, str], PickPlan] = {}  # goals planned from there
         # the planner's experience at the start: remembered via chains and IK seeds
-        self._rest_experience = (via_library_snapshot(), [d.copy() for d in executor._seed_cache])
+        self._rest_experience = executor.experience()
         self.join_rest_plans = join_rest_plans
         self.joined_plans = 0  # set_goal calls served by joining a rest plan's path
         self.replan_retargets = replan_retargets
@@ -1646,21 +1655,20 @@ class PickSession:
         checker's answers depend on nothing asked before) -- so the :meth:`plan_ahead` worker and
         this process make the same plan. Returns it with what it changed in the session
         (applied by :meth:`rest_plan`)."""
-        live = (via_library_snapshot(), self.ex._seed_cache, self._handle_unplannable,
-                self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s)
-        restore_via_library(self._rest_experience[0])
-        self.ex._seed_cache = [d.copy() for d in self._rest_experience[1]]
+        live_experience, live_handles = self.ex.experience(), self._handle_unplannable
+        counts = (self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s)
+        self.ex.restore_experience(self._rest_experience)
         self._handle_unplannable = {}
         t0 = time.perf_counter()
         try:
             plan = self._plan(*key, from_rest=True)
-            effects = {"handle_unplannable": self._handle_unplannable, "fallbacks": self.fallbacks - live[3],
-                       "wrap_to_handle_fallbacks": self.wrap_to_handle_fallbacks - live[4],
-                       "plans": self.n_plans - live[5], "wall_s": time.perf_counter() - t0}
+            effects = {"handle_unplannable": self._handle_unplannable, "fallbacks": self.fallbacks - counts[0],
+                       "wrap_to_handle_fallbacks": self.wrap_to_handle_fallbacks - counts[1],
+                       "plans": self.n_plans - counts[2], "wall_s": time.perf_counter() - t0}
         finally:
-            restore_via_library(live[0])
-            self.ex._seed_cache, self._handle_unplannable = live[1], live[2]
-            self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s = live[3:]
+            self.ex.restore_experience(live_experience)
+            self._handle_unplannable = live_handles
+            self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s = counts
         return plan, effects
 
     def plan_ahead(self, goals: list[tuple[int, str]], order: list[int] = ()) -> None:
@@ -1792,12 +1800,11 @@ class PickSession:
                 # the plan from here first, while the plan_ahead worker finishes the rest plan
                 # (a pure function of the state; what it leaves in the planner's experience is
                 # put there only if and when it is used, below: the order changes no plan)
-                before = (via_library_snapshot(), self.ex._seed_cache)
+                before = self.ex.experience()
                 self.prefer([cup])
                 early = (self._plan_from_here(cup, affordance, self.replan_work_s, polish_reach=False),
-                         via_library_snapshot(), self.ex._seed_cache)
-                restore_via_library(before[0])
-                self.ex._seed_cache = before[1]
+                         self.ex.experience())
+                self.ex.restore_experience(before)
             plan = joined = self._join_rest_plan(cup, affordance)
             if plan is None and at_rest:
                 plan = self._rest_plans[(cup, affordance)]  # failed from here already: the same search again would too
@@ -1808,9 +1815,8 @@ class PickSession:
                 # faster of the two, both previewed as executed from this motion state
                 t_join = self._reach_ticks_from_here(plan)
                 if early is not None and plan.affordance == affordance:
-                    fresh = early[0]
-                    restore_via_library(early[1])
-                    self.ex._seed_cache = early[2]
+                    fresh, experience = early
+                    self.ex.restore_experience(experience)
                 else:
                     fresh = self._plan_from_here(cup, plan.affordance, self.replan_work_s, polish_reach=False)
                 # a reach that cannot beat the join's however it is executed loses to it, polished

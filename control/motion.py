@@ -40,6 +40,7 @@ class MotionLimits:
     max_velocity: np.ndarray
     max_acceleration: np.ndarray
     max_jerk: np.ndarray
+    _bounds_cache: tuple | None = dataclasses.field(default=None, init=False, repr=False, compare=False)  # (see _bounds)
 
     @classmethod
     def from_kinematics(cls, kin: TiagoKinematics) -> MotionLimits:
@@ -67,7 +68,7 @@ class MotionLimits:
         recomputed whenever a limit array changed."""
         arrays = (self.min_position, self.max_position, self.max_velocity, self.max_acceleration, self.max_jerk)
         key = (tol, n_kinds, *(np.asarray(a, float).tobytes() for a in arrays))
-        cached = getattr(self, "_bounds_cache", None)
+        cached = self._bounds_cache
         if cached is None or cached[0] != key:
             pairs = [(self.min_position, self.max_position), (-self.max_velocity, self.max_velocity),
                      (-self.max_acceleration, self.max_acceleration), (-self.max_jerk, self.max_jerk)][:n_kinds]
