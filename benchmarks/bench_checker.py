@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from control import executor as ex_mod
 from control.collision_reference import PyBulletClearance
-from control.experience import shipped_experience
-from scenarios.pickup import load_models, load_trials, parse_args, run_episode
+from control.hooks import PlanningHooks
+from scenarios.episode import run_episode
+from scenarios.pickup import load_models, load_trials, parse_args
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,39 +37,31 @@ def main(argv: list[str] | None = None) -> int:
     # 1. one proactive episode, every clearance question recorded
     cfg = parse_args(["--seed", str(args.seed), "--trials", str(args.trial + 1)])
     models, trials = load_models(cfg), load_trials(cfg)
-    ex_mod.restore_via_library(shipped_experience())
-    asked, built = [], []
-    plain_clearance, plain_init = ex_mod.ClearanceChecker.clearance, ex_mod.ClearanceChecker.__init__
+    asked, checkers = [], []
 
-    def recording_init(self, *a, **k):
-        built.append((a, k))
-        plain_init(self, *a, **k)
+    def record(checker, dofs, query_m, with_target, answer):
+        if checker not in checkers:
+            checkers.append(checker)
+        asked.append((np.asarray(dofs, float).copy(), query_m, with_target, checker.target, checker.target_slack_m))
 
-    def recording_clearance(self, dofs, query_m=0.1, with_target=True):
-        asked.append((np.asarray(dofs, float).copy(), query_m, with_target, self.target, self.target_slack_m))
-        return plain_clearance(self, dofs, query_m, with_target)
-
-    ex_mod.ClearanceChecker.__init__, ex_mod.ClearanceChecker.clearance = recording_init, recording_clearance
-    try:
-        episode = run_episode(trials[args.trial], args.trial, "proactive", cfg, models)
-    finally:
-        ex_mod.ClearanceChecker.__init__, ex_mod.ClearanceChecker.clearance = plain_init, plain_clearance
-    if len(built) != 1:
-        raise SystemExit(f"expected one checker in the episode, got {len(built)}")
+    episode = run_episode(trials[args.trial], args.trial, "proactive", cfg, models,
+                          hooks=PlanningHooks(clearance_queries=[record]))
+    if len(checkers) != 1:
+        raise SystemExit(f"expected one checker in the episode, got {len(checkers)}")
     distinct = {}
     for q in asked:
         distinct.setdefault((q[0].tobytes(), *q[1:]), q)
     questions = list(distinct.values())
 
     # 2. each distinct question afresh, of Coal and of PyBullet
-    checker = ex_mod.ClearanceChecker(*built[0][0], **built[0][1])
+    checker = checkers[0]
     reference = PyBulletClearance(checker)
     coal_s = pybullet_s = 0.0
     diffs = []
     for dofs, query_m, with_target, target, slack in questions:
         checker.set_target(target)
         checker.target_slack_m = slack
-        checker._answers.clear()
+        checker.forget()
         t0 = time.perf_counter()
         got = checker.clearance(dofs, query_m, with_target)
         t1 = time.perf_counter()

@@ -5,7 +5,7 @@
 
 Runs trial ``--trial`` of ``python -m scenarios.pickup --seed S`` (default settings but
 ``--serial-planning``, so every question is asked in this process; the shipped planner
-experience restored first: ``bench_plans.serial_episode``) and records every IK solve (``TiagoKinematics._ik``: the
+experience restored first: ``bench_plans.serial_episode``) and records, through ``control.hooks.PlanningHooks``, every IK solve (the
 solves the memory did not answer) and every collision query (``ClearanceChecker.clearance``)
 with its answer. Then it replays them ``--repeats`` times -- the solves on a fresh
 ``TiagoKinematics``, the queries on the episode's own checkers with their memories emptied --
@@ -32,9 +32,9 @@ import numpy as np
 import pinocchio as pin
 
 from benchmarks.bench_plans import serial_episode
-from control import executor as executor_module
 from control import kinematics as kinematics_module
-from scenarios import pickup
+from control.hooks import PlanningHooks
+from scenarios.episode import run_episode
 
 
 @dataclass
@@ -52,25 +52,16 @@ def record_episode(cfg: PlannerOpsConfig):
     """The episode's IK solves and clearance queries, each with its answer, in the order asked."""
     run_cfg, trial, models = serial_episode(cfg.seed, cfg.trial)
     solves, queries = [], []
-    ik, clearance = kinematics_module.TiagoKinematics._ik, executor_module.ClearanceChecker.clearance
 
-    def recorded_ik(self, target, dofs_init, **kwargs):
-        result = ik(self, target, dofs_init, **kwargs)
+    def record_solve(kin, target, dofs_init, kwargs, result):
         solves.append((target.homogeneous.copy(), np.array(dofs_init, float), kwargs, result))
-        return result
 
-    def recorded_clearance(self, dofs, query_m=0.1, with_target=True):
-        answer = clearance(self, dofs, query_m, with_target)
-        queries.append((self, np.array(dofs, float), query_m, with_target, self.target, self.target_slack_m, answer))
-        return answer
+    def record_query(checker, dofs, query_m, with_target, answer):
+        queries.append((checker, np.array(dofs, float), query_m, with_target, checker.target, checker.target_slack_m,
+                        answer))
 
-    kinematics_module.TiagoKinematics._ik = recorded_ik
-    executor_module.ClearanceChecker.clearance = recorded_clearance
-    try:
-        episode = pickup.run_episode(trial, cfg.trial, cfg.mode, run_cfg, models)
-    finally:
-        kinematics_module.TiagoKinematics._ik = ik
-        executor_module.ClearanceChecker.clearance = clearance
+    hooks = PlanningHooks(ik_solves=[record_solve], clearance_queries=[record_query])
+    episode = run_episode(trial, cfg.trial, cfg.mode, run_cfg, models, hooks=hooks)
     return episode, solves, queries
 
 
@@ -82,7 +73,7 @@ def replay_solves(solves, repeats: int) -> tuple[float, int]:
     for _ in range(repeats):
         n0, t0 = kin.n_iterations, time.perf_counter()
         for target, (_, dofs_init, kwargs, _) in zip(targets, solves):
-            kin._ik(target, dofs_init, **kwargs)
+            kin.solve(target, dofs_init, **kwargs)
         best, iterations = min(best, time.perf_counter() - t0), kin.n_iterations - n0
     return best, iterations
 
@@ -94,14 +85,14 @@ def replay_queries(queries, repeats: int) -> tuple[float, int]:
     best, computed = np.inf, 0
     for _ in range(repeats):
         for checker in checkers:
-            checker._answers.clear()
+            checker.forget()
         t0 = time.perf_counter()
         for checker, dofs, query_m, with_target, target, slack, _ in queries:
             checker.set_target(target)
             checker.target_slack_m = slack
             checker.clearance(dofs, query_m, with_target)
         best = min(best, time.perf_counter() - t0)
-        computed = sum(len(c._answers) for c in checkers)
+        computed = sum(c.n_remembered for c in checkers)
     return best, computed
 
 

@@ -3,7 +3,7 @@
     python -m benchmarks.bench_reach [--seeds 100 200 300 400 500] [--trials 10] [--json OUT]
 
 For every trial: the scene as the robot perceives it (learned affordances, as in
-``scenarios.pickup``), the shipped planner experience restored, and the plan from rest for
+``scenarios.pickup``), the planner starting from the shipped experience, and the plan from rest for
 the confirmed cup and grasp (``PickSession.rest_plan``, the plan a reactive or oracle
 episode executes). Its reach is then previewed exactly as it will be executed (the same
 Ruckig loop, each via's blend) and compared with the straight joint segment start ->
@@ -21,10 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from control.executor import PickExecutor, PickSession, restore_via_library
-from control.experience import shipped_experience
+from control.executor import PickExecutor
 from control.motion import CONTROL_DT_S
-from scenarios.pickup import confirmed_cup_of, load_models, load_trials, parse_args, perceive, scene_config_from_trial
+from control.session import PickSession
+from scenarios.episode import confirmed_cup_of, perceive, scene_config_from_trial
+from scenarios.pickup import load_models, load_trials, parse_args
 from sim.scene import TableScene
 
 
@@ -32,7 +33,6 @@ def reach_of_trial(trial: dict, models, cfg) -> dict:
     with TableScene(scene_config_from_trial(trial)) as scene:
         obs = scene.reset(int(trial["scene_seed"]))
         percept = perceive(obs, models.affordance_net, cfg.affordance)
-        restore_via_library(shipped_experience())
         executor = PickExecutor(scene)
         cup = confirmed_cup_of(trial, percept.cup_bboxes_px)
         session = PickSession(executor, percept.estimates)
@@ -43,9 +43,9 @@ def reach_of_trial(trial: dict, models, cfg) -> dict:
             return row | {"message": plan.message}
         start, targets = executor.current_dofs(), plan.reach_targets()
         checker = executor.reach_checker(percept.estimates, cup)
-        ticks, _ = executor._preview_clear(checker, start, None, None, targets, plan.blend_rad,
-                                           executor.cfg.min_plan_clearance_m)
-        return row | {"reach_s": ticks * CONTROL_DT_S, "straight_s": executor.path_duration_s([start, targets[-1]]),
+        ticks, _ = executor.reach.preview_clear(checker, start, None, None, targets, plan.blend_rad,
+                                                executor.cfg.min_plan_clearance_m)
+        return row | {"reach_s": ticks * CONTROL_DT_S, "straight_s": executor.reach.path_duration_s([start, targets[-1]]),
                       "vias": len(plan.dofs_via), "blend_rad": list(plan.blend_rad), "affordance": plan.affordance}
 
 

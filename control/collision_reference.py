@@ -1,11 +1,12 @@
 """The planner's collision model rebuilt in PyBullet: the reference the Coal checker is held to.
 
-``control.executor.ClearanceChecker`` computes robot-obstacle distances with Coal on a Pinocchio
+``control.checker.ClearanceChecker`` computes robot-obstacle distances with Coal on a Pinocchio
 model of the simulation URDF. :class:`PyBulletClearance` answers the same question the plain
 way: the simulation's TIAGo (``sim.robot.Tiago``, the same URDF and load posture) and the
 checker's obstacles in a PyBullet client of their own, one ``getClosestPoints`` call per
 obstacle, the target's slack added, the floor counted for the arm and hand only, capped at the
-query radius. Used by ``tests/control/test_planning.py`` and ``benchmarks/bench_checker.py``;
+query radius, and the arm / hand against the robot's own body (the checker's self pairs, with its
+self slack). Used by ``tests/control/test_planning.py`` and ``benchmarks/bench_checker.py``;
 the planner itself does not use it (it is ~3x slower per query).
 """
 
@@ -16,6 +17,7 @@ import numpy as np
 import pinocchio as pin
 import pybullet as p
 
+from control.checker import SELF_SLACK_M
 from control.kinematics import ARM_JOINT_NAMES
 
 
@@ -42,6 +44,8 @@ class PyBulletClearance:
             self.bodies.append((body, role))
         self.arm_links = {j for n, j in self.robot.link_index.items() if n.startswith(("arm_", "hand_", "wrist_"))}
         self.joint_ids = [self.robot.joint_index[n] for n in ARM_JOINT_NAMES]
+        L = self.robot.link_index
+        self.self_pairs = [(L[a], L[b]) for a, b in checker.self_link_pairs]
 
     def clearance(self, dofs: np.ndarray, query_m: float = 0.1, with_target: bool = True) -> float:
         c, robot, target = self.client, self.robot, self.checker._target_role
@@ -56,6 +60,10 @@ class PyBulletClearance:
                 if role == "floor" and q[3] not in self.arm_links:
                     continue  # the base stands on the floor
                 best = min(best, q[8] + slack)
+        for a, b in self.self_pairs:
+            for q in p.getClosestPoints(robot.body_id, robot.body_id, query_m, linkIndexA=a, linkIndexB=b,
+                                        physicsClientId=c):
+                best = min(best, q[8] + SELF_SLACK_M)
         return float(best)
 
     def close(self) -> None:

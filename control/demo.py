@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from sim.cli import OneLineArgumentParser
+from sim.cli import OneLineArgumentParser, check_output_file, fail, non_negative_float, non_negative_int
+from sim.replay import VIDEO_SUFFIXES
 
 
 @dataclasses.dataclass
@@ -40,10 +40,10 @@ class DemoConfig:
 
 def parse_args(argv: list[str] | None = None) -> DemoConfig:
     ap = OneLineArgumentParser(prog="python -m control.demo", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seed", type=int, required=True)
+    ap.add_argument("--seed", type=non_negative_int, required=True)
     ap.add_argument("--cup", type=int, required=True, help="index of the cup to pick")
     ap.add_argument("--affordance", choices=("handle", "wrap"), required=True)
-    ap.add_argument("--retarget-at", type=float, default=None, help="simulated time (s) of the re-target")
+    ap.add_argument("--retarget-at", type=non_negative_float, default=None, help="simulated time (s) of the re-target")
     ap.add_argument("--retarget-cup", type=int, default=None, help="cup to switch to at --retarget-at")
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
     ap.add_argument("--video", type=Path, default=None, help="write an MP4 of the execution here")
@@ -51,8 +51,13 @@ def parse_args(argv: list[str] | None = None) -> DemoConfig:
     ns = ap.parse_args(argv)
     if (ns.retarget_at is None) != (ns.retarget_cup is None):
         ap.error("--retarget-at and --retarget-cup go together")
-    if ns.retarget_at is not None and ns.retarget_at < 0:
-        ap.error("--retarget-at must be >= 0")
+    try:  # refused before the pick, not after it
+        if ns.json is not None:
+            check_output_file(ns.json, "--json", (".json",))
+        if ns.video is not None:
+            check_output_file(ns.video, "--video", VIDEO_SUFFIXES)
+    except ValueError as exc:
+        ap.error(str(exc))
     return DemoConfig(seed=ns.seed, cup=ns.cup, affordance=ns.affordance, retarget_at=ns.retarget_at,
                       retarget_cup=ns.retarget_cup, json=ns.json, video=ns.video, n_cups=ns.cups)
 
@@ -91,7 +96,8 @@ class VideoRecorder:
 
 
 def run(cfg: DemoConfig) -> dict:
-    from control.executor import ExecutorConfig, PickExecutor
+    from control.config import ExecutorConfig
+    from control.executor import PickExecutor
     from sim.scene import SceneConfig, TableScene
 
     with TableScene(SceneConfig(n_cups=cfg.n_cups)) as scene:
@@ -117,13 +123,12 @@ def main(argv: list[str] | None = None) -> int:
     cfg = parse_args(argv)
     try:
         report = run(cfg)
+        text = json.dumps(report, indent=2, default=float)
+        if cfg.json is not None:
+            cfg.json.parent.mkdir(parents=True, exist_ok=True)
+            cfg.json.write_text(text + "\n")
     except (ValueError, OSError) as exc:
-        sys.stderr.write(f"python -m control.demo: error: {exc}\n")
-        return 2
-    text = json.dumps(report, indent=2, default=float)
-    if cfg.json is not None:
-        cfg.json.parent.mkdir(parents=True, exist_ok=True)
-        cfg.json.write_text(text + "\n")
+        return fail("python -m control.demo", exc)
     print(text)
     return 0 if report["success"] else 1
 

@@ -73,6 +73,9 @@ class TiagoKinematics:
         self.urdf_path = pathlib.Path(urdf_path) if urdf_path is not None else tiago_urdf_path()
         self.n_iterations = 0  # IK iterations run by this instance (a planner's work counter)
         self._solved: dict[tuple, IKResult] = {}  # remembered solves (see ik)
+        # called with (kinematics, target, dofs_init, keyword arguments, result) after every
+        # solve that ik() computed (not remembered): what a benchmark records or counts
+        self.solve_observers: list = []
         full = pin.buildModelFromUrdf(str(self.urdf_path), pin.JointModelPlanar())
         self.full_model = full
         keep = set(ARM_JOINT_NAMES) | {"root_joint"}
@@ -235,18 +238,21 @@ class TiagoKinematics:
         if known is not None:  # the same question again (a re-plan repeating a search): same answer, same work
             self.n_iterations += known.iterations
             return dataclasses.replace(known, dofs=known.dofs.copy())
-        result = self._ik(target, dofs_init, move_base=move_base, move_torso=move_torso, frame=frame,
-                          eps_pos_m=eps_pos_m, eps_rot_rad=eps_rot_rad, max_iterations=max_iterations,
-                          damping=damping, step=step, posture_gain=posture_gain, rot_weight=rot_weight,
-                          posture_dofs=posture_dofs)
+        kwargs = dict(move_base=move_base, move_torso=move_torso, frame=frame, eps_pos_m=eps_pos_m,
+                      eps_rot_rad=eps_rot_rad, max_iterations=max_iterations, damping=damping, step=step,
+                      posture_gain=posture_gain, rot_weight=rot_weight, posture_dofs=posture_dofs)
+        result = self.solve(target, dofs_init, **kwargs)
+        for observe in self.solve_observers:
+            observe(self, target, dofs_init, kwargs, result)
         if len(self._solved) >= MAX_REMEMBERED_IK:
             self._solved.clear()
         self._solved[key] = dataclasses.replace(result, dofs=result.dofs.copy())
         return result
 
-    def _ik(self, target: pin.SE3, dofs_init: np.ndarray, *, move_base: bool, move_torso: bool, frame: str,
-            eps_pos_m: float, eps_rot_rad: float, max_iterations: int, damping: float, step: float,
-            posture_gain: float, rot_weight: float, posture_dofs: np.ndarray | None) -> IKResult:
+    def solve(self, target: pin.SE3, dofs_init: np.ndarray, *, move_base: bool, move_torso: bool, frame: str,
+              eps_pos_m: float, eps_rot_rad: float, max_iterations: int, damping: float, step: float,
+              posture_gain: float, rot_weight: float, posture_dofs: np.ndarray | None) -> IKResult:
+        """One solve of :meth:`ik` computed anew (not remembered; counted in ``n_iterations``)."""
         m, data = self.model, self.data
         fid = m.getFrameId(frame)
         dofs0 = np.clip(np.asarray(dofs_init, float), self.lower, self.upper)
@@ -296,18 +302,7 @@ class TiagoKinematics:
             J = pin.computeFrameJacobian(m, data, q, fid, pin.ReferenceFrame.LOCAL)
             J = -pin.Jlog6(iMd.inverse()) @ J
             Jw, e = (w_col * J[:, cols], w * err) if weighted else (J[:, cols], err)
-            if move_base:
-                d_now = self.dofs_from_q(q)
-                now_sel = d_now[sel]
-                posture = posture_sel - now_sel
-                # planar joint velocity is expressed in the base frame
-                c, sn = np.cos(d_now[2]), np.sin(d_now[2])
-                dx, dy = dofs0[:2] - d_now[:2]
-                posture[:2] = [c * dx + sn * dy, -sn * dx + c * dy]
-                posture[2] = float(np.arctan2(np.sin(dofs0[2] - d_now[2]), np.cos(dofs0[2] - d_now[2])))
-            else:
-                now_sel = q[arm_iq][arm_sel]
-                posture = posture_sel - now_sel
+            now_sel, posture = self._posture_pull(q, sel, posture_sel, dofs0, arm_sel, move_base)
             # joints sitting on a limit are frozen (active set) so the clamp never stalls
             # the solve; the posture pull towards dofs_init acts in the task's null space
             at_lo = bounded & (now_sel <= lo_reach)
@@ -332,6 +327,21 @@ class TiagoKinematics:
         self.n_iterations += it
         return IKResult(success=ok, dofs=self.dofs_from_q(qb), residual=res,
                         position_error_m=pe, rotation_error_rad=re, iterations=it, message=msg)
+
+    def _posture_pull(self, q, sel, posture_sel, dofs0, arm_sel, move_base: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(the selected dofs now, the posture term's pull toward ``dofs0``) of an IK iteration."""
+        if not move_base:
+            now_sel = q[self._arm_iq][arm_sel]
+            return now_sel, posture_sel - now_sel
+        d_now = self.dofs_from_q(q)
+        now_sel = d_now[sel]
+        posture = posture_sel - now_sel
+        # planar joint velocity is expressed in the base frame
+        c, sn = np.cos(d_now[2]), np.sin(d_now[2])
+        dx, dy = dofs0[:2] - d_now[:2]
+        posture[:2] = [c * dx + sn * dy, -sn * dx + c * dy]
+        posture[2] = float(np.arctan2(np.sin(dofs0[2] - d_now[2]), np.cos(dofs0[2] - d_now[2])))
+        return now_sel, posture
 
 
 # Eigenvalues of J J^T below this fraction of the largest count as zero in the null-space

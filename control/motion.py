@@ -24,7 +24,7 @@ import dataclasses
 import time
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from control.kinematics import DOF_NAMES, TiagoKinematics
 
@@ -297,6 +297,7 @@ class OnlineTrajectory:
                 self.finished = True
                 return
             il = self.inp_line
+            il.control_interface = ControlInterface.Position
             il.current_position, il.current_velocity, il.current_acceleration = [0.0], [0.0], [0.0]
             il.target_position, il.target_velocity, il.target_acceleration = [1.0], [0.0], [0.0]
             il.max_velocity = [float(np.min(L.max_velocity[moving] / d[moving]))]
@@ -304,6 +305,7 @@ class OnlineTrajectory:
             il.max_jerk = [float(np.min(L.max_jerk[moving] / d[moving]))]
         else:
             self.mode = "free"
+            self.inp.control_interface = ControlInterface.Position
             self.inp.current_position = [float(v) for v in self.position]
             self.inp.current_velocity = [float(v) for v in self.velocity]
             self.inp.current_acceleration = [float(v) for v in self.acceleration]
@@ -325,6 +327,28 @@ class OnlineTrajectory:
                         raise PlanningError(f"re-target: the current motion cannot be stopped within the "
                                             f"position limits of {names}")
         self.finished = False
+
+    def brake(self) -> bool:
+        """Stop as fast as the limits allow; the stop becomes the target. On a straight segment
+        (a target set at rest) the robot brakes along it, so it stays on the segment the collision
+        checker validated; in a re-target every dof brakes from its current velocity and
+        acceleration (a short curve: preview it, see ``control.session``). False at rest."""
+        if self.finished:
+            return False
+        inp = self.inp_line if self.mode == "line" else self.inp
+        inp.control_interface = ControlInterface.Velocity
+        n = 1 if self.mode == "line" else self.limits.n_dof
+        inp.target_velocity, inp.target_acceleration = [0.0] * n, [0.0] * n
+        return True
+
+    def copy_state(self) -> OnlineTrajectory:
+        """A new loop at this one's position, velocity and acceleration, heading for the same target
+        (a re-target from the same motion state: e.g. to preview braking)."""
+        other = OnlineTrajectory(self.limits, self.position, self.dt_s)
+        if not self.finished:
+            other.velocity, other.acceleration, other.finished = self.velocity.copy(), self.acceleration.copy(), False
+            other.set_target(self.target)
+        return other
 
     def step(self) -> MotionSample:
         n = self.limits.n_dof
@@ -351,6 +375,11 @@ class OnlineTrajectory:
         calc_us, new_calc = float(o.calculation_duration), bool(o.new_calculation)
         o.pass_to_input(self.inp_line if self.mode == "line" else self.inp)
         self.finished = result == Result.Finished
+        inp = self.inp_line if self.mode == "line" else self.inp
+        if self.finished and inp.control_interface == ControlInterface.Velocity:  # where the brake stopped
+            self.target = (self._seg_start + o.new_position[0] * self._seg_delta if self.mode == "line"
+                           else np.array(o.new_position))
+            inp.control_interface = ControlInterface.Position
         if self.finished:
             pos, vel, acc = self.target.copy(), np.zeros(n), np.zeros(n)
         self.position, self.velocity, self.acceleration = pos, vel, acc

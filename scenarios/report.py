@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-MODES = ("reactive", "proactive", "oracle", "hedge")
+from scenarios.config import MODES
 
 
 def mean_ci95(values: list[float]) -> dict:
@@ -42,6 +42,8 @@ def aggregate(episodes: list[dict]) -> dict:
             "wrong_cup_grasps": int(sum(e["wrong_cup_grasp"] for e in eps)),
             "wrong_commits": int(sum(e["wrong_commits"] for e in eps)),
             "retargets": int(sum(e["retargets"] for e in eps)),
+            "safety_events": int(sum(_safety_events(e) for e in eps)),
+            "grasp_substitution_rate": float(np.mean([bool(e.get("grasp_substituted")) for e in eps])) if eps else 0.0,
             "n_episodes": len(eps),
         }
     if "reactive" in out and common:
@@ -61,9 +63,15 @@ def aggregate(episodes: list[dict]) -> dict:
     return out
 
 
+def _safety_events(ep: dict) -> int:
+    """Control ticks with a limit violation plus ticks with a collision (0 for an episode that never moved)."""
+    s = ep.get("safety") or {}
+    return int(s.get("limit_violations", 0)) + int(s.get("collisions", 0))
+
+
 def format_table(summary: dict) -> str:
     head = f"{'mode':<10} {'completion s (95% CI)':<26} {'saved s':>8} {'saved %':>8} {'oracle share':>13} " \
-           f"{'success':>8} {'wrong cup':>10} {'wrong commits':>14}"
+           f"{'success':>8} {'wrong cup':>10} {'wrong commits':>14} {'viol+coll':>10}"
     lines = [head, "-" * len(head)]
     for m, s in summary.items():
         c = s["completion_s"]
@@ -75,5 +83,6 @@ def format_table(summary: dict) -> str:
 
         lines.append(f"{m:<10} {ci:<26} {fmt('time_saved_vs_reactive_s', '8.2f'):>8} "
                      f"{fmt('time_saved_vs_reactive_pct', '8.1f'):>8} {fmt('oracle_share', '13.2f'):>13} "
-                     f"{s['success_rate']:>8.2f} {s['wrong_cup_grasps']:>10d} {s['wrong_commits']:>14d}")
+                     f"{s['success_rate']:>8.2f} {s['wrong_cup_grasps']:>10d} {s['wrong_commits']:>14d} "
+                     f"{s.get('safety_events', 0):>10d}")
     return "\n".join(lines)

@@ -1,14 +1,113 @@
-"""Shared command-line plumbing for the project's CLIs."""
+"""Shared command-line plumbing for the project's CLIs.
+
+Bad input to a command is reported in one line on stderr (``prog: error: what is wrong``) and
+exit code 2, with no traceback: :class:`OneLineArgumentParser` for flags, :func:`fail` for what
+is found later, the ``argparse`` types below for numbers that have a range, and
+:func:`check_output_file` / :func:`check_output_dir` so that an output path that cannot be
+written is refused before any work is done.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
+from pathlib import Path
+
+
+def one_line(message: object) -> str:
+    """``message`` as one line (runs of whitespace, newlines included, become one space)."""
+    return " ".join(str(message).split())
+
+
+def fail(prog: str, message: object) -> int:
+    """Write ``prog: error: message`` (one line) to stderr; returns the exit code 2."""
+    sys.stderr.write(f"{prog}: error: {one_line(message)}\n")
+    return 2
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):
     """argparse that reports a bad flag in one line on stderr (no usage dump) and exits 2."""
 
     def error(self, message: str):
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
+        raise SystemExit(fail(self.prog, message))
+
+
+def _number(text: str, kind: type, what: str):
+    try:
+        value = kind(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if kind is float and not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0 (seeds, indices)."""
+    value = _number(text, int, "an integer >= 0")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    value = _number(text, int, "an integer >= 1")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (rates, durations)."""
+    value = _number(text, float, "a finite number > 0")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    """argparse type: a finite number >= 0 (times from the start)."""
+    value = _number(text, float, "a finite number >= 0")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _check_writable_below(folder: Path, flag: str, shown: Path) -> None:
+    """The nearest existing folder at or above ``folder`` is one this process can write in (so
+    ``folder`` and the missing folders on the way can be created); ``shown`` is the path named."""
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"{flag} {shown}: cannot write there, {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {shown}: cannot write there, folder {existing} is not writable")
+
+
+def check_output_file(path: str | os.PathLike, flag: str, suffixes: tuple[str, ...] = ()) -> Path:
+    """Refuse (ValueError naming ``flag``) an output file path that cannot be written: a folder,
+    one below a file or an unwritable folder, or one without one of ``suffixes``."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{flag} {p} is a folder; give a file name")
+    if suffixes and p.suffix.lower() not in suffixes:
+        raise ValueError(f"{flag} {p}: the file name must end in {' or '.join(suffixes)}")
+    if p.exists() and not p.is_file():
+        raise ValueError(f"{flag} {p} exists and is not a regular file")
+    _check_writable_below(p.parent, flag, p)
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ValueError(f"{flag} {p}: the file is not writable")
+    return p
+
+
+def check_output_dir(path: str | os.PathLike, flag: str) -> Path:
+    """Refuse (ValueError naming ``flag``) an output folder that cannot be created or written."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{flag} {p} exists and is not a folder")
+    _check_writable_below(p, flag, p)
+    return p

@@ -17,20 +17,21 @@ colour frames (``hand_mask_source = "extracted"``), or all False without colour
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from sim.cli import OneLineArgumentParser, check_output_file, fail, non_negative_int, positive_float
 from sim.hand_camera import HandCameraConfig, resize_depth_mm
 from sim.hand_extraction import extract_hand
 from sim.recording import save_trial
 from sim.user import UserStyle, grasp_type_for, room_T_hand_camera
 
+PROG = "python -m sim.import_frames"
 _IMAGE_EXT = (".png", ".jpg", ".jpeg")
 
 
@@ -81,40 +82,93 @@ def load_capture(root: Path, width: int, height: int) -> dict[str, np.ndarray]:
     return out
 
 
+def _scene_json_fields(info) -> tuple[dict, int, list]:
+    """(config, seed, cups) of a scene.json, checked; ValueError naming what is wrong."""
+    if not isinstance(info, dict) or not {"seed", "config", "cups"} <= set(info):
+        raise ValueError("scene.json must hold 'seed', 'config' and 'cups' (as written by python -m sim.scene)")
+    cfg_d, seed, cups = info["config"], info["seed"], info["cups"]
+    if not isinstance(cfg_d, dict):
+        raise ValueError("scene.json 'config' must be an object of SceneConfig fields")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"scene.json 'seed' must be an integer >= 0, got {seed!r}")
+    if not isinstance(cups, list) or not cups:
+        raise ValueError("scene.json 'cups' must be a list with one entry per cup")
+    for k, cj in enumerate(cups):
+        pos = cj.get("position_m") if isinstance(cj, dict) else None
+        if (not isinstance(pos, list) or len(pos) != 3
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pos)):
+            raise ValueError(f"scene.json cup {k} has no 'position_m' of 3 numbers")
+    return cfg_d, seed, cups
+
+
 def robot_view_from_scene_json(info: dict):
     """Rebuild the robot view described by ``scene.json``; returns (scene, obs)."""
     from sim.scene import SceneConfig, TableScene
 
-    try:
-        cfg_d = dict(info["config"])
-        seed = int(info["seed"])
-        cups_json = info["cups"]
-    except (KeyError, TypeError, ValueError):
-        raise ValueError("scene.json must hold 'seed', 'config' and 'cups' (as written by python -m sim.scene)") from None
+    cfg_d, seed, cups_json = _scene_json_fields(info)
     cfg_d = {k: (tuple(v) if isinstance(v, list) else v) for k, v in cfg_d.items()}
     try:
         cfg = SceneConfig(**cfg_d)
-    except TypeError as exc:
+        cfg.validate()
+    except (TypeError, ValueError) as exc:
         raise ValueError(f"scene.json config does not match SceneConfig: {exc}") from None
-    scene = TableScene(cfg)
+    try:
+        scene = TableScene(cfg)
+    except (TypeError, ValueError) as exc:  # a config value of the wrong type or range
+        raise ValueError(f"scene.json config cannot build a scene: {exc}") from None
     obs = scene.reset(seed)
     if len(cups_json) != len(scene.cups):
         scene.close()
         raise ValueError(f"scene.json lists {len(cups_json)} cups, the rebuilt scene has {len(scene.cups)}")
     for cj, cup in zip(cups_json, scene.cups):
-        if np.max(np.abs(np.asarray(cj["position_m"]) - cup.position_m)) > 1e-3:
+        if np.max(np.abs(np.asarray(cj["position_m"], float) - cup.position_m)) > 1e-3:
             scene.close()
             raise ValueError(f"cup {cup.index} of scene.json is not where seed {seed} puts it; "
                              "the file comes from another simulator version")
     return scene, obs
 
 
+def read_scene_json(path: Path) -> dict:
+    """The ``--scene`` file as JSON; ValueError naming the file when it is not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"--scene {path}: " + ("is a folder, not a scene.json file" if path.is_dir()
+                                                else "no such file"))
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"--scene {path}: not a scene.json (not UTF-8 JSON text)") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--scene {path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except OSError as exc:
+        raise ValueError(f"--scene {path}: cannot read ({exc.strerror or exc})") from None
+
+
+def parse_hand_size(text: str) -> tuple[int, int]:
+    """``WxH`` -> (W, H), a valid hand-camera size; ValueError naming --hand-size."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--hand-size must look like 80x60, got {text!r}") from None
+    try:
+        HandCameraConfig(width=w, height=h).validate()
+    except ValueError as exc:
+        raise ValueError(f"--hand-size {text}: {exc}") from None
+    return w, h
+
+
 def import_capture(cfg: ImportConfig) -> dict:
-    w, h = (int(v) for v in cfg.hand_size.lower().split("x"))
+    w, h = parse_hand_size(cfg.hand_size)
     cam = HandCameraConfig(width=w, height=h)
-    cam.validate()
-    info = json.loads(Path(cfg.scene).read_text())
-    cap = load_capture(Path(cfg.dir), w, h)
+    if not (isinstance(cfg.fps, (int, float)) and math.isfinite(cfg.fps) and cfg.fps > 0):
+        raise ValueError(f"--fps must be a finite number > 0, got {cfg.fps}")
+    check_output_file(cfg.out, "--out", (".npz",))
+    root = Path(cfg.dir)
+    if not root.is_dir():
+        raise ValueError(f"capture folder {root} " + ("is a file, not a folder" if root.exists() else "does not exist"))
+    info = read_scene_json(Path(cfg.scene))
+    _scene_json_fields(info)
+    cap = load_capture(root, w, h)
     scene, obs = robot_view_from_scene_json(info)
     try:
         if not 0 <= cfg.target < len(scene.cups):
@@ -154,19 +208,18 @@ def import_capture(cfg: ImportConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.import_frames", description="Import a real hand capture.")
-    ap.add_argument("dir", type=Path)
-    ap.add_argument("--scene", type=Path, required=True)
-    ap.add_argument("--target", type=int, required=True)
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--fps", type=float, default=30.0)
+    ap = OneLineArgumentParser(prog=PROG, description="Import a real hand capture.")
+    ap.add_argument("dir", type=Path, help="the capture folder (depth/ and rgb/ frames)")
+    ap.add_argument("--scene", type=Path, required=True, help="scene.json written by python -m sim.scene")
+    ap.add_argument("--target", type=non_negative_int, required=True, help="index of the cup reached for")
+    ap.add_argument("--out", type=Path, required=True, help="the .npz recording to write")
+    ap.add_argument("--fps", type=positive_float, default=30.0)
     ap.add_argument("--hand-size", default="80x60")
     cfg = ImportConfig(**vars(ap.parse_args(argv)))
     try:
         trial = import_capture(cfg)
     except (ValueError, OSError) as exc:
-        sys.stderr.write(f"python -m sim.import_frames: error: {exc}\n")
-        return 2
+        return fail(PROG, exc)
     print(f"wrote {cfg.out} ({len(trial['t_s'])} frames, target {cfg.target}, {trial['grasp_type']} grasp, "
           f"mask {trial['hand_mask_source']})")
     return 0

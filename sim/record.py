@@ -28,18 +28,27 @@ the perceived target (``sim.user.kinematics_reach``). The scene is trial 0 of se
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import multiprocessing as mp
 import os
-import sys
 import time
+import warnings
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
-from sim.cli import OneLineArgumentParser
+from sim.cli import (
+    OneLineArgumentParser,
+    check_output_dir,
+    check_output_file,
+    fail,
+    non_negative_int,
+    one_line,
+    positive_float,
+)
 from sim.hand import UserRoom, render_reach
 from sim.hand_camera import HandCameraConfig
 from sim.recording import FORMAT_VERSION, RecordingError, load_trial, save_trial
@@ -63,6 +72,7 @@ CLOSE_BEARING_DEG = 8.0  # two cups this close in bearing (seen from the robot c
 CLOSE_LAYOUT_FRACTION = 0.3  # share of 3-cup trials whose layout is searched to have such a pair
 # (with two cups on this table a pair within 8 deg is rare, ~2 % of scenes, so 2-cup trials are not searched)
 MAX_LAYOUT_TRIES = 30
+PROG = "python -m sim.record"
 
 
 @dataclass
@@ -99,18 +109,26 @@ class RecordConfig:
         except ValueError:
             raise ValueError(f"--hand-size must look like 80x60, got {self.hand_size!r}") from None
         cfg = HandCameraConfig(width=w, height=h)
-        cfg.validate()
+        try:
+            cfg.validate()
+        except ValueError as exc:
+            raise ValueError(f"--hand-size {self.hand_size}: {exc}") from None
         return cfg
 
     def validate(self) -> None:
+        """Every flag, and that --out can be written (ValueError naming the flag)."""
         self.cup_range()
         self.hand_camera()
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
         if sum((self.user is not None, self.user_seed is not None, self.population)) > 1:
             raise ValueError("give one of --user, --user-seed, --population")
         if self.user is not None:
             user_style(self.user)
-        if self.frames < 1 or not self.fps > 0:
-            raise ValueError("--frames must be >= 1 and --fps > 0")
+        if self.user_seed is not None and self.user_seed < 0:
+            raise ValueError(f"--user-seed must be >= 0, got {self.user_seed}")
+        if self.frames < 1 or not (math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError("--frames must be >= 1 and --fps a finite number > 0")
         if self.workers < 1:
             raise ValueError("--workers must be >= 1")
         if self.kinematics is None:
@@ -118,11 +136,17 @@ class RecordConfig:
                 raise ValueError("--trials must be >= 1 (or give --kinematics FILE.csv)")
             if self.target is not None:
                 raise ValueError("--target is only for --kinematics mode")
+            check_output_dir(self.out, "--out")
         else:
             if self.target is None:
                 raise ValueError("--kinematics needs --target K")
             if self.out.suffix != ".npz":
                 raise ValueError("in --kinematics mode --out is the .npz file to write")
+            n_cups = trial_balance(self, self.seed, 0)[0]
+            if not 0 <= self.target < n_cups:
+                raise ValueError(f"--target {self.target} is not a cup index of seed {self.seed}'s scene "
+                                 f"(0..{n_cups - 1})")
+            check_output_file(self.out, "--out", (".npz",))
 
 
 # ----------------------------------------------------------------------------- one trial
@@ -166,12 +190,7 @@ class TrialMaker:
         # presents that grasp (and, for "close" layouts, has another cup within
         # CLOSE_BEARING_DEG of bearing). Every cup of an accepted scene is equally likely to be
         # the target, so the scene alone does not reveal it.
-        lo, hi = cfg.cup_range()
-        u1 = (0.5 + (seed * 0.1234567) % 1 + index * 0.7548776662466927) % 1.0
-        u2 = (0.5 + (seed * 0.7654321) % 1 + index * 0.5698402909980532) % 1.0
-        n_cups = lo + min(int(u1 * (hi - lo + 1)), hi - lo)
-        category = min(int(u2 * 2 * n_cups), 2 * n_cups - 1)
-        target_rank, want_grasp = category // 2, ("handle", "wrap")[category % 2]
+        n_cups, target_rank, want_grasp = trial_balance(cfg, seed, index)
         style = self.style_for(rng, seed, index)
         want_close = bool(rng.random() < CLOSE_LAYOUT_FRACTION) and n_cups == 3
         scene_seeds = rng.integers(0, 2**31 - 1, MAX_LAYOUT_TRIES)
@@ -230,6 +249,17 @@ class TrialMaker:
             "scene_seed": used_seed, "source": source, "hand_mask_source": "ground_truth",
             "layout": layout, "scene_json": scene.scene_json(obs),
         }
+
+
+def trial_balance(cfg: RecordConfig, seed: int, index: int) -> tuple[int, int, str]:
+    """Trial ``index`` of dataset ``seed``: (cup count, the target's left-to-right rank, grasp
+    type), from the R2 low-discrepancy sequence (see :meth:`TrialMaker.make`)."""
+    lo, hi = cfg.cup_range()
+    u1 = (0.5 + (seed * 0.1234567) % 1 + index * 0.7548776662466927) % 1.0
+    u2 = (0.5 + (seed * 0.7654321) % 1 + index * 0.5698402909980532) % 1.0
+    n_cups = lo + min(int(u1 * (hi - lo + 1)), hi - lo)
+    category = min(int(u2 * 2 * n_cups), 2 * n_cups - 1)
+    return n_cups, category // 2, ("handle", "wrap")[category % 2]
 
 
 def population_user(seed: int, index: int) -> UserStyle:
@@ -351,11 +381,26 @@ def record_dataset(cfg: RecordConfig, progress: bool = True, quiet_workers: bool
 
 # ----------------------------------------------------------------------------- kinematics CSV
 def read_kinematics_csv(path: Path) -> dict:
-    """Columns t_s, x_m, y_m, z_m, aperture_m [, wrist_roll_rad]; validated."""
+    """Columns t_s, x_m, y_m, z_m, aperture_m [, wrist_roll_rad]; validated (ValueError, one line)."""
+    path = Path(path)
     try:
-        data = np.genfromtxt(path, delimiter=",", names=True, dtype=float, encoding="utf-8", autostrip=True)
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: cannot read as CSV ({exc})") from None
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a folder, not a CSV file") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a CSV text file (not UTF-8)") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if not text.strip():
+        raise ValueError(f"{path}: empty file")
+    try:
+        with warnings.catch_warnings():  # (genfromtxt warns on stderr about odd rows; they fail below)
+            warnings.simplefilter("ignore")
+            data = np.genfromtxt(io.StringIO(text), delimiter=",", names=True, dtype=float, autostrip=True)
+    except (ValueError, IndexError) as exc:
+        raise ValueError(f"{path}: cannot read as CSV ({one_line(exc)})") from None
     if data.dtype.names is None:
         raise ValueError(f"{path}: no header row")
     names = set(data.dtype.names)
@@ -380,21 +425,21 @@ def read_kinematics_csv(path: Path) -> dict:
 
 # ----------------------------------------------------------------------------- CLI
 def parse_args(argv: list[str] | None = None) -> RecordConfig:
-    ap = OneLineArgumentParser(prog="python -m sim.record", description=__doc__.split("\n\n")[0])
+    ap = OneLineArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=0, help="number of trials (generator mode)")
-    ap.add_argument("--seed", type=int, required=True, help="dataset seed S: trial i is a function of (S, i)")
+    ap.add_argument("--seed", type=non_negative_int, required=True, help="dataset seed S: trial i is a function of (S, i)")
     ap.add_argument("--out", type=Path, required=True, help="output folder (generator) or .npz file (--kinematics)")
     ap.add_argument("--cups", default="2-3", help="cups per scene: 2, 3 or 2-3 (default)")
     who = ap.add_mutually_exclusive_group()
     who.add_argument("--user", default=None, help="a named user style (sim.user.NAMED_USERS)")
-    who.add_argument("--user-seed", type=int, default=None, help="a random user style from the population prior")
+    who.add_argument("--user-seed", type=non_negative_int, default=None, help="a random user style from the population prior")
     who.add_argument("--population", action="store_true",
                      help="every trial its own person from the population prior (never a named user)")
     ap.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     ap.add_argument("--kinematics", type=Path, default=None, help="replay this wrist-path CSV instead of the generator")
     ap.add_argument("--target", type=int, default=None, help="target cup index (--kinematics mode)")
     ap.add_argument("--frames", type=int, default=60, help="frames per trial (default 60)")
-    ap.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    ap.add_argument("--fps", type=positive_float, default=30.0, help="frame rate (default 30)")
     ap.add_argument("--hand-size", default="80x60", help="hand camera WxH, 4:3 (default 80x60, the IEN input)")
     ns = ap.parse_args(argv)
     cfg = RecordConfig(**vars(ns))
@@ -411,20 +456,24 @@ def main(argv: list[str] | None = None) -> int:
         try:
             kin = read_kinematics_csv(cfg.kinematics)
         except ValueError as exc:
-            sys.stderr.write(f"python -m sim.record: error: {exc}\n")
-            return 2
+            return fail(PROG, exc)
         maker = TrialMaker(cfg)
         try:
             trial = maker.make(cfg.seed, 0, kinematics=kin, target=cfg.target)
         except ValueError as exc:
-            sys.stderr.write(f"python -m sim.record: error: {exc}\n")
-            return 2
+            return fail(PROG, exc)
         finally:
             maker.close()
-        save_trial(cfg.out, trial)
+        try:
+            save_trial(cfg.out, trial)
+        except OSError as exc:
+            return fail(PROG, f"cannot write {cfg.out}: {exc.strerror or exc}")
         print(f"wrote {cfg.out} (target {trial['target_index']}, {trial['grasp_type']} grasp, {len(trial['t_s'])} frames)")
         return 0
-    res = record_dataset(cfg)
+    try:
+        res = record_dataset(cfg)
+    except OSError as exc:
+        return fail(PROG, f"cannot write to {cfg.out}: {exc.strerror or exc}")
     print(f"recorded {res['recorded']} trials, skipped {res['skipped']} existing, in {res['seconds']:.1f} s "
           f"({res['frames_per_s']:.1f} frames/s); index: {cfg.out / 'index.json'}")
     return 0

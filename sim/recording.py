@@ -219,8 +219,16 @@ def save_trial(path: str | os.PathLike, trial: dict) -> Path:
 def load_trial(path: str | os.PathLike) -> dict:
     """Load and validate one trial; never unpickles."""
     path = Path(path)
+    if path.is_dir():
+        raise RecordingError(path, "<file>", "is a folder, not a recording file")
     if not path.is_file():
         raise FileNotFoundError(f"recording {path} does not exist")
+    try:
+        is_zip = zipfile.is_zipfile(path)
+    except OSError as exc:
+        raise RecordingError(path, "<file>", f"cannot be read ({exc.strerror or exc})") from None
+    if not is_zip:  # (np.load would take a .npy array or try unpickling a pickle)
+        raise RecordingError(path, "<file>", "not a readable .npz archive (not a zip file)")
     arrays = {}
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -228,9 +236,9 @@ def load_trial(path: str | os.PathLike) -> dict:
                 try:
                     arrays[k] = z[k]
                 except ValueError as exc:  # object arrays refuse to load without pickle
-                    raise RecordingError(path, k, f"refused to load ({exc})") from None
+                    raise RecordingError(path, k, f"refused to load ({' '.join(str(exc).split())})") from None
     except RecordingError:
         raise
-    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError) as exc:
-        raise RecordingError(path, "<file>", f"not a readable .npz archive ({exc})") from None
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError, KeyError) as exc:
+        raise RecordingError(path, "<file>", f"not a readable .npz archive ({' '.join(str(exc).split())})") from None
     return validate_trial(arrays, path)

@@ -9,7 +9,6 @@ Panels: robot view with the affordance overlay and cup boxes (target box thick) 
 
 from __future__ import annotations
 
-import argparse
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,9 +16,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sim.cli import OneLineArgumentParser, check_output_file, fail, positive_int
 from sim.hand_extraction import extract_hands
 from sim.recording import RecordingError, load_trial
 from sim.scene import affordance_overlay
+
+PROG = "python -m sim.replay"
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")  # containers OpenCV writes mp4v into
+MAX_SCALE = 10  # 60-px hand images -> 600-px panels; more only costs memory
 
 
 @dataclass
@@ -53,7 +57,7 @@ def compose_frames(trial: dict, scale: int = 3):
     try:
         extracted = extract_hands(trial["hand_rgb"])
     except FileNotFoundError as exc:  # no segmenter checkpoint: show the ground truth only
-        sys.stderr.write(f"python -m sim.replay: warning: {exc}\n")
+        sys.stderr.write(f"{PROG}: warning: {exc}\n")
         extracted = np.zeros(trial["hand_mask"].shape, bool)
     for i in range(len(trial["t_s"])):
         depth = _fit(depth_colormap(trial["hand_depth_mm"][i]), height)
@@ -82,17 +86,26 @@ def write_video(trial: dict, out: Path, scale: int = 3) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.replay", description="Side-by-side video of one recording.")
+    ap = OneLineArgumentParser(prog=PROG, description="Side-by-side video of one recording.")
     ap.add_argument("file", type=Path)
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--scale", type=int, default=ReplayConfig.scale, help="upscaling of the hand images")
+    ap.add_argument("--out", type=Path, required=True, help=f"video file ({', '.join(VIDEO_SUFFIXES)})")
+    ap.add_argument("--scale", type=positive_int, default=ReplayConfig.scale,
+                    help=f"upscaling of the hand images (1..{MAX_SCALE})")
     cfg = ReplayConfig(**vars(ap.parse_args(argv)))
+    if cfg.scale > MAX_SCALE:
+        ap.error(f"argument --scale: must be 1..{MAX_SCALE}, got {cfg.scale}")
+    try:
+        check_output_file(cfg.out, "--out", VIDEO_SUFFIXES)
+    except ValueError as exc:
+        return fail(PROG, exc)
     try:
         trial = load_trial(cfg.file)
-    except (RecordingError, FileNotFoundError) as exc:
-        sys.stderr.write(f"python -m sim.replay: error: {exc}\n")
-        return 2
-    n = write_video(trial, cfg.out, cfg.scale)
+    except (RecordingError, OSError) as exc:
+        return fail(PROG, exc)
+    try:
+        n = write_video(trial, cfg.out, cfg.scale)
+    except OSError as exc:
+        return fail(PROG, exc)
     print(f"wrote {cfg.out} ({n} frames)")
     return 0
 

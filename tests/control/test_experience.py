@@ -3,14 +3,14 @@ import json
 import numpy as np
 import pytest
 
-from control.experience import (
+from control.kinematics import ARM_JOINT_NAMES
+from control.via_library import (
     EXPERIENCE_FILE,
     ExperienceError,
     load_experience,
     save_experience,
     shipped_experience,
 )
-from control.kinematics import ARM_JOINT_NAMES
 
 
 def test_shipped_experience_is_valid_and_within_joint_limits(kin):

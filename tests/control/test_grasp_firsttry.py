@@ -16,8 +16,7 @@ without the fixes 400-2 regrasps and 200-1 lifts nothing.
 import numpy as np
 import pytest
 
-from control.executor import PickExecutor, restore_via_library
-from control.experience import shipped_experience
+from control.executor import PickExecutor
 from control.grasps import grasp_candidates, handle_in_the_way, handle_in_the_way_share, wrap_grasp
 from control.perception import CupEstimate, estimate_cups
 from sim.scene import SceneConfig, TableScene
@@ -70,10 +69,9 @@ def test_wraps_with_the_hidden_handle_in_the_way_come_least_in_the_way_first():
     (3, 113524992, 2, "handle"),  # seed 200 trial 1: inverted hook turned -0.6 rad
 ])
 def test_regrasp_trials_hold_at_the_first_grasp(n_cups, scene_seed, cup, affordance):
-    restore_via_library(shipped_experience())  # (the same remembered paths whatever ran before)
     with TableScene(SceneConfig(n_cups=n_cups)) as scene:
         scene.reset(scene_seed)
         r = PickExecutor(scene).run(cup, affordance)
     assert r["success"], r["message"]
     assert r["regrasps"] == 0
-    assert r["limit_violations"] == 0
+    assert r["limit_violations"] == 0 and r["collisions"] == 0

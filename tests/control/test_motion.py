@@ -24,12 +24,23 @@ def _inside(L, u, margin=0.05):
     return L.min_position + margin * span + u * (1 - 2 * margin) * span
 
 
-def _check_samples(L, pos, vel, acc, dt, tol=1e-6):
-    assert not L.violations(pos, vel, acc, tol=tol) if pos.ndim == 1 else True
+def _check_samples(L, pos, vel, acc, t, tol=1e-6):
+    """Samples at times ``t``: every one within the position, velocity and acceleration limits,
+    the jerk between them within its limit, and all from one motion (the positions integrate
+    the velocities and those the accelerations, trapezoid rule, up to the jerk's share)."""
+    t = np.asarray(t, float)
+    assert pos.shape == vel.shape == acc.shape == (len(t), N_DOF) and len(t) > 2
     for k in range(len(pos)):
         assert not L.violations(pos[k], vel[k], acc[k], tol=tol), L.violations(pos[k], vel[k], acc[k])
+    dt = np.diff(t)[:, None]
+    assert np.all(dt > 0)
     jerk = np.diff(acc, axis=0) / dt
     assert np.all(np.abs(jerk) <= L.max_jerk * (1 + 1e-3) + 1e-6)
+    # (exact for constant jerk; a jerk switch inside a step costs at most j dt^2 / 2, j dt^3 / 2)
+    dv = np.diff(vel, axis=0) - (acc[1:] + acc[:-1]) / 2 * dt
+    dp = np.diff(pos, axis=0) - (vel[1:] + vel[:-1]) / 2 * dt
+    assert np.all(np.abs(dv) <= L.max_jerk * dt**2 / 2 + 1e-9), np.abs(dv).max()
+    assert np.all(np.abs(dp) <= L.max_jerk * dt**3 / 2 + 1e-9), np.abs(dp).max()
 
 
 def test_inputs_are_really_assigned(kin):
@@ -60,11 +71,10 @@ def test_planned_trajectory_within_all_limits(kin, u0, v0, a0, u1):
     assume(np.all(brake < 0.8 * room))
     traj = plan(L, start, target, vel, acc)
     assert traj.duration_s > 0
-    dt = 1e-3
-    ts = np.arange(0.0, traj.duration_s, dt)
-    samples = [traj.sample(t) for t in ts] + [traj.sample(traj.duration_s)]
+    ts = np.append(np.arange(0.0, traj.duration_s - 1e-4, 1e-3), traj.duration_s)
+    samples = [traj.sample(t) for t in ts]
     pos, v, a = (np.array(x) for x in zip(*samples))
-    _check_samples(L, pos, v, a, dt)
+    _check_samples(L, pos, v, a, ts)
     np.testing.assert_allclose(pos[-1], target, atol=1e-8)
     np.testing.assert_allclose(v[-1], 0.0, atol=1e-8)
 
@@ -96,7 +106,7 @@ def test_retargeting_is_continuous(kin, u0, u1, u2, switch_tick):
         acc.append(s.acceleration)
     pos, vel, acc = np.array(pos), np.array(vel), np.array(acc)
     dt = CONTROL_DT_S
-    _check_samples(L, pos, vel, acc, dt)
+    _check_samples(L, pos, vel, acc, dt * np.arange(len(pos)))
     # no jump in position, velocity or acceleration at any tick, the re-target included
     assert np.all(np.abs(np.diff(pos, axis=0)) <= L.max_velocity * dt * (1 + 1e-6) + 1e-9)
     assert np.all(np.abs(np.diff(vel, axis=0)) <= L.max_acceleration * dt * (1 + 1e-6) + 1e-9)

@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from control import plan_ahead
-from control.executor import PickExecutor, PickSession, restore_via_library
+from control.executor import PickExecutor
 from control.perception import estimate_cups
 from control.plan_ahead import PlanAhead
+from control.session import PickSession
+from control.via_library import ViaLibrary
 from sim.scene import SceneConfig, TableScene
 
 pytestmark = pytest.mark.skipif(not plan_ahead.fork_available(), reason="needs the fork start method")
@@ -102,9 +104,8 @@ def _same_plan(a, b) -> None:
 def test_rest_plans_from_the_worker_are_the_ones_the_session_makes_itself():
     with TableScene(SceneConfig(n_cups=2)) as scene:
         def session(ahead: bool) -> PickSession:
-            restore_via_library([])
             estimates = estimate_cups(scene.reset(1001))
-            s = PickSession(PickExecutor(scene), estimates)
+            s = PickSession(PickExecutor(scene, library=ViaLibrary()), estimates)
             if ahead:
                 s.plan_ahead([(0, "wrap"), (1, "wrap")], order=[0])
             return s
@@ -123,9 +124,9 @@ def test_rest_plans_from_the_worker_are_the_ones_the_session_makes_itself():
             plans_parallel = run(parallel)
         finally:
             parallel.close()
-        assert parallel.plans_ahead == 1 and serial.plans_ahead == 0
+        assert parallel.goals.plans_ahead == 1 and serial.goals.plans_ahead == 0
         for k in plans_serial:
             assert plans_serial[k].success
             _same_plan(plans_serial[k], plans_parallel[k])
         _same_plan(serial.plan, parallel.plan)  # and so the plan the robot follows
-        assert serial.n_plans == parallel.n_plans
+        assert serial.goals.n_plans == parallel.goals.n_plans

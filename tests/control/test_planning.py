@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
+from control.checker import bisection_order
 from control.collision_reference import PyBulletClearance
-from control.executor import PickExecutor, _bisection_order
+from control.executor import PickExecutor
 from control.motion import CONTROL_DT_S
 from control.perception import estimate_cups
 from sim.scene import SceneConfig, TableScene
@@ -19,7 +20,7 @@ def scene():
 
 @pytest.mark.parametrize("n", [2, 3, 5, 10, 17, 64])
 def test_bisection_order_visits_every_sample_once(n):
-    order = _bisection_order(n)
+    order = bisection_order(n)
     assert sorted(order) == list(range(n)) and order[:2] == [0, n - 1]
 
 
@@ -76,7 +77,7 @@ def test_hand_clearance_is_the_hands_share_of_the_clearance(scene):
     and moving the hand by the IK's tolerance changes it by less than HAND_POSE_TOLERANCE_M."""
     import pinocchio as pin
 
-    from control.executor import HAND_POSE_TOLERANCE_M
+    from control.checker import HAND_POSE_TOLERANCE_M
 
     est, ex, ch = _checker_for_cup_1(scene)
     kin = ex.kin
@@ -198,16 +199,16 @@ def test_fingers_close_until_contact_and_hold(scene):
     """A finger touching the cup keeps its reference (where it touched + the squeeze) instead of
     ratcheting on; the others keep closing."""
     scene.reset(1005)
-    ex = PickExecutor(scene)
-    ex.reset_close()
-    name = next(n for n in ex.finger_names if "little" in n)
-    refs = ex.close_fingers(dict(ex.finger_open), 0.5, None)  # no cup: plain ramp
-    assert refs[name] == pytest.approx(0.5 * (ex.finger_open[name] + ex.finger_closed[name]))
-    ex._held[name] = 0.1  # as if the little finger had touched at 0.07 rad
-    refs = ex.close_fingers(refs, 0.9, None)
+    hand = PickExecutor(scene).hand
+    hand.reset_close()
+    name = next(n for n in hand.finger_names if "little" in n)
+    refs = hand.close_fingers(0.5, None)  # no cup: plain ramp
+    assert refs[name] == pytest.approx(0.5 * (hand.finger_open[name] + hand.finger_closed[name]))
+    hand._held[name] = 0.1  # as if the little finger had touched at 0.07 rad
+    refs = hand.close_fingers(0.9, None)
     assert refs[name] == pytest.approx(0.1)
-    other = next(n for n in ex.finger_names if "index" in n)
-    assert refs[other] == pytest.approx(0.1 * ex.finger_open[other] + 0.9 * ex.finger_closed[other])
+    other = next(n for n in hand.finger_names if "index" in n)
+    assert refs[other] == pytest.approx(0.1 * hand.finger_open[other] + 0.9 * hand.finger_closed[other])
 
 
 def test_excluded_approach_is_not_planned_again(scene):
@@ -217,11 +218,17 @@ def test_excluded_approach_is_not_planned_again(scene):
     first = ex.plan_pick(est[1], "wrap", start, 1, est)
     assert first.success
     again = ex.plan_pick(est[1], "wrap", start, 1, est, exclude_approach=[first.grasp.approach_dir])
-    if again.success:  # another approach, at least regrasp_exclude_rad away
-        cos = float(again.grasp.approach_dir @ first.grasp.approach_dir)
-        assert cos < np.cos(ex.cfg.regrasp_exclude_rad) + 1e-9
-    else:
-        assert "no reachable" in again.message
+    assert again.success  # this cup has another reachable approach, at least regrasp_exclude_rad away
+    cos = float(again.grasp.approach_dir @ first.grasp.approach_dir)
+    assert cos < np.cos(ex.cfg.regrasp_exclude_rad) + 1e-9
+    every = [g.approach_dir for g in [first.grasp, again.grasp]]
+    for _ in range(40):  # excluding each found approach in turn runs out of approaches: a clear failure
+        last = ex.plan_pick(est[1], "wrap", start, 1, est, exclude_approach=every)
+        if not last.success:
+            break
+        assert all(float(last.grasp.approach_dir @ a) < np.cos(ex.cfg.regrasp_exclude_rad) + 1e-9 for a in every)
+        every.append(last.grasp.approach_dir)
+    assert not last.success and "no reachable" in last.message
 
 
 def test_unseen_handle_is_assumed_behind_the_cup(scene):
@@ -243,21 +250,20 @@ def test_a_held_finger_whose_contact_is_gone_closes_on(scene):
     none: the hold starts now) for ``finger_reclose_after_s``, then closes on at the ramp's
     rate (the part slipped off it), never past the ramp's goal."""
     scene.reset(1005)
-    ex = PickExecutor(scene)
-    ex.reset_close()
-    name = next(n for n in ex.finger_names if "little" in n)
-    ex._held[name] = 0.1
-    slip = int(ex.cfg.finger_reclose_after_s / CONTROL_DT_S)
-    refs = dict(ex.finger_open)
+    hand = PickExecutor(scene).hand
+    hand.reset_close()
+    name = next(n for n in hand.finger_names if "little" in n)
+    hand._held[name] = 0.1
+    slip = int(hand.cfg.finger_reclose_after_s / CONTROL_DT_S)
     for _ in range(slip + 1):
-        refs = ex.close_fingers(refs, 1.0, None)
+        refs = hand.close_fingers(1.0, None)
     assert refs[name] == pytest.approx(0.1)
-    rate = (ex.finger_closed[name] - ex.finger_open[name]) * CONTROL_DT_S / ex.cfg.hand_close_s
-    refs = ex.close_fingers(refs, 1.0, None)
+    rate = (hand.finger_closed[name] - hand.finger_open[name]) * CONTROL_DT_S / hand.cfg.hand_close_s
+    refs = hand.close_fingers(1.0, None)
     assert refs[name] == pytest.approx(0.1 + rate)
-    for _ in range(int(2 * ex.cfg.hand_close_s / CONTROL_DT_S)):
-        refs = ex.close_fingers(refs, 0.8, None)
-    goal = 0.2 * ex.finger_open[name] + 0.8 * ex.finger_closed[name]
+    for _ in range(int(2 * hand.cfg.hand_close_s / CONTROL_DT_S)):
+        refs = hand.close_fingers(0.8, None)
+    goal = 0.2 * hand.finger_open[name] + 0.8 * hand.finger_closed[name]
     assert refs[name] == pytest.approx(goal)
 
 
@@ -270,12 +276,10 @@ def test_regrasp_filters_drop_the_handle_in_the_way_and_a_failed_hook(scene):
     ex = PickExecutor(scene)
     start = ex.current_dofs()
     wrap = ex.plan_pick(est[0], "wrap", start, 0, est, skip_handle_in_the_way=True)
-    if wrap.success:
-        assert not handle_in_the_way(est[0], wrap.grasp, start[:2])
+    assert wrap.success and not handle_in_the_way(est[0], wrap.grasp, start[:2])
     first = ex.plan_pick(est[0], "handle", start, 0, est)
     assert first.success and first.grasp.hook
     other = ex.plan_pick(est[0], "handle", start, 0, est, exclude_hooks=(first.grasp.hook,))
-    if other.success:
-        assert other.grasp.hook != first.grasp.hook
+    assert other.success and other.grasp.hook != first.grasp.hook  # this handle takes either hook form
     none = ex.plan_pick(est[0], "handle", start, 0, est, exclude_hooks=("upright", "inverted"))
     assert not none.success

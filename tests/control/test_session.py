@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
-from control.executor import PickExecutor, PickSession, restore_via_library
+from control.executor import PickExecutor
 from control.perception import estimate_cups
+from control.session import PickSession
+from control.via_library import ViaLibrary
 from sim.scene import SceneConfig, TableScene
 
 
@@ -15,10 +17,9 @@ def scene():
 
 
 def _start(scene, join: bool, replan: bool = False) -> tuple[PickSession, list]:
-    restore_via_library([])
     obs = scene.reset(1001)
     est = estimate_cups(obs)
-    return PickSession(PickExecutor(scene), est, join_rest_plans=join, replan_retargets=replan), est
+    return PickSession(PickExecutor(scene, library=ViaLibrary()), est, join_rest_plans=join, replan_retargets=replan), est
 
 
 def _confirm_and_lift(session: PickSession, scene, cup: int) -> None:
@@ -39,17 +40,17 @@ def test_retarget_from_a_moving_robot_joins_the_rest_plan_and_picks(scene):
     for _ in range(72):  # 0.3 s on the way to cup 1
         session.tick()
     assert not session.traj.finished and np.any(np.abs(session.traj.velocity) > 1e-3)
-    plans_before = session.n_plans
+    plans_before = session.goals.n_plans
     assert session.set_goal(0, "wrap")
     rest0 = session.rest_plan(0, "wrap")
-    assert session.joined_plans == 1
-    assert session.n_plans == plans_before + 1  # cup 0 planned once, from rest; no search from the moving state
+    assert session.goals.joined_plans == 1
+    assert session.goals.n_plans == plans_before + 1  # cup 0 planned once, from rest; no search from the moving state
     np.testing.assert_allclose(session.plan.dofs_pregrasp, rest0.dofs_pregrasp)
     path = [session.traj.target, *session.queue]
-    chain = [session._rest_dofs, *rest0.reach_targets()]
+    chain = [session.goals.rest_dofs, *rest0.reach_targets()]
     assert all(any(np.allclose(q, c) for c in chain) for q in path)  # a suffix of the rest plan's path
     _confirm_and_lift(session, scene, 0)
-    assert session.violation_ticks == 0
+    assert session.monitor.limit_violations == 0
 
 
 def test_without_joining_a_retarget_plans_from_the_moving_state(scene):
@@ -58,7 +59,7 @@ def test_without_joining_a_retarget_plans_from_the_moving_state(scene):
     for _ in range(72):
         session.tick()
     assert session.set_goal(0, "wrap")
-    assert session.joined_plans == 0 and session.n_plans == 2 and not session._rest_plans
+    assert session.goals.joined_plans == 0 and session.goals.n_plans == 2 and not session.goals.rest_plans
 
 
 def test_a_retarget_takes_the_faster_of_the_join_and_a_plan_from_the_moving_state(scene):
@@ -72,37 +73,37 @@ def test_a_retarget_takes_the_faster_of_the_join_and_a_plan_from_the_moving_stat
     joined = moving_to_cup_1(replan=False)
     here = joined.traj.position.copy()
     assert joined.set_goal(0, "wrap")
-    t_join = joined._reach_ticks_from_here(joined.plan)  # (set_goal re-targets; the motion state is unchanged)
+    t_join = joined.goals.reach_ticks_from_here(joined.plan)  # (set_goal re-targets; the motion state is unchanged)
     both = moving_to_cup_1(replan=True)
     np.testing.assert_allclose(both.traj.position, here)
-    plans_before = both.n_plans
+    plans_before = both.goals.n_plans
     assert both.set_goal(0, "wrap")
-    assert both.n_plans == plans_before + 2  # cup 0 from rest (for the join) and from here
-    t_chosen = both._reach_ticks_from_here(both.plan)
+    assert both.goals.n_plans == plans_before + 2  # cup 0 from rest (for the join) and from here
+    t_chosen = both.goals.reach_ticks_from_here(both.plan)
     assert 0 < t_chosen <= t_join
-    assert (both.replanned_retargets, both.joined_plans) in ((1, 0), (0, 1))
-    if both.replanned_retargets:  # the plan of its own is not a suffix of the rest plan's path
+    assert (both.goals.replanned_retargets, both.goals.joined_plans) in ((1, 0), (0, 1))
+    if both.goals.replanned_retargets:  # the plan of its own is not a suffix of the rest plan's path
         assert t_chosen < t_join
     _confirm_and_lift(both, scene, 0)
-    assert both.violation_ticks == 0
+    assert both.monitor.limit_violations == 0
 
 
 def test_hedge_moves_along_the_likely_cups_path_and_its_plans_serve_the_commit(scene):
     session, _ = _start(scene, join=True)
     session.set_hedge({0: 0.3, 1: 0.7})
     assert session.phase == "hedge" and session.goal is None
-    plans = session.n_plans
+    plans = session.goals.n_plans
     assert plans == 2  # each candidate's wrap, from rest
     first = session.rest_plan(1, "wrap")  # the most probable cup's
     expected = first.dofs_via[0] if first.dofs_via else None
     if expected is not None:
         np.testing.assert_allclose(session.traj.target, expected)
     session.set_hedge({0: 0.35, 1: 0.65})  # the same most probable cup: nothing new
-    assert session.n_plans == plans
+    assert session.goals.n_plans == plans
     for _ in range(48):
         assert session.tick() == "hedge"
     assert session.set_goal(1, "wrap")
-    assert session.n_plans == plans  # the hedge's rest plan is the one joined: no new search
+    assert session.goals.n_plans == plans  # the hedge's rest plan is the one joined: no new search
     _confirm_and_lift(session, scene, 1)
 
 
@@ -114,13 +115,13 @@ def test_each_via_gets_its_own_blend_and_the_previewed_reach_stays_clear(scene):
     levels = (*ex.cfg.blend_candidates_rad, 0.0)
     assert all(b in levels for b in plan.blend_rad)
     checker = ex.reach_checker(est, 1)
-    start, targets = session._rest_dofs, plan.reach_targets()
-    ticks, _ = ex._preview_clear(checker, start, None, None, targets, plan.blend_rad, ex.cfg.min_plan_clearance_m)
+    start, targets = session.goals.rest_dofs, plan.reach_targets()
+    ticks, _ = ex.reach.preview_clear(checker, start, None, None, targets, plan.blend_rad, ex.cfg.min_plan_clearance_m)
     assert ticks > 0
     # no slower than one blend for every via (the largest that stays clear)
     for b in levels:
-        uniform, _ = ex._preview_clear(checker, start, None, None, targets, (b,) * len(plan.dofs_via),
-                                       ex.cfg.min_plan_clearance_m)
+        uniform, _ = ex.reach.preview_clear(checker, start, None, None, targets, (b,) * len(plan.dofs_via),
+                                            ex.cfg.min_plan_clearance_m)
         if uniform or b == 0.0:
             assert ticks <= uniform
             break
@@ -132,8 +133,7 @@ def test_the_planning_limit_counts_work_so_the_same_scene_plans_the_same(scene):
     checker = ex.checker_for(est)
 
     def work_of_a_plan():
-        restore_via_library([])
-        ex._seed_cache = []
+        ex.restore_experience(([], []))
         q0, i0 = checker.n_queries, ex.kin.n_iterations
         plan = ex.plan_pick(est[1], "wrap", ex.current_dofs(), 1, est)
         return plan, checker.n_queries - q0, ex.kin.n_iterations - i0
@@ -155,10 +155,8 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
     them must keep every segment clear (checked here more finely than the planner samples),
     every via within the joint limits, the work within its query bound, and the previewed
     execution clear and shorter -- and plan_pick must use it."""
-    from control.executor import ExecutorConfig
-    from control.experience import shipped_experience
+    from control.config import ExecutorConfig
 
-    restore_via_library(shipped_experience())
     est = estimate_cups(scene.reset(1001))
     ex = PickExecutor(scene, config=ExecutorConfig(straighten_max_queries=0))
     start = ex.current_dofs()
@@ -167,7 +165,7 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
     ex.cfg.straighten_max_queries = budget = 300
     checker = ex.reach_checker(est, 0)
     q0 = checker.n_queries
-    vias = ex._straighten_reach(checker, start, None, None, found.dofs_via, found.dofs_pregrasp)
+    vias = ex.reach._straighten_reach(checker, start, None, None, found.dofs_via, found.dofs_pregrasp)
     assert vias is not found.dofs_via and len(vias) == len(found.dofs_via)  # this scene is changed
     assert checker.n_queries - q0 <= budget
     m = ex.cfg.min_reach_clearance_m
@@ -177,11 +175,11 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
     for a, b in zip(path[:-1], path[1:]):
         n = int(np.ceil(np.max(np.abs(b - a)) / 0.02)) + 1
         assert checker.segment_clearance(a, b, n) >= m - 0.002
-    t_found, _ = ex._via_blends(checker, start, None, None, found.reach_targets())
-    t_new, blends = ex._via_blends(checker, start, None, None, path[1:])
+    t_found, _ = ex.reach.via_blends(checker, start, None, None, found.reach_targets())
+    t_new, blends = ex.reach.via_blends(checker, start, None, None, path[1:])
     assert 0 < t_new < 0.9 * t_found
     ex.cfg.straighten_max_queries = budget
-    restore_via_library(shipped_experience())
+    ex.library.restore(ViaLibrary.shipped().chains)
     plan = ex.plan_pick(est[0], "wrap", start, 0, est)
     assert len(plan.dofs_via) == len(vias) and all(np.allclose(a, b) for a, b in zip(plan.dofs_via, vias))
     assert plan.blend_rad == blends
@@ -190,9 +188,10 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
 def test_straightening_keeps_the_path_where_a_straighter_one_is_blocked():
     """With every clearance query blocked, no straightened variant may be taken; with no query
     budget left none is even checked."""
-    from control.executor import ExecutorConfig
+    from control.config import ExecutorConfig
     from control.kinematics import TiagoKinematics
     from control.motion import MotionLimits
+    from control.reach import ReachPlanner
 
     class Blocked:
         n_queries = 0
@@ -201,16 +200,14 @@ def test_straightening_keeps_the_path_where_a_straighter_one_is_blocked():
             self.n_queries += 1
             return 0.0
 
-    ex = PickExecutor.__new__(PickExecutor)  # the planning parts only (no scene)
-    ex.cfg = ExecutorConfig()
-    ex.kin = TiagoKinematics()
-    ex.limits = MotionLimits.from_kinematics(ex.kin)
+    kin = TiagoKinematics()
+    reach = ReachPlanner(kin, MotionLimits.from_kinematics(kin), ExecutorConfig(), ViaLibrary())
     start = np.array([0, 0, 0, 0.2, 0.2, -1.34, -0.2, 1.94, -1.57, 1.37, 0.0])
     goal = np.array([0, 0, 0, 0.2, 0.32, -0.21, -1.75, 2.19, -1.46, -1.0, -0.32])
     vias = [np.array([0, 0, 0, 0.2, 0.33, 0.31, 0.67, 0.87, 0.52, -0.17, 1.12]),
             np.array([0, 0, 0, 0.2, 0.52, 0.25, -1.88, 0.79, -1.05, 0.35, 0.05])]
     checker = Blocked()
-    assert ex._straighten_reach(checker, start, None, None, vias, goal) is vias
-    assert 0 < checker.n_queries <= len(ex.cfg.straighten_fractions) * 12  # each variant rejected at its first sample
-    ex.cfg.straighten_max_queries, n = 0, checker.n_queries
-    assert ex._straighten_reach(checker, start, None, None, vias, goal) is vias and checker.n_queries == n
+    assert reach._straighten_reach(checker, start, None, None, vias, goal) is vias
+    assert 0 < checker.n_queries <= len(reach.cfg.straighten_fractions) * 12  # each variant rejected at its first sample
+    reach.cfg.straighten_max_queries, n = 0, checker.n_queries
+    assert reach._straighten_reach(checker, start, None, None, vias, goal) is vias and checker.n_queries == n

@@ -93,10 +93,12 @@ def test_evaluate_refuses_a_checkpoint_that_is_not_an_affordance_net(tmp_path):
 def test_cli_flags_are_the_issues(tmp_path):
     cfg = train_mod.parse_args(["--scenes", "10", "--seed", "1", "--out", str(tmp_path)])
     assert (cfg.scenes, cfg.seed, cfg.out) == (10, 1, tmp_path)
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exc:
         train_mod.parse_args(["--scenes", "10", "--seed", "1"])  # --out is required
-    with pytest.raises(SystemExit):
+    assert exc.value.code == 2
+    with pytest.raises(SystemExit) as exc:
         train_mod.parse_args(["--scenes", "0", "--seed", "1", "--out", str(tmp_path)])
+    assert exc.value.code == 2
     e = evaluate_affordance.parse_args(["--checkpoint", "x", "--scenes", "3", "--seed", "2"])
     assert (e.scenes, e.seed, e.json) == (3, 2, None)
 

@@ -1,4 +1,6 @@
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -138,6 +140,45 @@ def test_bad_checkpoints_and_data(tmp_path, trial_dir):
         evaluate.main(["--checkpoint", str(tmp_path / "ok"), "--data", str(tmp_path / "empty")])
 
 
-def test_paper_table_is_transcribed():
-    assert PAPER_TABLE1["0.6"]["depth-ao"] == [.405, .487, .695, .745, .761, .725]
-    assert PAPER_TABLE1["0.8"]["rgb-hand-o"] == [.000, .039, .113, .182, .276, .381]
+PAPER_TEX = "kojima-miura-early-intention-estimation.tex"
+
+
+def _paper_source() -> str:
+    """The paper's LaTeX source: next to the repository (``../shared/paper``) or /work/shared."""
+    here = Path(__file__).resolve().parents[2]
+    for folder in (here.parent / "shared" / "paper", Path("/work/shared/paper")):
+        if (folder / PAPER_TEX).is_file():
+            return (folder / PAPER_TEX).read_text()
+    raise FileNotFoundError(f"the paper's source {PAPER_TEX} is not in ../shared/paper")
+
+
+def _paper_table1(tex: str) -> tuple[dict[str, list[int]], dict[str, dict[str, list[float]]]]:
+    """Table 1 (tab:Comparison) of the LaTeX source: frames and f-values per th_target and row."""
+    table = tex[tex.index(r"\label{tab:Comparison}"):]
+    table = table[:table.index(r"\end{table}")]
+    frames, values = {}, {}
+    parts = re.split(r"\$th_\{target\}=([0-9.]+)\$", table)
+    for th, body in zip(parts[1::2], parts[2::2]):
+        body = body[body.index(r"\begin{tabular}"):body.index(r"\end{tabular}")]
+        body = body.split("}", 2)[2]  # (past the column spec)
+        rows = [re.sub(r"\\bf|\\hline|[{}\s]", "", r) for r in body.split("\\\\")]
+        cells = [r.split("&") for r in rows if r]
+        head, *data = cells
+        assert head[0] == "case/frame"
+        frames[th] = [int(v) for v in head[1:]]
+        values[th] = {r[0]: [float(v) for v in r[1:]] for r in data}
+    return frames, values
+
+
+def test_paper_table_matches_the_papers_source():
+    """PAPER_TABLE1 (what --table and --plot print beside our numbers) is the paper's Table 1,
+    read from its LaTeX source: every case, threshold and frame."""
+    frames, paper = _paper_table1(_paper_source())
+    assert set(paper) == {str(th) for th in evaluate.TH_TARGETS} == set(PAPER_TABLE1)
+    for th in paper:
+        assert frames[th] == list(evaluate.TABLE_FRAMES)
+        assert len(paper[th]) == 4 and all(len(v) == len(evaluate.TABLE_FRAMES) for v in paper[th].values())
+        assert set(PAPER_TABLE1[th]) == set(evaluate.PAPER_NAMES)
+        assert {evaluate.PAPER_NAMES[case] for case in PAPER_TABLE1[th]} == set(paper[th])
+        for case, ours in PAPER_TABLE1[th].items():
+            assert ours == paper[th][evaluate.PAPER_NAMES[case]], (th, case)

@@ -173,8 +173,11 @@ def test_scene_inputs_one_hot_and_box_mask():
     s = scene_inputs(t["affordance"], t["cup_bboxes_px"], cfg)
     assert s.shape == (5, 120, 160)
     np.testing.assert_array_equal(s[:4].argmax(0).numpy(), t["affordance"])
-    x0, y0, x1, y1 = t["cup_bboxes_px"][0]
-    assert float(s[4, y0:y1 + 1, x0:x1 + 1].min()) == 1.0 and float(s[4].sum()) > 0
+    boxes = np.zeros((120, 160), np.float32)  # the box channel is exactly the union of the cup boxes
+    for x0, y0, x1, y1 in t["cup_bboxes_px"]:
+        boxes[y0:y1 + 1, x0:x1 + 1] = 1.0
+    assert boxes.sum() > 0
+    np.testing.assert_array_equal(s[4].numpy(), boxes)
     so = scene_inputs(None, t["cup_bboxes_px"], IENConfig(scene="o"))
     torch.testing.assert_close(so[0], s[4])
     bad = t["affordance"].copy()

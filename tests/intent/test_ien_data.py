@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from intent.data import DataError, WindowDataset, load_trials, split_trials, trial_files
-from intent.ien import IENConfig
+from intent.ien import IENConfig, scene_inputs
 
 from .conftest import make_trial, write_trials
 
@@ -89,16 +89,33 @@ def test_scene_mixing_keeps_the_target_and_pastes_other_cups(tmp_path):
     cfg = IENConfig()
     trials = load_trials(d, cfg)
     ds = WindowDataset(trials, cfg, window_frames=10, mix_prob=1.0)
+    changed = 0
     for i, tr in enumerate(trials):
-        rng = np.random.default_rng(i)
-        s = ds.mixed_scene(i, rng).numpy()
-        x0, y0, x1, y1 = tr.cup_bboxes_px[tr.target_index]
+        s = ds.mixed_scene(i, np.random.default_rng(i)).numpy()
+        aff, boxes = ds.mixed_parts(i, np.random.default_rng(i))
+        np.testing.assert_array_equal(s, scene_inputs(aff, boxes, cfg).numpy())  # the scene is made of these parts
+        target_box = tr.cup_bboxes_px[tr.target_index].tolist()
+        x0, y0, x1, y1 = target_box
         own = tr.cup_instance == tr.target_index
-        # the target cup's labels are kept exactly
+        # the target cup's labels and box are kept exactly
         np.testing.assert_array_equal(s[:4].argmax(0)[own], tr.affordance[own])
         assert s[4, y0:y1 + 1, x0:x1 + 1].min() == 1.0
-        # the rest of the scene differs from the original trial's (other cups came from elsewhere)
-        assert s[4].sum() >= (x1 - x0 + 1) * (y1 - y0 + 1)
+        # 2 or 3 cups: the target and 1-2 cups of *other* trials, each with its own box and labels,
+        # and nothing else
+        others = [b for b in boxes.tolist() if b != target_box]
+        assert len(boxes) in (2, 3) and len(others) == len(boxes) - 1
+        covered = own.copy()
+        for b in others:
+            sources = [(j, k) for j, t in enumerate(trials) if j != i
+                       for k, tb in enumerate(t.cup_bboxes_px.tolist())
+                       if tb == b and np.array_equal(aff[t.cup_instance == k], t.affordance[t.cup_instance == k])]
+            assert sources, f"trial {i}: box {b} is no other trial's cup"
+            j, k = sources[0]
+            covered |= trials[j].cup_instance == k
+        assert not aff[~covered].any()
+        changed += not np.array_equal(s, tr.scene.numpy())
+    # the rest of the scene differs from the original trial's (the other cups came from elsewhere)
+    assert changed >= 6, changed
     a = ds.mixed_scene(0, np.random.default_rng(5))
     b = ds.mixed_scene(0, np.random.default_rng(5))
     assert np.array_equal(a.numpy(), b.numpy())  # deterministic for a seed

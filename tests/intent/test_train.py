@@ -110,9 +110,11 @@ def test_torchrun_two_processes_gloo_matches_one_process(trial_dir, tmp_path):
 
 
 def test_bad_flags_and_data(tmp_path, trial_dir):
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exc:
         train.main(["--modality", "thermal", "--scene", "ao", "--data", str(trial_dir),
                     "--out", str(tmp_path / "x")])
+    assert exc.value.code == 2  # argparse's refusal, not a crash on the way
+    assert not (tmp_path / "x").exists()
     (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit, match="no trial files"):
         train.main(_args(tmp_path / "empty", tmp_path / "y"))

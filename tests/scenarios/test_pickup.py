@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scenarios.pickup import PickupConfig, PickupError, perceived_index_of, reach_end_s, run
+from scenarios.episode import perceived_index_of, reach_end_s
+from scenarios.pickup import PickupConfig, PickupError, run
 
 REPO = Path(__file__).resolve().parents[2]
 MODE_KEYS = {"completion_s", "success_rate", "wrong_cup_grasps", "wrong_commits"}

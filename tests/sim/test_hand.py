@@ -7,7 +7,7 @@ import pybullet as p
 import pytest
 
 from sim.hand import HandModel
-from sim.hand_camera import HandCameraConfig, depth_noise_sd_m, depth_to_d435_mm
+from sim.hand_camera import HandCameraConfig, depth_noise_sd_m, depth_to_d435_mm, render_hand_camera
 from sim.hand_extraction import extract_hand, extract_hand_skin, extraction_iou, iou
 from sim.record import RecordConfig, TrialMaker
 from sim.user import user_style
@@ -91,6 +91,7 @@ def test_reach_direction_separates_the_cups(trials):
     ends closest (in the hand image) to where the target cup is perceived."""
     from sim.user import UserStyle, perceived_target_m
 
+    separated = 0
     for t in trials:
         style = UserStyle.from_json(t["user_style"])
         us = np.array([_hand_image_u(t, perceived_target_m(c + [0, 0, 0.05], t["robot_world_T_camera"], style))
@@ -101,6 +102,8 @@ def test_reach_direction_separates_the_cups(trials):
         others = np.delete(us, t["target_index"])
         if np.min(np.abs(others - us[t["target_index"]])) > 10:  # clearly separated cups
             assert np.argmin(np.abs(us - end_u)) == t["target_index"]
+            separated += 1
+    assert separated >= 1  # (the end-point check above ran)
 
 
 def test_no_cups_in_the_users_room_and_no_hand_in_the_robots_world(maker):
@@ -117,13 +120,24 @@ def test_no_cups_in_the_users_room_and_no_hand_in_the_robots_world(maker):
     for k in ("rgb", "depth_mm", "affordance", "cup_instance"):
         np.testing.assert_array_equal(before[k], after[k], err_msg=k)
     assert room.client != scene.client
-    allowed = {p.GEOM_BOX, p.GEOM_SPHERE, p.GEOM_CAPSULE}  # cups are meshes (and no cylinders here)
-    for body in range(p.getNumBodies(physicsClientId=room.client)):
+    # cups are meshes (what the shape test below tells apart) ...
+    for cup in scene.cups:
+        assert p.GEOM_MESH in {s[2] for s in p.getVisualShapeData(cup.body_id, physicsClientId=scene.client)}
+    # ... and the room has none: boxes, spheres and capsules only (no cylinders either)
+    allowed = {p.GEOM_BOX, p.GEOM_SPHERE, p.GEOM_CAPSULE}
+    room_bodies = {p.getBodyUniqueId(i, physicsClientId=room.client)
+                   for i in range(p.getNumBodies(physicsClientId=room.client))}
+    for body in room_bodies:
         for shape in p.getVisualShapeData(body, physicsClientId=room.client):
             assert shape[2] in allowed, (body, shape[2])
-    cup_bodies = {c.body_id for c in scene.cups}
-    seen = set(np.unique(f["hand_mask"]))  # the hand view's segmentation never names a cup body
-    assert cup_bodies.isdisjoint({int(b) for b in seen if b > 1})
+    # the hand view's segmentation: room bodies only (the hand and more), and the hand mask is
+    # exactly the hand's skin bodies in it
+    seg = render_hand_camera(room.client, room.camera, room.room_T_camera, room.lighting, room.sensor,
+                             np.random.default_rng(0))["segmentation"]
+    body = np.where(seg >= 0, seg & ((1 << 24) - 1), -1)
+    visible = {int(b) for b in np.unique(body) if b >= 0}
+    assert visible <= room_bodies and visible & set(room.hand.skin_bodies) and visible - set(room.hand.arm_bodies)
+    np.testing.assert_array_equal(f["hand_mask"], np.isin(body, room.hand.skin_bodies))
 
 
 def test_hand_extraction_is_from_rgb_and_overlaps_ground_truth(trials):

@@ -167,8 +167,9 @@ def test_record_cli_flags():
                 ["--trials", "3", "--seed", "1", "--out", "x", "--cups", "4"],
                 ["--trials", "3", "--seed", "1", "--out", "x", "--user", "nobody"],
                 ["--kinematics", "k.csv", "--seed", "1", "--out", "x.npz"]):
-        with pytest.raises(SystemExit):
+        with pytest.raises(SystemExit) as exc:
             parse_args(bad)
+        assert exc.value.code == 2, bad
 
 
 def test_population_gives_every_trial_its_own_unnamed_person():

@@ -181,7 +181,7 @@ def test_cli_writes_files(tmp_path):
 ])
 def test_cli_bad_input_one_line(args, needle, tmp_path):
     r = _run_cli(*[a.replace("{out}", str(tmp_path / "out")) for a in args])
-    assert r.returncode != 0
+    assert r.returncode == 2, r.stderr
     err = r.stderr.strip().splitlines()
     err = [line for line in err if "pybullet build time" not in line]
     assert len(err) == 1 and needle in err[0], r.stderr

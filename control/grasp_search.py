@@ -1,0 +1,233 @@
+"""The grasp search of one pick: grasp candidates x base placements x arm IK x a reach path.
+
+Cheapest motion first: (1) the base stays where it is and the torso keeps its height (the arm
+alone reaches), (2) the base moves (candidates by travel time), torso kept, (3) the torso moves
+too. Within a tier, bases outer, grasp candidates inner; per candidate the arm IK is seeded by
+the last successful grasp posture, then the ready postures. The first candidate whose poses
+clear the obstacles and that has a collision-free reach path wins (docs/control.md has the
+order's details and the reasons for each pruning rule).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from control.checker import HAND_POSE_TOLERANCE_M, ClearanceChecker
+from control.config import ExecutorConfig
+from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, grasp_candidates, handle_in_the_way
+from control.kinematics import (
+    INVERTED_HAND_READY_POSTURES,
+    READY_POSTURES,
+    BasePlacementConfig,
+    TiagoKinematics,
+    base_candidates,
+    place_base,
+)
+from control.perception import CupEstimate
+from control.pick_plan import PickPlan
+from control.reach import ReachPlanner
+
+
+class GraspSearch:
+    """Plans picks for one robot; remembers the last grasp posture as the next search's first IK seed."""
+
+    def __init__(self, kin: TiagoKinematics, cfg: ExecutorConfig, grasp_cfg: GraspConfig,
+                 base_cfg: BasePlacementConfig, reach: ReachPlanner):
+        self.kin, self.cfg, self.grasp_cfg, self.base_cfg, self.reach = kin, cfg, grasp_cfg, base_cfg, reach
+        self.seed_cache: list[np.ndarray] = []
+        self.ik_calls = 0
+
+    def plan_pick(self, est: CupEstimate | None, affordance: str, start_dofs: np.ndarray, cup_index: int,
+                  estimates: list[CupEstimate | None], checker: ClearanceChecker,
+                  start_velocity: np.ndarray | None = None, start_acceleration: np.ndarray | None = None,
+                  exclude_approach: list[np.ndarray] | None = None, skip_handle_in_the_way: bool = False,
+                  exclude_hooks: tuple[str, ...] = (), max_work_s: float | None = None,
+                  polish_reach: bool = True) -> PickPlan:
+        """Grasp, base placement, IK and a collision-checked joint path for one cup, within
+        ``max_work_s`` of planning work (default and upper bound ``ExecutorConfig.max_plan_work_s``).
+        ``checker``: the collision model set up for reaching this cup. ``polish_reach=False``: the
+        vias are returned as found, without :meth:`ReachPlanner.polish` (which the caller may apply
+        later: the same plan)."""
+        t_plan0 = time.perf_counter()
+        work_limit_s = self.cfg.max_plan_work_s if max_work_s is None else min(max_work_s, self.cfg.max_plan_work_s)
+        if affordance not in AFFORDANCES:
+            return PickPlan(False, f"affordance must be one of {AFFORDANCES}", cup_index, affordance)
+        if est is None:
+            return PickPlan(False, f"cup {cup_index} not perceived (no wrap-grasp pixels)", cup_index, affordance)
+        start = np.asarray(start_dofs, float).copy()
+        try:
+            cands = self._candidates(est, affordance, start, estimates, exclude_approach, skip_handle_in_the_way,
+                                     exclude_hooks)
+        except GraspError as exc:
+            return PickPlan(False, str(exc), cup_index, affordance)
+        search = _Search(self, checker, est, affordance, cup_index, start, work_limit_s, t_plan0)
+        plan = search.run(self._stages(est, affordance, cands, start))
+        if plan.success:
+            self.seed_cache = [plan.dofs_grasp[3:].copy()]
+            if polish_reach:
+                self.reach.polish(plan, checker, start, start_velocity, start_acceleration)
+        return plan
+
+    def _candidates(self, est, affordance, start, estimates, exclude_approach, skip_handle_in_the_way,
+                    exclude_hooks) -> list[GraspPlan]:
+        cands = grasp_candidates(est, affordance, start[:2], self.grasp_cfg, others=estimates)
+        if exclude_approach:  # approaches that already failed (see PickExecutor.plan_regrasp)
+            cos = np.cos(self.cfg.regrasp_exclude_rad)
+            cands = [g for g in cands if all(float(g.approach_dir @ np.asarray(a)) < cos for a in exclude_approach)]
+        if skip_handle_in_the_way and affordance == "wrap":  # (the handle was felt or failed)
+            cands = [g for g in cands if not handle_in_the_way(est, g, start[:2])]
+        return [g for g in cands if g.hook not in exclude_hooks]  # hook forms that already failed
+
+    def _tiers(self, est, affordance, start) -> list[tuple[list[np.ndarray], bool]]:
+        """(base poses, torso kept?) in the order they are tried."""
+        bc, cfg = self.base_cfg, self.cfg
+        x_max = bc.table_front_x_m - bc.base_radius_m - bc.table_margin_m
+        grid = [b for b in base_candidates(est.position_m[:2], start[:3], bc) if not np.allclose(b, start[:3])]
+        if affordance == "handle":  # a handle the arm cannot come to from nearby is left (fall back to wrap)
+            grid = grid[:cfg.handle_grid_bases]
+        tiers = []
+        if start[0] <= x_max + 1e-9:
+            tiers.append(([start[:3].copy()], cfg.keep_torso))
+        tiers.append((grid, cfg.keep_torso))
+        if cfg.keep_torso:
+            free = grid[:cfg.handle_torso_free_bases] if affordance == "handle" else grid
+            tiers.append(([start[:3].copy()] + free if start[0] <= x_max + 1e-9 else free, False))
+        return tiers
+
+    def _stages(self, est, affordance, cands, start) -> list[tuple[list[GraspPlan], list]]:
+        """(grasp candidates, tiers) in the order they are tried: wraps whose approach has a seen
+        handle in the way only after the others had the near bases; handle hooks turned far
+        about the vertical only after the others failed everywhere."""
+        tiers = self._tiers(est, affordance, start)
+        clean = [g for g in cands if not handle_in_the_way(est, g, start[:2])] if affordance == "wrap" else cands
+        rest = [g for g in cands if g not in clean]
+        stages = [(clean, tiers)]
+        if affordance == "handle":
+            late_rad = self.cfg.handle_late_yaw_offset_rad
+            late = [g for g in cands if abs(g.yaw_offset_rad) > late_rad]
+            first = [g for g in cands if abs(g.yaw_offset_rad) <= late_rad]
+            stages = [(first, tiers)] + ([(late, tiers)] if late else [])
+        if rest:  # near bases for the clean grasps, then for the others, then the far bases
+            k = self.cfg.preferred_grid_bases
+            near = [(b if len(b) == 1 else b[:k], t) for b, t in tiers]
+            far = [(b[k:], t) for b, t in tiers if len(b) > 1]
+            stages = [(clean, near), (rest, near), (clean, far), (rest, far)]
+        return stages
+
+
+class _Search:
+    """One :meth:`GraspSearch.plan_pick` call's loop over candidates and bases, with its work
+    counter, its first failure message and the slow-reach candidate kept while a faster is sought."""
+
+    def __init__(self, owner: GraspSearch, checker: ClearanceChecker, est, affordance, cup_index, start,
+                 work_limit_s: float, t_plan0: float):
+        self.o, self.checker, self.est, self.affordance, self.cup = owner, checker, est, affordance, cup_index
+        self.start, self.work_limit_s, self.t_plan0 = start, work_limit_s, t_plan0
+        self.work0 = (checker.n_queries, owner.kin.n_iterations)
+        self.msg = ""
+        self.slow: tuple[float, PickPlan] | None = None  # a wrap whose reach is slow, kept while others are tried
+        self.n_slow = 0
+        self._hand_blocked: dict[int, bool] = {}
+        m = owner.cfg.min_plan_clearance_m
+        self.m = m
+
+    def work_s(self) -> float:
+        """This plan's work so far, in seconds of the reference machine (machine-independent)."""
+        cfg = self.o.cfg
+        return ((self.checker.n_queries - self.work0[0]) * cfg.plan_query_cost_s
+                + (self.o.kin.n_iterations - self.work0[1]) * cfg.plan_ik_iteration_cost_s)
+
+    def accept(self, sols) -> bool:
+        d_grasp, d_pre, d_lift = sols
+        c, m = self.checker, self.m
+        return (c.clearance(d_pre) >= self.o.cfg.min_reach_clearance_m
+                and c.segment_free(d_pre, d_grasp, m, with_target=False)
+                and c.segment_free(d_grasp, d_lift, m, with_target=False))
+
+    def grasp_clear(self, d_grasp) -> bool:  # necessary for accept: its pre-grasp -> grasp segment ends here
+        return self.checker.clearance(d_grasp, query_m=self.m + 0.01, with_target=False) >= self.m
+
+    def hand_in_contact(self, g: GraspPlan) -> bool:
+        """No base or arm posture can make :meth:`grasp_clear` true for ``g``."""
+        if id(g) not in self._hand_blocked:
+            m, c = self.m, self.checker
+            d = c.hand_clearance(g.grasp_pose, query_m=m + 0.01, with_target=False)
+            self._hand_blocked[id(g)] = d < m - HAND_POSE_TOLERANCE_M or c.forearm_blocked(
+                g.grasp_pose, m - HAND_POSE_TOLERANCE_M, query_m=m + 0.01, with_target=False)
+        return self._hand_blocked[id(g)]
+
+    def out_of_limits(self) -> bool:
+        return self.work_s() > self.work_limit_s or time.perf_counter() - self.t_plan0 > self.o.cfg.max_plan_wall_s
+
+    def pruned(self, g: GraspPlan, base: np.ndarray) -> bool:
+        """``g`` cannot be reached from ``base`` (too far, or the wrist beyond the cup)."""
+        cfg = self.o.cfg
+        if np.linalg.norm(g.grasp_pose.translation[:2] - base[:2]) > cfg.max_reach_m:
+            self.msg = self.msg or (f"target at {np.round(g.grasp_pose.translation, 3).tolist()} unreachable: "
+                                    f"out of reach (> {cfg.max_reach_m} m from the base placements)")
+            return True
+        to_base = base[:2] - g.grasp_pose.translation[:2]
+        min_cos = cfg.handle_min_forearm_cos if g.affordance == "handle" else cfg.wrap_min_forearm_cos
+        if -g.grasp_pose.rotation[:2, 0] @ to_base < min_cos * np.linalg.norm(to_base):
+            self.msg = self.msg or (f"every {g.affordance} grasp would need the wrist beyond the cup "
+                                    "(forearm pointing away from the base)")
+            return True
+        return False
+
+    def run(self, stages) -> PickPlan:
+        for group, group_tiers in stages:
+            for bases, keep_torso in group_tiers:
+                for base in bases:
+                    for g in group:
+                        if self.pruned(g, base):
+                            continue
+                        if self.out_of_limits():
+                            return self.slow[1] if self.slow is not None else self._failure(
+                                f"no {self.affordance} grasp for cup {self.cup} found within the "
+                                f"{self.work_limit_s:.0f} s planning limit" + (f" ({self.msg})" if self.msg else ""))
+                        if self.hand_in_contact(g):
+                            self.msg = self.msg or f"every {g.affordance} grasp's hand or forearm would touch a known obstacle"
+                            continue
+                        plan = self.try_grasp(g, base, keep_torso, single_base=len(bases) == 1)
+                        if plan is not None:
+                            return plan
+        if self.slow is not None:
+            return self.slow[1]
+        return self._failure(f"no reachable, collision-free {self.affordance} grasp for cup {self.cup}: {self.msg}")
+
+    def _failure(self, message: str) -> PickPlan:
+        return PickPlan(False, message, self.cup, self.affordance)
+
+    def try_grasp(self, g: GraspPlan, base: np.ndarray, keep_torso: bool, single_base: bool) -> PickPlan | None:
+        """The plan of ``g`` from ``base`` if it is the search's answer; None to go on."""
+        o, start = self.o, self.start
+        seeds = [*o.seed_cache, *(INVERTED_HAND_READY_POSTURES if g.hook == "inverted" else READY_POSTURES)]
+        rp = place_base(o.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], o.base_cfg,
+                        start_xyyaw=start[:3], accept=self.accept, accept_first=self.grasp_clear, bases=[base],
+                        torso_m=float(start[3]) if keep_torso else None,
+                        seeds=seeds if single_base else seeds[:o.cfg.grid_seeds])
+        o.ik_calls += rp.ik_calls
+        if not rp.success:
+            msg = self.msg
+            if "out of reach" in msg or not msg or ("unreachable" in msg and "unreachable" not in rp.message):
+                self.msg = rp.message
+            return None
+        d_grasp, d_pre, d_lift = (d.copy() for d in rp.dofs)
+        for d in (d_grasp, d_pre, d_lift):  # keep the yaw targets on the branch of the current yaw
+            d[2] = start[2] + np.arctan2(np.sin(d[2] - start[2]), np.cos(d[2] - start[2]))
+        via = o.reach.via_path(self.checker, g, start, d_pre, o.cfg.min_reach_clearance_m)
+        if via is None:
+            self.msg = "no collision-free joint path to the pre-grasp found (direct, raised via, RRT-Connect)"
+            return None
+        plan = PickPlan(True, "planned", self.cup, self.affordance, g, rp.base_xyyaw, d_pre, d_grasp, d_lift,
+                        [r.iterations for r in rp.ik], dofs_via=via)
+        reach_s = o.reach.path_duration_s([start, *via, d_pre])
+        if self.slow is not None and self.slow[0] < reach_s:
+            reach_s, plan = self.slow
+        if self.affordance == "wrap" and self.n_slow < o.cfg.slow_reach_more_candidates \
+                and reach_s > o.reach.path_duration_s([start, d_pre]) + o.cfg.library_rrt_extra_s:
+            self.slow, self.n_slow = (reach_s, plan), self.n_slow + 1
+            return None
+        return plan

@@ -1,0 +1,283 @@
+"""Pluggable intent estimators: which cup is the user reaching for, frame by frame?
+
+The protocol (``IntentEstimator``) is two calls. ``reset(perception)`` once per episode with
+what the robot perceives at the start (``Perception``), then ``step(frame) -> probabilities``
+for each hand frame as it arrives (in order, each once). The probabilities are one value per
+perceived cup box (``perception.cup_bboxes_px`` rows, -1 rows included), each in [0, 1],
+finite, summing to at most 1 (+ ``SUM_TOLERANCE``): the rest is "no cup"
+(``check_probabilities``).
+
+Optional attributes, read with ``getattr`` (default in brackets):
+
+- ``needs_target`` [False]: True only for robustness tests; the caller then fills
+  ``perception.target`` (the cup the user will confirm). Other estimators are never told.
+- ``modality`` ["depth"]: the hand frame read: "depth" (uint16 mm), anything else RGB (uint8).
+- ``last_heatmap`` [None]: the latest (H, W) heatmap over the robot image (video overlay).
+
+``make_estimator(name)`` builds a built-in (``BUILTIN``) or loads ``module:Class``, a
+user's class constructed with no arguments. Bad names and bad output raise ``EstimatorError``
+with a one-line message.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from intent.streaming import StreamingEstimator
+
+SUM_TOLERANCE = 1e-3  # probabilities may sum to 1 + this (rounding), no more
+
+
+class EstimatorError(ValueError):
+    """A bad estimator name, a user's estimator that cannot be loaded, or bad output."""
+
+
+@dataclass(frozen=True, eq=False)
+class Perception:
+    """What an estimator's ``reset`` receives: the robot's perception at the episode start."""
+
+    affordance: np.ndarray  # (H, W) affordance labels of the robot's view (intent.ien.scene_inputs)
+    cup_bboxes_px: np.ndarray  # (N, 4) cup boxes [x0, y0, x1, y1] inclusive; -1 rows: no cup
+    cup_positions_m: tuple[np.ndarray | None, ...]  # per box: bottom centre (world), None where unseen
+    robot_base_xy: np.ndarray  # (2,) world, at the episode start
+    seed: tuple[int, ...] = (0,)  # the episode's seed (run seed, trial index): numpy SeedSequence entropy
+    target: int | None = None  # the cup the user will confirm: filled only for needs_target estimators
+
+    def __post_init__(self) -> None:
+        if len(self.cup_positions_m) != len(self.cup_bboxes_px):
+            raise ValueError(f"{len(self.cup_positions_m)} cup positions for {len(self.cup_bboxes_px)} cup boxes")
+
+    @property
+    def n_cups(self) -> int:
+        return len(self.cup_bboxes_px)
+
+    @property
+    def perceived(self) -> list[int]:
+        """The cups the robot has a position for (the ones it can pick)."""
+        return [i for i, p in enumerate(self.cup_positions_m) if p is not None]
+
+
+class IntentEstimator(Protocol):
+    """Per-cup probabilities from the hand frames of one reach (see the module doc)."""
+
+    def reset(self, perception: Perception) -> None: ...
+
+    def step(self, frame: np.ndarray) -> np.ndarray: ...
+
+
+def check_probabilities(probs, n_cups: int) -> np.ndarray:
+    """``probs`` as a float64 (n_cups,) array, or ``EstimatorError`` naming what is wrong."""
+    try:
+        p = np.asarray(probs, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise EstimatorError(f"step returned {type(probs).__name__}, not an array of probabilities") from None
+    if p.ndim != 1:
+        raise EstimatorError(f"step returned shape {p.shape}: one probability per cup box, shape ({n_cups},)")
+    if len(p) != n_cups:
+        raise EstimatorError(f"step returned {len(p)} probabilities for {n_cups} cup boxes (one per box)")
+    bad = np.flatnonzero(~np.isfinite(p))
+    if len(bad):
+        raise EstimatorError(f"step returned {p[bad[0]]} for cup {bad[0]} (probabilities must be finite)")
+    bad = np.flatnonzero(p < 0)
+    if len(bad):
+        raise EstimatorError(f"step returned a negative probability {p[bad[0]]:.3g} for cup {bad[0]}")
+    if p.sum() > 1 + SUM_TOLERANCE:
+        raise EstimatorError(f"step returned probabilities summing to {p.sum():.3f} (at most 1; the rest is no cup)")
+    return p
+
+
+def _one_hot(n_cups: int, cup: int | None) -> np.ndarray:
+    p = np.zeros(n_cups)
+    if cup is not None:
+        p[cup] = 1.0
+    return p
+
+
+# ----------------------------------------------------------------------------- built-ins
+class IENEstimator:
+    """The streaming IEN (intent.streaming), the paper's estimator.
+
+    Per-cup probabilities: each box's heatmap mass, normalised over the boxes
+    (``intent.ien.cup_probabilities``); the heatmap is kept as ``last_heatmap``."""
+
+    def __init__(self, streaming: StreamingEstimator):
+        self.streaming = streaming
+        self.modality = streaming.config.modality
+        self.last_heatmap: np.ndarray | None = None
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, horizon_frames: int | None = None) -> IENEstimator:
+        from intent.ien import IEN
+        from intent.streaming import StreamingEstimator
+
+        return cls(StreamingEstimator(IEN.from_pretrained(directory), horizon_frames=horizon_frames))
+
+    def reset(self, perception: Perception) -> None:
+        self.streaming.reset(affordance=perception.affordance, cup_bboxes_px=perception.cup_bboxes_px)
+        self.last_heatmap = None
+
+    def step(self, frame: np.ndarray) -> np.ndarray:
+        heat = self.streaming.step(frame)
+        if not np.all(np.isfinite(heat)):
+            raise RuntimeError("IEN heatmap contains NaN")  # a broken model, not bad input
+        self.last_heatmap = heat
+        return self.streaming.probabilities(heat)
+
+
+class RandomCup:
+    """A uniformly random perceived cup, probability 1 from the first frame, held.
+
+    Drawn at reset with ``numpy.random.default_rng(SeedSequence(perception.seed))``."""
+
+    def reset(self, perception: Perception) -> None:
+        rng = np.random.default_rng(np.random.SeedSequence(perception.seed))
+        seen = perception.perceived
+        self._probs = _one_hot(perception.n_cups, int(rng.choice(seen)) if seen else None)
+
+    def step(self, frame: np.ndarray) -> np.ndarray:
+        return self._probs.copy()
+
+
+class NearestCup:
+    """The perceived cup nearest the robot base at the episode start, probability 1."""
+
+    def reset(self, perception: Perception) -> None:
+        seen = perception.perceived
+        d = [np.linalg.norm(perception.cup_positions_m[i][:2] - perception.robot_base_xy) for i in seen]
+        self._probs = _one_hot(perception.n_cups, seen[int(np.argmin(d))] if seen else None)
+
+    def step(self, frame: np.ndarray) -> np.ndarray:
+        return self._probs.copy()
+
+
+class UniformCups:
+    """Equal probabilities over the perceived cups: below th_target, so proactive acts as reactive.
+
+    (Wherever th_target >= 1 / cups perceived: any th_target >= 0.5 with two cups or more.)"""
+
+    def reset(self, perception: Perception) -> None:
+        seen = perception.perceived
+        self._probs = np.zeros(perception.n_cups)
+        self._probs[seen] = 1.0 / max(len(seen), 1)
+
+    def step(self, frame: np.ndarray) -> np.ndarray:
+        return self._probs.copy()
+
+
+def told_target(perception: Perception) -> int:
+    """The target a needs_target estimator is told, checked."""
+    t = perception.target
+    if t is None or not 0 <= t < perception.n_cups:
+        raise EstimatorError(f"this estimator is told the target: reset needs perception.target in "
+                             f"0..{perception.n_cups - 1}, got {t}")
+    return int(t)
+
+
+def wrong_cup(perception: Perception, target: int) -> int | None:
+    """The perceived cup that is not the target and lies farthest from it (the costliest mistake
+    to recover from); the first other one where the target's position is unknown; None if none."""
+    others = [i for i in perception.perceived if i != target]
+    if not others or perception.cup_positions_m[target] is None:
+        return others[0] if others else None
+    t = perception.cup_positions_m[target]
+    return max(others, key=lambda i: float(np.linalg.norm(perception.cup_positions_m[i][:2] - t[:2])))
+
+
+class WrongUntilConfirm:
+    """Robustness test, told the target: a wrong cup, probability 1, until the confirmation.
+
+    The same wrong cup on every frame (``wrong_cup``); the robot acts on the estimates only
+    until the confirmation arrives. All zeros if only the target is perceived."""
+
+    needs_target = True
+
+    def reset(self, perception: Perception) -> None:
+        self._probs = _one_hot(perception.n_cups, wrong_cup(perception, told_target(perception)))
+
+    def step(self, frame: np.ndarray) -> np.ndarray:
+        return self._probs.copy()
+
+
+class LateSwitch:
+    """Robustness test, told the target: a wrong cup until the switch frame, then the target.
+
+    Probability 1 on ``wrong_cup`` for frames 1 .. switch_frame - 1, on the target from frame
+    ``switch_frame`` (1-based) on. All zeros before the switch if only the target is perceived."""
+
+    needs_target = True
+
+    def __init__(self, switch_frame: int = 40):
+        if switch_frame < 1:
+            raise EstimatorError(f"switch frame must be >= 1, got {switch_frame}")
+        self.switch_frame = switch_frame
+
+    def reset(self, perception: Perception) -> None:
+        target = told_target(perception)
+        self._wrong = _one_hot(perception.n_cups, wrong_cup(perception, target))
+        self._right = _one_hot(perception.n_cups, target)
+        self.n_frames = 0
+
+    def step(self, frame: np.ndarray) -> np.ndarray:
+        self.n_frames += 1
+        return (self._right if self.n_frames >= self.switch_frame else self._wrong).copy()
+
+
+BUILTIN = {"ien": IENEstimator, "random": RandomCup, "nearest": NearestCup, "uniform": UniformCups,
+           "wrong-until-confirm": WrongUntilConfirm, "late-switch": LateSwitch}
+
+
+def describe() -> dict[str, str]:
+    """One line per built-in (its docstring's first line, no full stop), for ``--help``."""
+    return {name: (cls.__doc__ or "").strip().splitlines()[0].rstrip(".") for name, cls in BUILTIN.items()}
+
+
+# ----------------------------------------------------------------------------- registry
+def make_estimator(name: str, *, checkpoint: str | Path | None = None, horizon_frames: int | None = None,
+                   switch_frame: int = 40) -> IntentEstimator:
+    """A built-in by name (``checkpoint`` / ``horizon_frames``: the IEN's; ``switch_frame``:
+    late-switch's) or a user's ``module:Class``. The IEN's checkpoint errors pass through as
+    they are (OSError / ValueError); every other problem is an ``EstimatorError``."""
+    if name == "ien":
+        if checkpoint is None:
+            raise EstimatorError("the IEN needs a checkpoint folder")
+        return IENEstimator.from_pretrained(checkpoint, horizon_frames)
+    if name == "late-switch":
+        return LateSwitch(switch_frame)
+    if name in BUILTIN:
+        return BUILTIN[name]()
+    if ":" in name:
+        return load_estimator(name)
+    raise EstimatorError(f"unknown estimator {name!r}: give one of {', '.join(BUILTIN)} or module:Class")
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(f"{type(exc).__name__}: {exc}".split())
+
+
+def load_estimator(spec: str) -> IntentEstimator:
+    """``module:Class`` -> ``Class()``, checked to have ``reset`` and ``step``."""
+    module_name, _, attr = spec.partition(":")
+    if not module_name or not attr or ":" in attr:
+        raise EstimatorError(f"{spec!r}: expected module:Class")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # a user's module may fail in any way on import: report it in one line
+        raise EstimatorError(f"cannot import {module_name} ({_one_line(exc)})") from None
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise EstimatorError(f"module {module_name} has no class {attr}")
+    try:
+        estimator = factory()
+    except Exception as exc:
+        raise EstimatorError(f"{attr}() failed ({_one_line(exc)})") from None
+    missing = [m for m in ("reset", "step") if not callable(getattr(estimator, m, None))]
+    if missing:
+        raise EstimatorError(f"{spec} has no {' or '.join(missing)} method: an estimator needs "
+                             "reset(perception) and step(frame)")
+    return estimator
