@@ -211,6 +211,17 @@ class GoalPlanner:
         self.plan_wall_s += time.perf_counter() - t0
         return plan
 
+    def same_grasp_from_here(self, rest: PickPlan) -> PickPlan:
+        """A plan from the current motion state to ``rest``'s very grasp (the hand at the pose a
+        reactive robot grasps at; base and arm posture may differ), within ``replan_work_s``."""
+        t0 = time.perf_counter()
+        plan = self.ex.plan_pick(self.estimates[rest.cup_index], rest.affordance, self.traj.position,
+                                 rest.cup_index, self.estimates, *self.motion_state(), max_work_s=self.replan_work_s,
+                                 only_grasp=rest.grasp)
+        self.n_plans += 1
+        self.plan_wall_s += time.perf_counter() - t0
+        return plan
+
     def polish_from_here(self, plan: PickPlan) -> PickPlan:
         t0 = time.perf_counter()
         self.ex.polish_reach(plan, self.estimates, self.traj.position, *self.motion_state())

@@ -44,12 +44,13 @@ class GraspSearch:
                   start_velocity: np.ndarray | None = None, start_acceleration: np.ndarray | None = None,
                   exclude_approach: list[np.ndarray] | None = None, skip_handle_in_the_way: bool = False,
                   exclude_hooks: tuple[str, ...] = (), max_work_s: float | None = None,
-                  polish_reach: bool = True) -> PickPlan:
+                  polish_reach: bool = True, only_grasp: GraspPlan | None = None) -> PickPlan:
         """Grasp, base placement, IK and a collision-checked joint path for one cup, within
         ``max_work_s`` of planning work (default and upper bound ``ExecutorConfig.max_plan_work_s``).
         ``checker``: the collision model set up for reaching this cup. ``polish_reach=False``: the
         vias are returned as found, without :meth:`ReachPlanner.polish` (which the caller may apply
-        later: the same plan)."""
+        later: the same plan). ``only_grasp``: that grasp pose only (another plan's), from new bases
+        and arm postures."""
         t_plan0 = time.perf_counter()
         work_limit_s = self.cfg.max_plan_work_s if max_work_s is None else min(max_work_s, self.cfg.max_plan_work_s)
         if affordance not in AFFORDANCES:
@@ -60,6 +61,9 @@ class GraspSearch:
         try:
             cands = self._candidates(est, affordance, start, estimates, exclude_approach, skip_handle_in_the_way,
                                      exclude_hooks)
+            if only_grasp is not None:
+                cands = [g for g in cands if np.allclose(g.grasp_pose.homogeneous, only_grasp.grasp_pose.homogeneous,
+                                                         atol=1e-9)]
         except GraspError as exc:
             return PickPlan(False, str(exc), cup_index, affordance)
         search = _Search(self, checker, est, affordance, cup_index, start, work_limit_s, t_plan0)

@@ -10,8 +10,9 @@ them (every pick of every command runs through it; ``PickExecutor.run`` is a thi
 * :meth:`set_hedge` (probabilities per cup), before any commit: toward what serves the likely cups.
 * :meth:`confirm` (cup, affordance) is the user's confirmation: only from then on may the hand
   close, and only on the confirmed cup. A confirmation that changes the goal takes the confirmed
-  goal's rest plan -- the path and grasp a reactive robot takes -- joined from the moving state;
-  where no junction is clear, the robot **recovers**: it brakes within its limits on its current
+  goal's rest plan -- the path and grasp a reactive robot takes -- joined from the moving state,
+  else that grasp planned from the moving state; where neither works, the robot **recovers**: it
+  brakes within its limits on its current
   segment, backs out along the way it came (each leg re-checked) until the rest plan can be
   joined from a standstill (at the latest where the session started), and executes it. So a
   wrong early commit costs time, never the task nor a wrong grasp.
@@ -254,7 +255,8 @@ class PickSession:
 
         Re-targets first if the current goal is another cup or another affordance (a goal that
         was substituted by the same cup's other affordance stays), along the confirmed goal's
-        rest plan: joined from the moving state, or after braking and backing out (see the module
+        rest plan: joined from the moving state, else its grasp planned from the moving state, else
+        joined after braking and backing out (see the module
         doc). The session fails only if that rest plan itself is not feasible (then a reactive
         robot fails as well); it never grasps an unconfirmed cup."""
         self.confirmed, self.confirmed_goal = True, (cup, affordance)
@@ -264,13 +266,22 @@ class PickSession:
             if self.phase in ("close", "lift", "held"):
                 self.phase, self.message = "failed", "confirmation came after the hand closed on another goal"
                 return False
-            if self.set_goal(cup, affordance, rest_grasp_only=True) or self._retreat_to_rest_plan(cup, affordance):
+            if self.set_goal(cup, affordance, rest_grasp_only=True) or self._same_grasp_from_here(cup, affordance) \
+                    or self._retreat_to_rest_plan(cup, affordance):
                 return True
             self.phase = "failed"
             self.message = f"confirmed cup {cup} ({affordance}): {self.message}"
             return False
         finally:
             self.close()  # the goal is final: no other rest plan is needed (the worker's core is free again)
+
+    def _same_grasp_from_here(self, cup: int, affordance: str) -> bool:
+        """The confirmed goal's rest-plan grasp, planned from the moving robot (not beside a cup)."""
+        rest = self.goals.rest_plan(cup, affordance)
+        if not rest.success or self.phase in ("approach", "wait"):
+            return False
+        plan = self.goals.same_grasp_from_here(rest)
+        return plan.success and self._execute(cup, affordance, plan, plan.reach_targets(), list(plan.blend_rad))
 
     def _serves(self, cup: int, affordance: str) -> bool:
         """The current plan picks ``cup`` the way its confirmed goal is picked (the affordance

@@ -24,6 +24,8 @@ class PickupConfig:
     oracle: bool = False
     hedge: bool = False
     compare: bool = False
+    # one mode without --compare also runs reactive on the same trials (the time saved needs it)
+    no_baseline: bool = False
     trials: int = 3  # episodes per mode
     seed: int = 0  # trial seed (fresh reaches) and channel jitter seed
     estimator: str = "ien"  # a built-in of intent.estimators.BUILTIN or a user's module:Class
@@ -49,11 +51,18 @@ class PickupConfig:
     gui: bool = False
 
     def modes(self) -> list[str]:
+        """The modes run on every trial, in the order they run.
+
+        ``--compare``: the chosen modes (all four when none is chosen). Else one mode (proactive
+        when none is chosen) and, for a mode other than reactive, reactive after it on the same
+        trials, so that the table has the time saved; ``--no-baseline`` runs the one mode alone.
+        The chosen mode runs first: a bad estimator stops the run before any baseline episode."""
         chosen = [m for m in MODES if getattr(self, m)]
-        if self.compare and not chosen:
-            return list(MODES)
-        if not chosen:
-            return ["proactive"]
+        if self.compare:
+            return chosen or list(MODES)
+        chosen = chosen or ["proactive"]
+        if len(chosen) == 1 and chosen != ["reactive"] and not self.no_baseline:
+            return [chosen[0], "reactive"]
         return chosen
 
     def validate(self) -> None:
@@ -75,7 +84,7 @@ class PickupConfig:
             raise PickupError("--switch-frame must be >= 1")
         if self.estimator == "random" and self.seed < 0:  # numpy's SeedSequence takes non-negative entropy
             raise PickupError("--estimator random needs --seed >= 0")
-        if len(self.modes()) > 1 and not self.compare:
+        if sum(getattr(self, m) for m in MODES) > 1 and not self.compare:
             raise PickupError("several modes given: add --compare to run them side by side")
         if self.gui:
             import os

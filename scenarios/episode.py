@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -164,10 +165,15 @@ def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, mod
 class PickupEpisode:
     """One episode, advanced one control tick at a time (:meth:`tick`); messages from the user
     side (hand frames, the oracle's target, the confirmation) arrive through the latency channel
-    and are acted on by :meth:`on_frame` (the proactive commit rule) and :meth:`on_confirm`."""
+    and are acted on by :meth:`on_frame` (the proactive commit rule) and :meth:`on_confirm`.
+
+    ``decide=False`` leaves the commits to the caller (``scenarios.env``): :meth:`on_frame` only
+    estimates (``probs``, ``frame``, the rule's ``above`` counts kept up to date), :meth:`advance`
+    stops right after each hand frame is read, and the caller's :meth:`commit` then acts at that
+    frame's arrival, as the rule's own commit would."""
 
     def __init__(self, trial: dict, trial_index: int, mode: str, cfg: PickupConfig, models: Models,
-                 log: EpisodeLog | None = None, frame_callback=None, hooks=None):
+                 log: EpisodeLog | None = None, frame_callback=None, hooks=None, decide: bool = True):
         from sim.scene import TableScene
 
         self.trial, self.mode, self.cfg, self.models = trial, mode, cfg, models
@@ -185,7 +191,12 @@ class PickupEpisode:
         self.confirmed = False
         self.latest_heat = None
         self.held_ticks = self.n_ticks = 0
-        self.done = False
+        self.done = self.timed_out = False
+        self.decide = decide
+        self.inbox: deque = deque()  # the messages due this tick, not yet acted on (a tick may pause between them)
+        self.probs: np.ndarray | None = None  # the latest hand frame's per-cup probabilities
+        self.frame: np.ndarray | None = None  # the latest hand frame read
+        self.frames_read = self.frames_sent = 0
 
     # ------------------------------------------------------------------ set-up
     def start(self) -> bool:
@@ -230,7 +241,8 @@ class PickupEpisode:
         channel = LatencyChannel(cfg.latency_ms, cfg.jitter_ms, seed=hash((cfg.seed, self.trial_index)) % 2**32)
         outgoing = []  # (t_sent_s, message): the user side's messages, sent in the order they happen
         if self.mode in ("proactive", "hedge"):
-            outgoing += [(float(trial["t_s"][k]), ("frame", k)) for k in range(min(cfg.ien_frames, len(trial["t_s"])))]
+            self.frames_sent = min(cfg.ien_frames, len(trial["t_s"]))
+            outgoing += [(float(trial["t_s"][k]), ("frame", k)) for k in range(self.frames_sent)]
         if self.mode == "oracle":
             outgoing.append((0.0, ("oracle", self.confirmed_cup, self.confirmed_grasp)))
         outgoing.append((t_confirm, ("confirm", self.confirmed_cup, self.confirmed_grasp)))
@@ -250,8 +262,9 @@ class PickupEpisode:
 
     # ------------------------------------------------------------------ messages
     def on_frame(self, k: int, arrival_s: float) -> None:
-        probs = estimate(self.estimator, hand_frame(self.trial, k, self.modality), len(self.percept.cup_bboxes_px),
-                         self.cfg, k)
+        frame = hand_frame(self.trial, k, self.modality)
+        probs = estimate(self.estimator, frame, len(self.percept.cup_bboxes_px), self.cfg, k)
+        self.probs, self.frame, self.frames_read = probs, frame, k + 1
         self.latest_heat = getattr(self.estimator, "last_heatmap", None)
         if self.log is not None:
             self.log.t_s.append(arrival_s)
@@ -267,6 +280,8 @@ class PickupEpisode:
                 self.session.plan_ahead(self.ahead_goals, alternatives)
             self.session.prefer(alternatives)
         self.above = np.where(probs > self.cfg.th_target, self.above + 1, 0)
+        if not self.decide:
+            return  # the caller commits (or not) on this frame
         if self.above[best] >= self.cfg.commit_frames and self.percept.estimates[best] is not None:
             self.commit(best, k + 1)
         elif self.mode == "hedge" and self.committed is None:
@@ -294,24 +309,35 @@ class PickupEpisode:
         if self.session.goal is not None and self.session.goal[0] != cup:
             self.ep["retargets"] += 1
         self.session.confirm(cup, grasp)
+        if hasattr(self.estimator, "confirmed"):  # an estimator that learns from the user's answers
+            self.estimator.confirmed(cup)
 
-    def _deliver(self) -> None:
-        for arrival, msg in self.channel.receive(self.scene.t_s):
+    def _deliver(self) -> bool:
+        """Acts on the messages due, oldest first; False when it paused after a hand frame for
+        the caller's decision (``decide=False``): the rest wait in the inbox for the next call."""
+        self.inbox.extend(self.channel.receive(self.scene.t_s))
+        while self.inbox:
+            arrival, msg = self.inbox.popleft()
             if msg[0] == "frame":
                 self.on_frame(msg[1], arrival)
+                if not self.decide:
+                    return False
             elif msg[0] == "oracle":
                 self.ep["commit_s"] = float(self.scene.t_s)
                 self.committed = msg[1]
                 self.session.set_goal(msg[1], msg[2])
             elif msg[0] == "confirm":
                 self.on_confirm(msg[1], msg[2])
+        return True
 
     # ------------------------------------------------------------------ ticks
     def tick(self) -> bool:
-        """One control tick (messages due, the session's tick, the end test); True once over."""
+        """One control tick (messages due, the session's tick, the end test); True once over.
+        With ``decide=False`` a tick pauses after each hand frame read and goes on at the next call."""
         if self.done:
             return True
-        self._deliver()
+        if not self._deliver():
+            return False
         phase = self.session.tick()
         self.n_ticks += 1
         if self.log is not None and (not self.log.phases or self.log.phases[-1][1] != phase):
@@ -324,8 +350,18 @@ class PickupEpisode:
         self.done = self._ended(phase)
         if not self.done and self.n_ticks >= int(self.cfg.max_episode_s * 240):
             self.ep["reason"] = f"not done after {self.cfg.max_episode_s:.0f} s ({phase}: {self.session.message})"
-            self.done = True
+            self.done = self.timed_out = True
         return self.done
+
+    def advance(self, max_ticks: int | None = None) -> bool:
+        """Ticks until the next hand frame has been read (``decide=False``: paused just after it,
+        for the caller's :meth:`commit`), ``max_ticks`` ticks have run, or the episode is over;
+        True once over."""
+        frames, ticks = self.frames_read, self.n_ticks
+        while not self.tick():
+            if self.frames_read > frames or (max_ticks is not None and self.n_ticks - ticks >= max_ticks):
+                return False
+        return True
 
     def _ended(self, phase: str) -> bool:
         ep = self.ep

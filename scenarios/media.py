@@ -9,9 +9,16 @@ import numpy as np
 
 from scenarios.config import PickupError
 
+# the session's phases (control.session.PickSession.phase), one colour each in the plot and the video
+PHASE_COLORS = {"idle": "#eeeeee", "hedge": "#ffe9b0", "reach": "#cfe3ff", "wait": "#e0d0ff", "approach": "#b0f0d0",
+                "close": "#ffc0c0", "regrasp": "#ffd8a0", "lift": "#c0ffc0", "held": "#c0ffc0", "failed": "#ff8080"}
+
 
 @dataclass
 class EpisodeLog:
+    """What the episode appends as it runs (``scenarios.episode``): each estimate's arrival time,
+    per-cup probabilities and hand frame (1-based), and each phase change (time, phase)."""
+
     t_s: list[float] = field(default_factory=list)
     probs: list[list[float]] = field(default_factory=list)
     frames: list[int] = field(default_factory=list)
@@ -37,10 +44,8 @@ def plot_episode(log: EpisodeLog, ep: dict, path: Path) -> None:
     if ep.get("completion_s") is not None:
         ax.axvline(ep["completion_s"], color="g", ls="-", label="cup lifted 5 cm")
     phases = log.phases + [(ep.get("completion_s") or (log.phases[-1][0] if log.phases else 0.0), "end")]
-    colors = {"idle": "#eeeeee", "hedge": "#ffe9b0", "reach": "#cfe3ff", "wait": "#e0d0ff", "approach": "#b0f0d0",
-              "close": "#ffc0c0", "lift": "#c0ffc0", "hold": "#c0ffc0"}
     for (t0, name), (t1, _) in zip(phases[:-1], phases[1:]):
-        ax.axvspan(t0, t1, ymin=0, ymax=0.06, color=colors.get(name, "#dddddd"))
+        ax.axvspan(t0, t1, ymin=0, ymax=0.06, color=PHASE_COLORS.get(name, "#dddddd"))
         if t1 - t0 > 0.3:
             ax.text((t0 + t1) / 2, 0.02, name, ha="center", va="bottom", fontsize=7)
     ax.set_xlabel("time since the reach started (s)")
@@ -53,43 +58,233 @@ def plot_episode(log: EpisodeLog, ep: dict, path: Path) -> None:
     plt.close(fig)
 
 
-class VideoWriter:
-    """Three panels: the robot view the IEN reads (at reset) with its current heatmap
-    overlaid, the robot's live head camera, and the user's hand (depth) view."""
+# ----------------------------------------------------------------------------- video
+THIRD_PERSON_SIZE = (640, 480)  # the robot at the table; the frame's height is at least this
+SIDE_SIZE = (320, 240)  # the head view and the hand view, stacked beside it
+STRIP_HEIGHT = 120  # the per-cup probabilities and the events, under both
+# a fixed camera on the robot's right (-y), behind the table's edge and above: the base's drive
+# toward the table (forward and sideways), the arm's reach, the grasp and the lift in one view
+# (TinyRenderer at 640 x 480: ~0.1 s of wall a frame, ~3 s a simulated second at 30 fps; only the one
+# episode --video shows pays it)
+THIRD_PERSON_EYE_M = (0.5, -1.45, 1.6)
+THIRD_PERSON_LOOK_M = (0.45, 0.0, 0.66)
+THIRD_PERSON_FOV_V_DEG = 48.0
+CUP_COLORS_BGR = ((0, 165, 255), (255, 200, 0), (220, 80, 255), (80, 220, 80))  # perceived cup 0, 1, 2, ...
+EVENT_BANNER_S = 1.0  # an event is written across the robot view this long
+TITLE_BAR_PX = 22
+# the phases listed among the events (failed: with the session's message)
+PHASE_EVENTS = {"hedge": "hedging toward the likely cups", "close": "hand closes", "regrasp": "hand re-opens to regrasp",
+                "lift": "lift", "held": "lift done", "failed": None}
+HAND_NEAR_MM, HAND_FAR_MM = 250.0, 900.0  # the hand view's colour ramp (near red, far blue)
 
-    def __init__(self, path: Path, trial: dict, every_ticks: int = 8):
+
+def look_at(eye_m, target_m) -> np.ndarray:
+    """world_T_camera (optical convention: x right, y down, z forward) of a camera at ``eye_m``
+    looking at ``target_m``, its x axis level."""
+    eye, target = np.asarray(eye_m, float), np.asarray(target_m, float)
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    world_T_camera = np.eye(4)
+    world_T_camera[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    world_T_camera[:3, 3] = eye
+    return world_T_camera
+
+
+def project_px(intrinsics: np.ndarray, world_T_camera: np.ndarray, point_m) -> tuple[int, int] | None:
+    """The pixel (column, row) of a world point, None behind the camera."""
+    p = world_T_camera[:3, :3].T @ (np.asarray(point_m, float) - world_T_camera[:3, 3])
+    if p[2] <= 1e-6:
+        return None
+    u, v, w = intrinsics @ p
+    return int(round(u / w)), int(round(v / w))
+
+
+def _bgr(hex_color: str) -> tuple[int, int, int]:
+    r, g, b = (int(hex_color[i:i + 2], 16) for i in (1, 3, 5))
+    return b, g, r
+
+
+def _text(cv2, img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.45,
+          color: tuple[int, int, int] = (255, 255, 255), thick: int = 1, outline: bool = False) -> None:
+    """Text; ``outline``: with a dark outline, readable on a rendered picture."""
+    if outline:
+        cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), thick + 3, cv2.LINE_AA)
+    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, color, thick, cv2.LINE_AA)
+
+
+class VideoWriter:
+    """The episode as a video, one frame every ``every_ticks`` control ticks (8: 30 fps of simulated time).
+
+    Layout (960 x 600): left, a third-person view of the robot at the table (640 x 480: the base
+    driving, the arm reaching, the grasp, the lift) with the mode, time and phase and each
+    perceived cup's probability written above it; right, the robot's head view the estimator
+    reads (at reset) with its current heatmap overlaid, over the user's hand (depth) view; under
+    them, the per-cup probability bars against ``th_target`` and the events (commit, re-target,
+    confirmation, close, lift). The probabilities come from ``log`` (the episode appends each
+    estimate as it arrives); the heatmap is the callback's ``heat``."""
+
+    def __init__(self, path: Path, trial: dict, log: EpisodeLog | None = None, mode: str = "",
+                 th_target: float | None = None, every_ticks: int = 8):
         import cv2
 
-        self.cv2, self.trial, self.every = cv2, trial, every_ticks
+        from sim.camera import PinholeCamera
+
+        self.cv2, self.trial, self.every, self.path = cv2, trial, every_ticks, path
+        self.log, self.mode, self.th_target = log, mode, th_target
+        self.camera = PinholeCamera(*THIRD_PERSON_SIZE, THIRD_PERSON_FOV_V_DEG)
+        self.world_T_camera = look_at(THIRD_PERSON_EYE_M, THIRD_PERSON_LOOK_M)
         self.writer = None
-        self.path = path
         self.n = 0
-        self.reference_rgb: np.ndarray | None = None
+        self.reference: dict | None = None  # the head camera's first view: rgb, intrinsics, world_T_camera
+        self.events: list[tuple[float, str]] = []
+        self._goal = self._phase = None
+        self._confirmed = False
 
     def __call__(self, scene, session, heat: np.ndarray | None) -> None:
-        cv2 = self.cv2
-        if self.reference_rgb is None:
-            self.reference_rgb = scene.observe()["rgb"]
+        if self.reference is None:
+            self.reference = scene.observe()
+        self._note_events(float(scene.t_s), session)  # every tick: an event between two frames still shows
         self.n += 1
         if self.n % self.every:
             return
-        view = self.reference_rgb.astype(np.float32)
+        self.write(self.compose(scene, session, heat))
+
+    def compose(self, scene, session, heat: np.ndarray | None) -> np.ndarray:
+        """One BGR frame of the layout above."""
+        t = float(scene.t_s)
+        probs = np.asarray(self.log.probs[-1], float) if self.log is not None and self.log.probs else None
+        right = np.concatenate([self._head_view(session, heat, probs), self._hand_view(t)], axis=0)
+        top = np.concatenate([self._third_person(scene, session, probs), right], axis=1)
+        return np.ascontiguousarray(np.concatenate([top, self._strip(t, probs, top.shape[1])], axis=0))
+
+    # ------------------------------------------------------------------ events
+    def _note_events(self, t: float, session) -> None:
+        """Commits, re-targets and the confirmation (from the session's goal), and the hand's phases."""
+        goal = session.goal
+        if session.confirmed and not self._confirmed:
+            cup, grasp = session.confirmed_goal
+            moved = self._goal is not None and goal != self._goal  # the confirmation re-targeted the robot
+            self.events.append((t, f"confirmation arrives: cup {cup} ({grasp})" + (", re-target" if moved else "")))
+        elif goal is not None and goal != self._goal:
+            kind = "commit" if self._goal is None and not session.confirmed else "re-target"
+            self.events.append((t, f"{kind} -> cup {goal[0]} ({goal[1]})"))
+        if session.phase != self._phase and session.phase in PHASE_EVENTS:
+            text = PHASE_EVENTS[session.phase] or f"failed: {session.message}"[:60]
+            self.events.append((t, text))
+        self._confirmed, self._goal, self._phase = session.confirmed, goal, session.phase
+
+    # ------------------------------------------------------------------ panels
+    def _cup_label(self, i: int, probs: np.ndarray | None) -> str:
+        return f"{i}: {probs[i]:.2f}" if probs is not None and i < len(probs) else f"cup {i}"
+
+    def _label_cups(self, img: np.ndarray, intrinsics: np.ndarray, world_T_camera: np.ndarray, session,
+                    probs: np.ndarray | None, scale: float) -> None:
+        """Each perceived cup's index and probability above where the robot perceived it (below it
+        where that would be under the title bar), the goal's label boxed: the cup itself stays in view."""
+        cv2 = self.cv2
+        for i, est in enumerate(session.estimates):
+            if est is None:
+                continue
+            bottom = np.asarray(est.position_m, float)
+            at = project_px(intrinsics, world_T_camera, bottom + [0, 0, est.height_m + 0.04])
+            if at is not None and at[1] < TITLE_BAR_PX + 14:
+                at = project_px(intrinsics, world_T_camera, bottom)
+                at = None if at is None else (at[0], at[1] + 16)
+            if at is None:
+                continue
+            color, text = CUP_COLORS_BGR[i % len(CUP_COLORS_BGR)], self._cup_label(i, probs)
+            (w, h), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, 1)
+            org = (at[0] - w // 2, at[1])
+            cv2.rectangle(img, (org[0] - 3, org[1] - h - 4), (org[0] + w + 3, org[1] + 4), (30, 30, 30), -1)
+            if session.goal is not None and session.goal[0] == i:
+                cv2.rectangle(img, (org[0] - 3, org[1] - h - 4), (org[0] + w + 3, org[1] + 4), color, 2)
+            cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, color, 1, cv2.LINE_AA)
+
+    def _title(self, img: np.ndarray, text: str) -> None:
+        img[:TITLE_BAR_PX] = (0.35 * img[:TITLE_BAR_PX]).astype(np.uint8)
+        self.cv2.putText(img, text, (6, TITLE_BAR_PX - 6), self.cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
+                         self.cv2.LINE_AA)
+
+    def _third_person(self, scene, session, probs: np.ndarray | None) -> np.ndarray:
+        from sim.camera import render
+
+        cv2 = self.cv2
+        rgb = render(scene.client, self.camera, self.world_T_camera, scene.lighting, segmentation=False)["rgb"]
+        img = np.ascontiguousarray(rgb[..., ::-1])
+        self._label_cups(img, self.camera.intrinsics, self.world_T_camera, session, probs, 1.2)
+        phase = session.phase
+        cv2.rectangle(img, (0, 0), (img.shape[1], 30), (40, 40, 40), -1)
+        head = f"{self.mode}   t {scene.t_s:5.2f} s   phase:"
+        _text(cv2, img, head, (8, 21), 0.6)
+        x = 16 + cv2.getTextSize(head, cv2.FONT_HERSHEY_SIMPLEX, 0.6, 1)[0][0]
+        cv2.rectangle(img, (x, 6), (x + 110, 26), _bgr(PHASE_COLORS.get(phase, "#dddddd")), -1)
+        cv2.putText(img, phase, (x + 6, 21), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+        recent = [text for t, text in self.events if scene.t_s - t <= EVENT_BANNER_S]
+        if recent:
+            _text(cv2, img, recent[-1].upper(), (12, img.shape[0] - 16), 0.8, (60, 230, 255), 2, outline=True)
+        return img
+
+    def _head_view(self, session, heat: np.ndarray | None, probs: np.ndarray | None) -> np.ndarray:
+        cv2, ref = self.cv2, self.reference
+        view = ref["rgb"].astype(np.float32)
         if heat is not None:
             hm = cv2.resize(heat / max(float(heat.max()), 1e-9), (view.shape[1], view.shape[0]))
             view = 0.6 * view + 0.4 * cv2.applyColorMap((hm * 255).astype(np.uint8), cv2.COLORMAP_JET)[..., ::-1]
-        size = (320, 240)
-        view = cv2.resize(view.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
-        live = cv2.resize(scene.observe()["rgb"], size, interpolation=cv2.INTER_NEAREST)
-        t = scene.t_s
-        k = min(int(t * float(self.trial["fps"])), len(self.trial["t_s"]) - 1)
-        d = np.clip(self.trial["hand_depth_mm"][k].astype(np.float32) / 1500.0 * 255, 0, 255).astype(np.uint8)
-        hand = cv2.resize(cv2.applyColorMap(d, cv2.COLORMAP_BONE), size, interpolation=cv2.INTER_NEAREST)
-        frame = np.concatenate([view[..., ::-1], live[..., ::-1], hand], axis=1).copy()
-        cv2.putText(frame, f"t {t:5.2f} s  robot: {session.phase}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    (255, 255, 255), 1)
-        cv2.putText(frame, f"hand frame {k + 1}", (646, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
+        h, w = view.shape[:2]
+        img = np.ascontiguousarray(cv2.resize(view.astype(np.uint8), SIDE_SIZE, interpolation=cv2.INTER_NEAREST)[..., ::-1])
+        k = np.diag([SIDE_SIZE[0] / w, SIDE_SIZE[1] / h, 1.0]) @ ref["intrinsics"]  # pixels of the enlarged view
+        self._label_cups(img, k, ref["world_T_camera"], session, probs, 1.0)
+        self._title(img, "robot head view (at reset)" + (" + IEN heatmap" if heat is not None else ""))
+        return img
+
+    def _hand_view(self, t: float) -> np.ndarray:
+        """The user's hand (depth) frame being shown at ``t`` (the user's side, before the channel)."""
+        cv2, trial = self.cv2, self.trial
+        k = min(int(t * float(trial["fps"])), len(trial["t_s"]) - 1)
+        mm = trial["hand_depth_mm"][k].astype(np.float32)
+        # a colour ramp over the hand's range (about 0.3-0.6 m from the head-mounted camera) sets the
+        # hand off from the table under it, which a grey ramp over the whole range does not; no return is black
+        near = np.clip((HAND_FAR_MM - mm) / (HAND_FAR_MM - HAND_NEAR_MM), 0, 1)
+        img = cv2.applyColorMap((near * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+        img[mm <= 0] = 0
+        img = cv2.resize(img, SIDE_SIZE, interpolation=cv2.INTER_NEAREST)
+        self._title(img, f"user's hand (depth), frame {k + 1}/{len(trial['t_s'])}")
+        return img
+
+    def _strip(self, t: float, probs: np.ndarray | None, width: int) -> np.ndarray:
+        """Per-cup probability bars (the threshold marked) on the left, the latest events on the right."""
+        cv2 = self.cv2
+        img = np.full((STRIP_HEIGHT, width, 3), 30, np.uint8)
+        x0, bar_w = 80, 300
+        if probs is None:
+            _text(cv2, img, "no estimate" + (" (this mode reads no hand frames)" if self.mode in ("reactive", "oracle")
+                                             else " yet"), (10, 24), 0.5)
+        else:
+            frame = self.log.frames[-1]
+            _text(cv2, img, f"per-cup probability (hand frame {frame}, arrived {self.log.t_s[-1]:.2f} s)", (10, 18), 0.45)
+            for i, p in enumerate(probs[:4]):
+                y = 26 + 20 * i
+                color = CUP_COLORS_BGR[i % len(CUP_COLORS_BGR)]
+                _text(cv2, img, f"cup {i}", (10, y + 13), 0.45, color)
+                cv2.rectangle(img, (x0, y), (x0 + bar_w, y + 15), (70, 70, 70), -1)
+                cv2.rectangle(img, (x0, y), (x0 + int(bar_w * float(p)), y + 15), color, -1)
+                _text(cv2, img, f"{p:.2f}", (x0 + bar_w + 8, y + 13), 0.45)
+            if self.th_target is not None:
+                xt = x0 + int(bar_w * self.th_target)
+                cv2.line(img, (xt, 22), (xt, 26 + 20 * min(len(probs), 4)), (255, 255, 255), 1)
+                _text(cv2, img, f"th {self.th_target:.2f}", (xt - 20, STRIP_HEIGHT - 6), 0.4)
+        _text(cv2, img, "events", (480, 18), 0.45)
+        for j, (te, text) in enumerate(self.events[-5:]):
+            _text(cv2, img, f"{te:5.2f} s  {text}", (480, 38 + 18 * j), 0.45,
+                  (60, 230, 255) if t - te <= EVENT_BANNER_S else (220, 220, 220))
+        return img
+
+    def write(self, frame: np.ndarray) -> None:
+        cv2 = self.cv2
         if self.writer is None:
-            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), 30, (frame.shape[1], 240))
+            h, w = frame.shape[:2]
+            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), 30, (w, h))
             if not self.writer.isOpened():
                 raise PickupError(f"--video {self.path}: cannot open a video writer there")
         self.writer.write(frame)

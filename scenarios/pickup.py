@@ -9,7 +9,8 @@ affordance network. The end of the user's reach is the user's explicit
 confirmation of the target (cup and grasp); it crosses the same channel.
 
 Modes (``--reactive`` / ``--proactive`` / ``--oracle`` / ``--hedge``; ``--compare`` runs
-several on the same trials):
+several on the same trials; one mode other than reactive, without ``--compare``, is followed
+on every trial by a reactive episode, the baseline of the time saved, unless ``--no-baseline``):
 
 * reactive: the robot waits for the confirmation, then plans and moves.
 * proactive: once a cup's probability exceeds ``th_target`` (on ``commit_frames``
@@ -128,6 +129,9 @@ def parse_args(argv: list[str] | None = None) -> PickupConfig:
     for m in MODES:
         ap.add_argument(f"--{m}", action="store_true", help=f"run the {m} mode")
     ap.add_argument("--compare", action="store_true", help="run the chosen modes (default all four) on the same trials")
+    ap.add_argument("--no-baseline", action="store_true",
+                    help="run the one chosen mode alone (by default reactive runs after it on the same trials, "
+                         "for the time saved)")
     ap.add_argument("--trials", type=int, default=d.trials)
     ap.add_argument("--seed", type=int, default=d.seed)
     ap.add_argument("--estimator", default=d.estimator, metavar="NAME|module:Class", help=estimator_help())
@@ -178,15 +182,16 @@ def run(cfg: PickupConfig) -> dict:
     trials = load_trials(cfg)
 
     modes = cfg.modes()
-    shown_mode = "proactive" if "proactive" in modes else modes[-1]  # the episode --plot/--video show
+    shown_mode = shown_mode_of(modes)
     episodes = []
     for i, trial in enumerate(trials):
         for mode in modes:
             # every episode's planner starts from the shipped via experience alone (a fresh
             # PickExecutor), so a trial's result does not depend on the order or on the others
             first = i == 0 and mode == shown_mode
-            log = EpisodeLog() if first and cfg.plot else None
-            video = VideoWriter(cfg.video, trial) if first and cfg.video else None
+            log = EpisodeLog() if first and (cfg.plot or cfg.video) else None
+            video = VideoWriter(cfg.video, trial, log=log, mode=mode, th_target=cfg.th_target) \
+                if first and cfg.video else None
             try:
                 ep = run_episode(trial, i, mode, cfg, models, log=log, frame_callback=video)
             finally:
@@ -195,7 +200,7 @@ def run(cfg: PickupConfig) -> dict:
             ep["th_target"] = cfg.th_target
             episodes.append(ep)
             print(episode_line(ep), flush=True)
-            if log is not None:
+            if log is not None and cfg.plot:
                 plot_episode(log, ep, cfg.plot)
     summary = aggregate(episodes)
     result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
@@ -207,11 +212,21 @@ def run(cfg: PickupConfig) -> dict:
     return result
 
 
+def shown_mode_of(modes: list[str]) -> str:
+    """The mode whose first episode ``--plot`` / ``--video`` show: proactive where it runs, else the
+    last mode that is not the reactive baseline (reactive alone is shown when it runs alone)."""
+    if "proactive" in modes:
+        return "proactive"
+    return ([m for m in modes if m != "reactive"] or modes)[-1]
+
+
 def episode_line(ep: dict) -> str:
     """One printed line per episode (the README explains its fields); a limit violation or a
     collision is never silent: its count and first event follow on the same line."""
     status = "ok" if ep["success"] else f"FAILED ({ep['reason']})"
-    commit = f" commit {ep['commit_s']:.2f} s (frame {ep['commit_frame']})" if ep["commit_s"] is not None else ""
+    commit = ""
+    if ep["commit_s"] is not None:  # the oracle's commit is its message's arrival, on no hand frame
+        commit = f" commit {ep['commit_s']:.2f} s" + (f" (frame {ep['commit_frame']})" if ep.get("commit_frame") else "")
     done = f"{ep['completion_s']:.2f} s" if ep["completion_s"] is not None else "-"
     grasp = f" grasp {ep['grasp_used']}" + (" (substituted)" if ep.get("grasp_substituted") else "") \
         if ep.get("grasp_used") else ""

@@ -1,12 +1,22 @@
-"""Aggregating pickup episodes: completion time per mode, time saved, oracle share."""
+"""Aggregating pickup episodes: completion time per mode, time saved, oracle share; pooling result files.
+
+    python -m scenarios.report PATH ... [--json OUT]
+
+pools the episodes of pickup results (the ``--json`` file of ``python -m scenarios.pickup``) and
+sweep folders (``python -m scenarios.sweep --out DIR``) into one summary (docs/episode-format.md).
+"""
 
 from __future__ import annotations
 
+import json
 import math
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from scenarios.config import MODES
+from scenarios.config import MODES, PickupError
+from sim.cli import OneLineArgumentParser, check_output_file, fail
 
 
 def mean_ci95(values: list[float]) -> dict:
@@ -56,6 +66,8 @@ def aggregate(episodes: list[dict]) -> dict:
             mine = np.array([by_mode[m][t]["completion_s"] for t in sorted(common)])
             saved = float(np.mean(base - mine))
             out[m]["time_saved_vs_reactive_s"] = saved
+            # the interval of the paired per-trial savings (the sweep's plots draw it)
+            out[m]["time_saved_vs_reactive_ci95_s"] = mean_ci95(list(base - mine))["ci95"]
             out[m]["time_saved_vs_reactive_pct"] = float(100.0 * saved / np.mean(base))
             if oracle is not None:
                 oracle_saved = float(np.mean(base - oracle))
@@ -86,3 +98,133 @@ def format_table(summary: dict) -> str:
                      f"{s['success_rate']:>8.2f} {s['wrong_cup_grasps']:>10d} {s['wrong_commits']:>14d} "
                      f"{s.get('safety_events', 0):>10d}")
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- pooling result files
+PROG = "python -m scenarios.report"
+EPISODE_KEYS = ("mode", "trial", "success", "completion_s", "wrong_cup_grasp", "wrong_commits", "retargets")  # aggregate's
+
+
+class ReportError(ValueError):
+    """A path that is neither a pickup result nor a sweep folder: reported as one line."""
+
+
+@dataclass
+class Source:
+    """Episodes run on one set of trials with one set of settings: a pickup result, or one sweep cell."""
+
+    path: str
+    kind: str  # "pickup" | "sweep"
+    seed: int | None  # the trial seed (config.seed of a pickup result, the sweep's --seed)
+    episodes: list[dict]
+    cell: dict | None = None  # the sweep cell's flags
+
+    @property
+    def name(self) -> str:
+        if self.cell is None:
+            return self.path
+        return f"{self.path} [{', '.join(f'{k} {v}' for k, v in self.cell.items())}]"
+
+
+def check_episodes(where: str, episodes: list) -> None:
+    """Each is an episode dict with what ``aggregate`` reads; one per (trial, mode)."""
+    seen = set()
+    for i, ep in enumerate(episodes):
+        if not isinstance(ep, dict):
+            raise ReportError(f"{where}: episode {i} is not a JSON object")
+        missing = [k for k in EPISODE_KEYS if k not in ep]
+        if missing:
+            raise ReportError(f"{where}: episode {i} has no {', '.join(map(repr, missing))} (not a pickup episode)")
+        if ep["mode"] not in MODES:
+            raise ReportError(f"{where}: episode {i} has mode {ep['mode']!r}, not one of {', '.join(MODES)}")
+        if (ep["trial"], ep["mode"]) in seen:
+            raise ReportError(f"{where}: two {ep['mode']} episodes of trial {ep['trial']}")
+        seen.add((ep["trial"], ep["mode"]))
+
+
+def read_pickup_result(path: Path) -> Source:
+    """A ``python -m scenarios.pickup --json`` file: {"config", "modes", "episodes"}."""
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ReportError(f"{path}: not JSON ({exc.msg}, line {exc.lineno})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ReportError(f"{path}: cannot read it ({exc})") from None
+    if not (isinstance(data, dict) and isinstance(data.get("config"), dict) and isinstance(data.get("episodes"), list)):
+        raise ReportError(f'{path}: not a pickup result (a JSON object with "config" and "episodes", as '
+                          "python -m scenarios.pickup --json writes)")
+    check_episodes(str(path), data["episodes"])
+    return Source(str(path), "pickup", data["config"].get("seed"), data["episodes"])
+
+
+def read_sweep_folder(folder: Path) -> list[Source]:
+    """A ``python -m scenarios.sweep --out DIR`` folder: one source per cell, in the order the cells first appear."""
+    from scenarios.sweep import read_grid, read_records  # (the sweep imports this module)
+
+    if not (folder / "episodes.jsonl").is_file():
+        raise ReportError(f"{folder}: a folder without episodes.jsonl (not a sweep folder)")
+    seed = (read_grid(folder) or {}).get("seed")
+    cells: dict[str, Source] = {}
+    for rec in read_records(folder / "episodes.jsonl"):
+        key = json.dumps(rec["cell"], sort_keys=True)
+        cells.setdefault(key, Source(str(folder), "sweep", seed, [], rec["cell"]))
+        cells[key].episodes.append({**rec["episode"], "trial": rec["trial"], "mode": rec["mode"]})
+    for source in cells.values():
+        check_episodes(source.name, source.episodes)
+    return list(cells.values())
+
+
+def read_sources(paths: list[Path]) -> list[Source]:
+    seen: set[Path] = set()
+    sources: list[Source] = []
+    for path in paths:
+        if path.resolve() in seen:
+            raise ReportError(f"{path} is given twice")
+        seen.add(path.resolve())
+        if path.is_dir():
+            sources += read_sweep_folder(path)
+        elif path.is_file():
+            sources.append(read_pickup_result(path))
+        else:
+            raise ReportError(f"{path}: no such file or folder")
+    return sources
+
+
+def pool(sources: list[Source]) -> dict:
+    """One summary of every source's episodes. Each episode is keyed by (source, seed, trial): the
+    same trial index in two files (or two sweep cells) is two trials, so modes are compared on
+    the trials of one source, never across sources run with other settings."""
+    episodes = [{**ep, "trial": (s.name, s.seed, ep["trial"])} for s in sources for ep in s.episodes]
+    if not episodes:
+        raise ReportError("no episodes in the given paths")
+    return {"sources": [{"path": s.path, "kind": s.kind, "cell": s.cell, "seed": s.seed,
+                         "n_episodes": len(s.episodes)} for s in sources],
+            "n_episodes": len(episodes), "modes": aggregate(episodes)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = OneLineArgumentParser(prog=PROG, description="Pool pickup results (python -m scenarios.pickup --json) and "
+                               "sweep folders (python -m scenarios.sweep --out) into one summary and table.")
+    ap.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="a pickup result .json or a sweep folder")
+    ap.add_argument("--json", type=Path, default=None, metavar="OUT", help="write the pooled summary here")
+    ns = ap.parse_args(argv)
+    try:
+        if ns.json is not None:
+            try:
+                check_output_file(ns.json, "--json")
+            except ValueError as exc:
+                raise ReportError(str(exc)) from None
+        result = pool(read_sources(ns.paths))
+    except (ReportError, PickupError) as exc:  # PickupError: a sweep file's (scenarios.sweep.SweepError)
+        return fail(PROG, exc)
+    for s in result["sources"]:
+        print(f"{Source(s['path'], s['kind'], s['seed'], [], s['cell']).name}: {s['n_episodes']} episodes")
+    print(f"pooled {result['n_episodes']} episodes; modes compared on the trials of each source\n")
+    print(format_table(result["modes"]))
+    if ns.json is not None:
+        ns.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -53,11 +53,15 @@ def test_uniform_makes_proactive_act_as_reactive(capsys, recording, tmp_path):
     out = tmp_path / "uniform.json"
     assert main(["--proactive", "--trials", "1", "--recordings", str(recording), "--estimator", "uniform",
                  "--json", str(out)]) == 0
-    (ep,) = json.loads(out.read_text())["episodes"]
-    assert ep["estimator"] == "uniform" and ep["mode"] == "proactive"
+    ep, reactive = json.loads(out.read_text())["episodes"]  # (with its reactive baseline, same trial)
+    assert ep["estimator"] == "uniform" and ep["mode"] == "proactive" and reactive["mode"] == "reactive"
     assert ep["n_cups_perceived"] >= 2  # so 1 / cups <= 0.5, below th_target 0.6
-    assert ep["success"], ep["reason"]
+    assert ep["success"] and reactive["success"], ep["reason"]
     assert ep["commit_s"] is None and ep["wrong_commits"] == 0 and ep["retargets"] == 0
+    # the robot starts with the confirmation, as the reactive one does: the same pick after it
+    # (the two confirmations cross the channel with their own jitter)
+    after = [e["completion_s"] - e["confirmation_arrived_s"] for e in (ep, reactive)]
+    assert abs(after[0] - after[1]) <= 1.5 / 240, after
 
 
 def test_switch_frame_must_be_positive(capsys):

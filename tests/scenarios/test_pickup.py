@@ -6,8 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import scenarios.pickup as pickup
 from scenarios.episode import perceived_index_of, reach_end_s
-from scenarios.pickup import PickupConfig, PickupError, run
+from scenarios.pickup import PickupConfig, PickupError, parse_args, run
 
 REPO = Path(__file__).resolve().parents[2]
 MODE_KEYS = {"completion_s", "success_rate", "wrong_cup_grasps", "wrong_commits"}
@@ -109,3 +110,53 @@ def test_bad_recording_is_a_clear_error(tmp_path):
     np.savez(bad, format_version=np.int64(1))
     with pytest.raises(PickupError, match="field"):
         run(PickupConfig(proactive=True, recordings=bad, trials=1))
+
+
+@pytest.mark.parametrize("argv,modes", [
+    ([], ["proactive", "reactive"]),  # the default mode is proactive, with its baseline
+    (["--hedge"], ["hedge", "reactive"]),
+    (["--oracle", "--no-baseline"], ["oracle"]),
+    (["--reactive"], ["reactive"]),
+    (["--compare"], ["reactive", "proactive", "oracle", "hedge"]),
+    (["--compare", "--proactive"], ["proactive"]),  # --compare runs what it is given, nothing more
+    (["--compare", "--reactive", "--hedge"], ["reactive", "hedge"]),
+])
+def test_one_mode_runs_with_the_reactive_baseline_unless_told_not_to(argv, modes):
+    cfg = parse_args(argv)
+    cfg.validate()
+    assert cfg.modes() == modes
+    assert cfg.no_baseline == ("--no-baseline" in argv)
+
+
+def fake_episode(trial: dict, i: int, mode: str, cfg, models, log=None, frame_callback=None) -> dict:
+    """An episode's report without running it: reactive takes 6 s, any other mode 4 s."""
+    return {"mode": mode, "trial": i, "success": True, "completion_s": 6.0 if mode == "reactive" else 4.0 + 0.1 * i,
+            "commit_s": None, "commit_frame": None, "wrong_commits": 0, "retargets": 0, "wrong_cup_grasp": False,
+            "grasp_used": "wrap", "wall_s": 0.0, "reason": "picked", "safety": {}}
+
+
+def test_run_adds_the_baseline_on_the_same_trials_and_prints_the_time_saved(monkeypatch, capsys):
+    monkeypatch.setattr(pickup, "load_models", lambda cfg: None)
+    monkeypatch.setattr(pickup, "load_trials", lambda cfg: [{}] * cfg.trials)
+    monkeypatch.setattr(pickup, "run_episode", fake_episode)
+    result = run(PickupConfig(hedge=True, trials=2))
+    assert [(e["trial"], e["mode"]) for e in result["episodes"]] == [
+        (0, "hedge"), (0, "reactive"), (1, "hedge"), (1, "reactive")]
+    assert result["modes"]["hedge"]["time_saved_vs_reactive_s"] == pytest.approx(1.95)
+    table = capsys.readouterr().out.splitlines()
+    hedge_row = next(line for line in table if line.startswith("hedge"))
+    assert "1.95" in hedge_row and "32.5" in hedge_row  # saved s, saved %
+    alone = run(PickupConfig(hedge=True, trials=2, no_baseline=True))
+    assert {e["mode"] for e in alone["episodes"]} == {"hedge"}
+
+
+def test_episode_line_names_the_commit_frame_and_never_hides_a_safety_event():
+    ep = fake_episode({}, 0, "oracle", None, None)
+    ep.update(commit_s=0.15, commit_frame=None)
+    line = pickup.episode_line(ep)
+    assert "commit 0.15 s wrong commits" in line and "frame" not in line and line.endswith("ok")
+    ep.update(mode="proactive", commit_frame=3, success=False, completion_s=None, reason="lifted cup 1, not the target",
+              safety={"limit_violations": 2, "collisions": 0, "events": ["t 1.000 s (reach): arm_2_joint velocity"]})
+    line = pickup.episode_line(ep)
+    assert "completion - commit 0.15 s (frame 3)" in line and "FAILED (lifted cup 1, not the target)" in line
+    assert line.endswith("SAFETY: 2 limit-violation ticks, 0 collision ticks (t 1.000 s (reach): arm_2_joint velocity)")

@@ -67,7 +67,7 @@ def test_an_episode_is_the_same_alone_after_another_and_without_the_worker():
 
 @pytest.mark.parametrize("mode, affordance", [("hedge", "learned"), ("proactive", "oracle")])
 def test_hedge_and_ground_truth_affordance_episodes_pick_safely(mode, affordance):
-    result = run(PickupConfig(**{mode: True}, trials=1, seed=0, affordance=affordance))
+    result = run(PickupConfig(**{mode: True}, trials=1, seed=0, affordance=affordance, no_baseline=True))
     (ep,) = result["episodes"]
     assert ep["success"], ep["reason"]
     assert ep["safety"]["limit_violations"] == 0 and ep["safety"]["collisions"] == 0

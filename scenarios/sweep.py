@@ -1,0 +1,520 @@
+"""A study as one command: the pickup scenario over a grid of settings, every cell on the same trials.
+
+    python -m scenarios.sweep --out DIR [--latency-ms L ...] [--jitter-ms J ...] [--th-target T ...]
+        [--estimator E ...] [--checkpoint C ...] [--modes M ...] [--trials N] [--seed S]
+        [--recordings DIR] [--workers K] [--ray ADDRESS]
+
+A cell is one combination of the grid's flags (latency x jitter x threshold x estimator, and x
+checkpoint for the IEN, the one estimator that reads one); every cell runs every mode on every
+trial, each episode once, with the same ``scenarios.episode.run_episode`` and the
+``PickupConfig`` that ``python -m scenarios.pickup`` builds from the same flags. The trials are
+made once (``scenarios.pickup.load_trials``), so every cell sees the same reaches.
+
+Files in DIR (docs/episode-format.md): ``sweep.json`` (the grid; a folder made with another grid
+is refused), ``episodes.jsonl`` (one record per episode, appended as each ends: a re-run runs
+only the missing ones), ``summary.json`` (``scenarios.report.aggregate`` per cell) and
+``saving_vs_latency_<mode>.png``. ``--workers K`` runs the episodes in K local processes,
+``--ray ADDRESS`` as Ray tasks (``pip install -e ".[cluster]"``); both call :func:`run_job`, the
+one per-episode function, so the records do not depend on where an episode ran.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import importlib.util
+import itertools
+import json
+import multiprocessing as mp
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from scenarios import episode, pickup
+from scenarios.config import DEFAULT_IEN, MODES, PickupConfig, PickupError
+from scenarios.report import aggregate, format_table
+from sim.cli import OneLineArgumentParser, check_output_dir, fail, non_negative_float, positive_int
+
+PROG = "python -m scenarios.sweep"
+FORMAT_VERSION = 1
+GRID_AXES = ("latency_ms", "jitter_ms", "th_target", "estimator", "checkpoint")  # the flags that vary by cell
+# what fixes a sweep's episodes (sweep.json); --out, --workers and --ray only say where they run
+IDENTITY = (*GRID_AXES, "modes", "trials", "seed", "recordings")
+RAY_MISSING = '--ray needs Ray, which is not installed: pip install -e ".[cluster]" (or pip install "ray>=2.9")'
+_DEFAULTS = PickupConfig()
+
+
+class SweepError(PickupError):
+    """A bad option, folder or file of the sweep: reported as one line, no traceback."""
+
+
+def flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+# ----------------------------------------------------------------------------- the grid
+@dataclass(frozen=True)
+class Cell:
+    """One combination of the grid's flags."""
+
+    latency_ms: float
+    jitter_ms: float
+    th_target: float
+    estimator: str
+    checkpoint: str | None  # the IEN's checkpoint; None for the other estimators, which read none
+
+    def label(self) -> str:
+        ck = f" ({Path(self.checkpoint).name})" if self.checkpoint else ""
+        return (f"latency {self.latency_ms:g} ms, jitter {self.jitter_ms:g} ms, th_target {self.th_target:g}, "
+                f"{self.estimator}{ck}")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode of the sweep: a mode on a trial in a cell."""
+
+    cell: Cell
+    trial: int
+    mode: str
+
+    def key(self) -> tuple:
+        return (*dataclasses.astuple(self.cell), self.trial, self.mode)
+
+
+def record_key(record: dict) -> tuple:
+    return Job(Cell(**record["cell"]), record["trial"], record["mode"]).key()
+
+
+@dataclass
+class SweepConfig:
+    """Flags of ``python -m scenarios.sweep`` (one field per flag; the grid's are lists)."""
+
+    out: Path = Path("sweep")
+    latency_ms: list[float] = field(default_factory=lambda: [_DEFAULTS.latency_ms])
+    jitter_ms: list[float] = field(default_factory=lambda: [_DEFAULTS.jitter_ms])
+    th_target: list[float] = field(default_factory=lambda: [_DEFAULTS.th_target])
+    estimator: list[str] = field(default_factory=lambda: [_DEFAULTS.estimator])
+    checkpoint: list[Path] = field(default_factory=lambda: [DEFAULT_IEN])
+    modes: list[str] = field(default_factory=lambda: ["reactive", "proactive"])
+    trials: int = 3  # trials per cell, the same in every cell
+    seed: int = 0
+    recordings: Path | None = None
+    workers: int = 1
+    ray: str | None = None  # "local", "auto" or a cluster address
+
+    def cells(self) -> list[Cell]:
+        out = []
+        for lat, jit, th, est in itertools.product(self.latency_ms, self.jitter_ms, self.th_target, self.estimator):
+            for ck in (self.checkpoint if est == "ien" else [None]):
+                out.append(Cell(float(lat), float(jit), float(th), est, None if ck is None else str(ck)))
+        return out
+
+    def jobs(self, n_trials: int) -> list[Job]:
+        """Cell by cell (a worker's models serve a run of jobs), trial by trial, mode by mode, as pickup runs them."""
+        return [Job(c, i, m) for c in self.cells() for i in range(n_trials) for m in self.modes]
+
+    def pickup_config(self, cell: Cell | None = None) -> PickupConfig:
+        """The settings ``python -m scenarios.pickup --compare --MODE ...`` runs with the cell's flags."""
+        kw = {} if cell is None else {
+            "latency_ms": cell.latency_ms, "jitter_ms": cell.jitter_ms, "th_target": cell.th_target,
+            "estimator": cell.estimator, "checkpoint": Path(cell.checkpoint) if cell.checkpoint else DEFAULT_IEN}
+        return PickupConfig(**{m: True for m in self.modes}, compare=len(self.modes) > 1, trials=self.trials,
+                            seed=self.seed, recordings=self.recordings, **kw)
+
+    def grid(self) -> dict:
+        """What sweep.json holds: every flag that fixes the episodes."""
+        g = {name: getattr(self, name) for name in IDENTITY}
+        g.update({k: [float(v) for v in g[k]] for k in ("latency_ms", "jitter_ms", "th_target")})
+        g.update({k: [str(v) for v in g[k]] for k in ("estimator", "checkpoint", "modes")})
+        g["recordings"] = None if self.recordings is None else str(self.recordings)
+        return {"format_version": FORMAT_VERSION, **g}
+
+    def validate(self) -> None:
+        try:
+            check_output_dir(self.out, "--out")
+        except ValueError as exc:
+            raise SweepError(str(exc)) from None
+        for name in (*GRID_AXES, "modes"):
+            values = [str(v) for v in getattr(self, name)]
+            if not values:
+                raise SweepError(f"{flag(name)} needs at least one value")
+            twice = sorted({v for v in values if values.count(v) > 1})
+            if twice:
+                raise SweepError(f"{flag(name)}: {' '.join(twice)} given twice")
+        unknown = [m for m in self.modes if m not in MODES]
+        if unknown:
+            raise SweepError(f"--modes: unknown mode {unknown[0]!r}: give some of {' '.join(MODES)}")
+        for name in ("latency_ms", "jitter_ms"):
+            bad = [v for v in getattr(self, name) if not v >= 0 or v == float("inf")]
+            if bad:
+                raise SweepError(f"{flag(name)} {bad[0]}: must be a finite number >= 0")
+        bad = [v for v in self.th_target if not 0.0 < v < 1.0]
+        if bad:
+            raise SweepError(f"--th-target {bad[0]}: must be in (0, 1)")
+        if self.trials < 1 or self.workers < 1:
+            raise SweepError("--trials and --workers must be >= 1")
+        for est in self.estimator:
+            check_estimator(est)
+        if "ien" in self.estimator:
+            missing = [c for c in self.checkpoint if not Path(c).is_dir()]
+            if missing:
+                raise SweepError(f"--checkpoint {missing[0]}: no such folder (an IEN checkpoint folder)")
+        for cell in self.cells():  # what the pickup run itself refuses (e.g. random with a negative seed)
+            self.pickup_config(cell).validate()
+        if self.ray is not None and self.workers > 1:
+            raise SweepError("--ray and --workers: give one (Ray schedules the episodes on its own workers)")
+        if self.ray is not None and not ray_available():
+            raise SweepError(RAY_MISSING)
+
+
+def check_estimator(name: str) -> None:
+    """A built-in name, or a ``module:Class`` whose module imports and has the class (not built
+    here: each worker builds it with its models)."""
+    from intent.estimators import BUILTIN
+
+    if name in BUILTIN:
+        return
+    module_name, _, attr = name.partition(":")
+    if not module_name or not attr or ":" in attr:  # the registry's words (intent.estimators.make_estimator)
+        raise SweepError(f"--estimator {name}: unknown estimator {name!r}: give one of {', '.join(BUILTIN)} "
+                         "or module:Class")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # a user's module may fail in any way on import: one line
+        raise SweepError(f"--estimator {name}: cannot import {module_name} ({type(exc).__name__}: {exc})") from None
+    if not callable(getattr(module, attr, None)):
+        raise SweepError(f"--estimator {name}: module {module_name} has no class {attr}")
+
+
+def ray_available() -> bool:
+    return importlib.util.find_spec("ray") is not None
+
+
+# ----------------------------------------------------------------------------- one episode
+@dataclass(frozen=True)
+class EpisodeFunctions:
+    """What a sweep calls to make trials, load models and run one episode: by default the pickup
+    run's own; the tests swap in fakes (module-level functions, so that they reach the workers)."""
+
+    load_trials: Callable[[PickupConfig], list[dict]] = pickup.load_trials
+    load_models: Callable[[PickupConfig], object] = pickup.load_models
+    run_episode: Callable[..., dict] = episode.run_episode
+
+
+_WORKER: dict = {}  # a local worker process's trials, sweep and functions (_init_worker)
+_MODELS: dict = {}  # a worker process's models, per (loader, estimator, checkpoint): each loaded once
+
+
+def run_job(job: Job, trial: dict, sweep: SweepConfig, fns: EpisodeFunctions, models: dict | None = None) -> dict:
+    """One episode of the sweep, as its record in episodes.jsonl: the same function here, in a
+    local worker and in a Ray task. ``models``: the cache of loaded models (default: this process's)."""
+    cfg = sweep.pickup_config(job.cell)
+    cache = _MODELS if models is None else models
+    loader = fns.load_models  # by name: a function shipped to a Ray worker arrives as a new object per task
+    key = (f"{loader.__module__}.{loader.__qualname__}", cfg.estimator, str(cfg.checkpoint))
+    if key not in cache:
+        cache[key] = fns.load_models(cfg)
+    ep = fns.run_episode(trial, job.trial, job.mode, cfg, cache[key])
+    ep["th_target"] = cfg.th_target  # as scenarios.pickup.run records it
+    record = {"cell": dataclasses.asdict(job.cell), "trial": job.trial, "mode": job.mode, "episode": ep}
+    # what a record reads back as from episodes.jsonl (numpy scalars to numbers), wherever it ran
+    return json.loads(json.dumps(record, default=pickup._json_default))
+
+
+def run_here(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> Iterator[dict]:
+    models: dict = {}
+    for job in jobs:
+        yield run_job(job, trials[job.trial], sweep, fns, models)
+
+
+def _init_worker(trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> None:
+    _WORKER.update(trials=trials, sweep=sweep, fns=fns)
+
+
+def _worker_job(job: Job) -> dict:
+    return run_job(job, _WORKER["trials"][job.trial], _WORKER["sweep"], _WORKER["fns"])
+
+
+def run_in_processes(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions,
+                     workers: int) -> Iterator[dict]:
+    """The jobs in ``workers`` local processes; records as the episodes end. Forked where the
+    platform allows (the trials are then inherited, not pickled), else spawned."""
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(trials, sweep, fns))
+    try:
+        pending = {pool.submit(_worker_job, job) for job in jobs}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                yield future.result()
+    finally:  # a failed episode (or a stopped run) cancels the jobs not yet started
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def run_on_ray(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions,
+               address: str) -> Iterator[dict]:
+    """The jobs as Ray tasks of :func:`run_job` ("local": a Ray started here; "auto": the running
+    cluster). Each Ray worker process keeps its models between tasks (``_MODELS``). On a cluster,
+    every node needs this project installed and the checkpoints at the same paths."""
+    try:
+        import ray
+    except ImportError:
+        raise SweepError(RAY_MISSING) from None
+    ray.init(address=address)
+    try:
+        task = ray.remote(run_job)
+        trial_refs = [ray.put(t) for t in trials]  # each trial shipped once, not once per episode
+        pending = [task.remote(job, trial_refs[job.trial], sweep, fns) for job in jobs]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            try:
+                yield ray.get(done[0])
+            except ray.exceptions.RayTaskError as exc:  # a bad input found in the task: its own one line
+                if isinstance(exc.cause, PickupError):
+                    raise exc.cause from None
+                raise
+    finally:
+        ray.shutdown()
+
+
+def execute(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> Iterator[dict]:
+    if sweep.ray is not None:
+        return run_on_ray(jobs, trials, sweep, fns, sweep.ray)
+    if sweep.workers > 1:
+        return run_in_processes(jobs, trials, sweep, fns, sweep.workers)
+    return run_here(jobs, trials, sweep, fns)
+
+
+# ----------------------------------------------------------------------------- the folder
+def read_grid(folder: Path) -> dict | None:
+    path = folder / "sweep.json"
+    if not path.is_file():
+        return None
+    try:
+        grid = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SweepError(f"{path}: not a sweep grid ({exc})") from None
+    if not isinstance(grid, dict):
+        raise SweepError(f"{path}: not a sweep grid (not a JSON object)")
+    return grid
+
+
+def read_records(path: Path, repair: bool = False) -> list[dict]:
+    """episodes.jsonl's records. A last line cut off mid-write (a killed run) is left out, and with
+    ``repair`` cut from the file so that appending goes on cleanly; any other bad line is an error."""
+    raw = path.read_bytes()
+    end = raw.rfind(b"\n") + 1
+    if repair and end < len(raw):
+        with open(path, "r+b") as f:
+            f.truncate(end)
+    records = []
+    for n, line in enumerate(raw[:end].decode("utf-8", "replace").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise SweepError(f"{path} line {n}: not a JSON record ({exc.msg})") from None
+        if not (isinstance(rec, dict) and {"cell", "trial", "mode", "episode"} <= rec.keys()
+                and isinstance(rec["cell"], dict) and set(rec["cell"]) == set(GRID_AXES)):
+            raise SweepError(f"{path} line {n}: not a sweep episode record (cell, trial, mode, episode)")
+        records.append(rec)
+    return records
+
+
+class SweepFolder:
+    """DIR of ``--out``: the grid, the records appended as episodes end, the summary and the plots."""
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.episodes = self.out / "episodes.jsonl"
+
+    def claim(self, grid: dict) -> None:
+        """Write the grid into a new folder; refuse one made with another grid, naming the flag."""
+        old = read_grid(self.out)
+        if old is None:
+            if self.episodes.exists():
+                raise SweepError(f"--out {self.out} has episodes.jsonl but no sweep.json: not a folder this sweep made")
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "sweep.json").write_text(json.dumps(grid, indent=2) + "\n")
+            return
+        for name, value in grid.items():
+            if old.get(name) != value:
+                where = "format_version" if name == "format_version" else flag(name)
+                raise SweepError(f"--out {self.out} holds a sweep with another grid: {where} is {_shown(old.get(name))} "
+                                 f"there, {_shown(value)} here (give another --out, or that folder's flags)")
+
+    def finished(self) -> list[dict]:
+        return read_records(self.episodes, repair=True) if self.episodes.exists() else []
+
+    def append(self, record: dict) -> None:
+        with open(self.episodes, "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    def write_summary(self, summary: dict) -> None:
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+
+
+def _shown(value) -> str:
+    """A sweep.json value as the flags give it."""
+    if isinstance(value, list):
+        return " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
+    return str(value)
+
+
+# ----------------------------------------------------------------------------- summary, table, plots
+def summarise(sweep: SweepConfig, records: Iterable[dict]) -> dict:
+    """``aggregate`` per cell over the cell's episodes (its modes on the same trials)."""
+    by_cell: dict[Cell, list[dict]] = {}
+    for rec in records:
+        by_cell.setdefault(Cell(**rec["cell"]), []).append({**rec["episode"], "trial": rec["trial"], "mode": rec["mode"]})
+    cells = []
+    for cell in sweep.cells():
+        eps = sorted(by_cell.get(cell, []), key=lambda e: (e["trial"], MODES.index(e["mode"])))
+        cells.append({"cell": dataclasses.asdict(cell), "n_episodes": len(eps), "modes": aggregate(eps)})
+    return {"format_version": FORMAT_VERSION, "grid": sweep.grid(), "cells": cells}
+
+
+def format_cells(summary: dict) -> str:
+    blocks = [f"{Cell(**c['cell']).label()} ({c['n_episodes']} episodes)\n{format_table(c['modes'])}"
+              for c in summary["cells"]]
+    return "\n\n".join(blocks)
+
+
+def plot_savings(summary: dict, out: Path) -> list[Path]:
+    """Per mode compared with reactive: the time saved against latency, one line per other
+    combination (estimator, threshold, and jitter / checkpoint where they vary), 95 % intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if "reactive" not in summary["grid"]["modes"]:
+        return []
+    paths = []
+    for mode in [m for m in summary["grid"]["modes"] if m != "reactive"]:
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        for label, points in _saving_lines(summary, mode).items():
+            x, y, lo, hi = (list(v) for v in zip(*points))
+            ax.errorbar(x, y, yerr=[[a - b for a, b in zip(y, lo)], [b - a for a, b in zip(y, hi)]], marker="o",
+                        capsize=3, label=label)
+        ax.axhline(0.0, color="grey", lw=0.8)
+        ax.set_xlabel("one-way latency (ms)")
+        ax.set_ylabel("time saved vs reactive (s), 95 % CI")
+        ax.set_title(f"{mode}: time saved against latency")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        paths.append(out / f"saving_vs_latency_{mode}.png")
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths
+
+
+def _saving_lines(summary: dict, mode: str) -> dict[str, list[tuple]]:
+    """{line label: [(latency, saving, ci low, ci high)] by latency} over the cells with a saving."""
+    grid = summary["grid"]
+    shown = ["estimator", "th_target"] + [a for a in ("jitter_ms", "checkpoint") if len(grid[a]) > 1]
+    lines: dict[str, list[tuple]] = {}
+    for c in summary["cells"]:
+        s = c["modes"].get(mode, {})
+        if s.get("time_saved_vs_reactive_s") is None:
+            continue
+        cell = c["cell"]
+        label = ", ".join(_axis_label(a, cell[a]) for a in shown if cell[a] is not None)
+        lo, hi = s["time_saved_vs_reactive_ci95_s"]
+        lines.setdefault(label, []).append((cell["latency_ms"], s["time_saved_vs_reactive_s"], lo, hi))
+    return {k: sorted(v) for k, v in lines.items()}
+
+
+def _axis_label(axis: str, value) -> str:
+    if axis == "checkpoint":
+        return Path(value).name
+    if axis == "estimator":
+        return str(value)
+    return f"{axis} {value:g}"
+
+
+# ----------------------------------------------------------------------------- the run
+def run(sweep: SweepConfig, fns: EpisodeFunctions | None = None) -> dict:
+    """Every episode of the grid not yet in ``--out``, then the summary, table and plots."""
+    fns = fns or EpisodeFunctions()
+    sweep.validate()
+    folder = SweepFolder(sweep.out)
+    folder.claim(sweep.grid())
+    # recordings are cheap to read and say how many trials there are; fresh reaches are made only if needed
+    trials = fns.load_trials(sweep.pickup_config()) if sweep.recordings is not None else None
+    jobs = sweep.jobs(len(trials) if trials is not None else sweep.trials)
+    wanted = {job.key() for job in jobs}
+    records: dict[tuple, dict] = {}
+    for rec in folder.finished():
+        if record_key(rec) in wanted:
+            records.setdefault(record_key(rec), rec)
+    todo = [job for job in jobs if job.key() not in records]
+    if todo:
+        trials = trials if trials is not None else fns.load_trials(sweep.pickup_config())
+        stream = execute(todo, trials, sweep, fns)
+        try:
+            for rec in _progress(stream, total=len(jobs), done=len(jobs) - len(todo)):
+                folder.append(rec)
+                records[record_key(rec)] = rec
+        finally:  # stops the workers at once if anything here fails
+            stream.close()
+    summary = summarise(sweep, records.values())
+    folder.write_summary(summary)
+    print(format_cells(summary))
+    for path in plot_savings(summary, sweep.out):
+        print(f"plot: {path}")
+    return summary
+
+
+def _progress(records: Iterator[dict], total: int, done: int) -> Iterator[dict]:
+    """The records as they come, with a bar of the episodes done and left and one line per episode."""
+    from tqdm import tqdm
+
+    with tqdm(total=total, initial=done, unit="episode", desc="sweep", file=sys.stderr) as bar:
+        bar.set_postfix_str(f"{total - done} left")
+        for rec in records:
+            bar.write(f"{Cell(**rec['cell']).label()}: {pickup.episode_line(rec['episode'])}")
+            bar.set_postfix_str(f"{total - bar.n - 1} left", refresh=False)
+            bar.update(1)
+            yield rec
+
+
+# ----------------------------------------------------------------------------- CLI
+def parse_args(argv: list[str] | None = None) -> SweepConfig:
+    d = SweepConfig()
+    ap = OneLineArgumentParser(prog=PROG, description="The pickup scenario over a grid of settings (every cell on "
+                               "the same trials): episodes.jsonl, summary.json, a table and plots in --out.")
+    ap.add_argument("--out", type=Path, required=True, metavar="DIR", help="the sweep's folder (re-run: goes on)")
+    ap.add_argument("--latency-ms", type=non_negative_float, nargs="+", default=d.latency_ms, metavar="L")
+    ap.add_argument("--jitter-ms", type=non_negative_float, nargs="+", default=d.jitter_ms, metavar="J")
+    ap.add_argument("--th-target", type=float, nargs="+", default=d.th_target, metavar="T", help="each in (0, 1)")
+    ap.add_argument("--estimator", nargs="+", default=d.estimator, metavar="E",
+                    help="built-ins of python -m scenarios.pickup --estimator, or module:Class")
+    ap.add_argument("--checkpoint", type=Path, nargs="+", default=d.checkpoint, metavar="C",
+                    help="IEN checkpoint folders (a grid axis of --estimator ien only)")
+    ap.add_argument("--modes", nargs="+", default=d.modes, metavar="M",
+                    help=f"some of {' '.join(MODES)} (saving needs reactive; default reactive proactive)")
+    ap.add_argument("--trials", type=positive_int, default=d.trials, metavar="N", help="trials per cell, the same in every cell")
+    ap.add_argument("--seed", type=int, default=d.seed, metavar="S", help="fresh reaches' seed and the channel's jitter seed")
+    ap.add_argument("--recordings", type=Path, default=None, metavar="DIR", help="a trial .npz or a folder of them (else fresh reaches)")
+    ap.add_argument("--workers", type=positive_int, default=d.workers, metavar="K", help="local processes running episodes")
+    ap.add_argument("--ray", default=None, metavar="ADDRESS",
+                    help='run the episodes as Ray tasks: "local" starts Ray here, "auto" joins a running cluster')
+    ns = ap.parse_args(argv)
+    return SweepConfig(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(SweepConfig)})
+
+
+def main(argv: list[str] | None = None, fns: EpisodeFunctions | None = None) -> int:
+    try:
+        run(parse_args(argv), fns)
+    except PickupError as exc:  # SweepError, and the pickup run's own (trials, models, estimator output)
+        return fail(PROG, exc)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,241 @@
+"""``python -m scenarios.sweep``: the grid, re-runs, grid refusal, workers and Ray, bad input.
+
+All but the last test inject fake trial / model / episode functions (``EpisodeFunctions``), so
+no episode runs; the last runs one real tiny sweep end to end.
+"""
+
+from __future__ import annotations
+
+import json
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scenarios import pickup, sweep
+from scenarios.sweep import Cell, EpisodeFunctions, SweepConfig, main
+
+LOADS: dict[str, int] = {}  # per process: fake models loaded, per estimator
+TRIAL_LOADS: list[int] = []
+
+
+def fake_trials(cfg):
+    TRIAL_LOADS.append(cfg.trials)
+    return [{"index": i, "seed": cfg.seed} for i in range(cfg.trials)]
+
+
+def fake_models(cfg):
+    LOADS[cfg.estimator] = LOADS.get(cfg.estimator, 0) + 1
+    return {"estimator": cfg.estimator, "load": LOADS[cfg.estimator]}
+
+
+def fake_episode(trial, trial_index, mode, cfg, models):
+    """Reactive takes 10 s + the trial index; the others save (1 - latency / 1 s) x th_target x 2 s."""
+    assert trial["index"] == trial_index and models["estimator"] == cfg.estimator
+    t = 10.0 + trial_index - (0.0 if mode == "reactive" else (1 - cfg.latency_ms / 1000) * cfg.th_target * 2)
+    return {"mode": mode, "trial": trial_index, "success": True, "completion_s": np.float64(t), "commit_s": None,
+            "commit_frame": None, "wrong_commits": 0, "retargets": 0, "wrong_cup_grasp": False, "reason": "picked",
+            "wall_s": 0.0, "estimator": cfg.estimator, "model_load": models["load"], "latency_ms": cfg.latency_ms,
+            "jitter_ms": cfg.jitter_ms, "seed": cfg.seed}
+
+
+def no_episode(trial, trial_index, mode, cfg, models):
+    raise AssertionError(f"episode run: trial {trial_index} {mode}")
+
+
+FAKE = EpisodeFunctions(fake_trials, fake_models, fake_episode)
+NONE_RUN = EpisodeFunctions(fake_trials, fake_models, no_episode)
+
+
+@pytest.fixture(autouse=True)
+def fresh_counts(monkeypatch):
+    LOADS.clear()
+    TRIAL_LOADS.clear()
+    monkeypatch.setattr(sweep, "_MODELS", {})
+
+
+def records(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+
+
+def by_key(recs: list[dict]) -> dict:
+    return {sweep.record_key(r): r for r in recs}
+
+
+def one_line_error(capfd, argv, fns=NONE_RUN) -> str:
+    capfd.readouterr()
+    try:
+        rc = main([str(a) for a in argv], fns)
+    except SystemExit as exc:  # argparse's
+        rc = exc.code
+    err = capfd.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, (rc, err)
+    assert lines[0].startswith("python -m scenarios.sweep: error: "), err
+    return lines[0]
+
+
+def test_every_cell_every_trial_once_and_summary(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert main(["--out", str(out), "--latency-ms", "0", "500", "--th-target", "0.6", "0.8", "--trials", "3"],
+                FAKE) == 0
+    recs = records(out)
+    assert len(recs) == len(by_key(recs)) == 2 * 2 * 3 * 2  # cells x trials x modes (default reactive proactive)
+    assert TRIAL_LOADS == [3]  # the trials made once, for every cell
+    assert all(r["episode"]["model_load"] == 1 for r in recs)  # the models loaded once
+    assert {r["cell"]["estimator"] for r in recs} == {"ien"}
+    assert all(r["episode"]["completion_s"] == pytest.approx(10 + r["trial"] - (r["mode"] != "reactive") * (
+        1 - r["cell"]["latency_ms"] / 1000) * r["cell"]["th_target"] * 2) for r in recs)
+    assert all(r["episode"]["th_target"] == r["cell"]["th_target"] for r in recs)  # as the pickup run writes it
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["grid"] == json.loads((out / "sweep.json").read_text())
+    assert len(summary["cells"]) == 4
+    for c in summary["cells"]:
+        saved = (1 - c["cell"]["latency_ms"] / 1000) * c["cell"]["th_target"] * 2
+        p = c["modes"]["proactive"]
+        assert p["time_saved_vs_reactive_s"] == pytest.approx(saved)
+        assert p["time_saved_vs_reactive_ci95_s"] == pytest.approx([saved, saved])  # the same saving every trial
+        assert c["n_episodes"] == 6 and c["modes"]["reactive"]["completion_s"]["mean"] == pytest.approx(11.0)
+    assert (out / "saving_vs_latency_proactive.png").stat().st_size > 0
+    printed = capsys.readouterr().out
+    assert "latency 500 ms, jitter 20 ms, th_target 0.8, ien (depth-ao) (6 episodes)" in printed
+    assert printed.count("proactive ") >= 4
+
+
+def test_rerun_skips_finished_episodes_and_a_torn_last_line(tmp_path):
+    out = tmp_path / "sweep"
+    argv = ["--out", str(out), "--trials", "2", "--modes", "reactive", "oracle"]
+    assert main(argv, FAKE) == 0
+    first = (out / "episodes.jsonl").read_text()
+    assert main(argv, NONE_RUN) == 0  # nothing left to run
+    assert (out / "episodes.jsonl").read_text() == first and TRIAL_LOADS == [2]  # no trials made either
+    lines = first.splitlines(keepends=True)
+    (out / "episodes.jsonl").write_text("".join(lines[:-1]) + lines[-1][:20])  # killed while writing the last one
+    LOADS.clear()
+    assert main(argv, FAKE) == 0
+    assert by_key(records(out)) == by_key([json.loads(line) for line in lines])
+    assert len(records(out)) == len(lines)
+
+
+def test_folder_of_another_grid_is_refused_naming_the_flag(tmp_path, capfd):
+    out = tmp_path / "sweep"
+    assert main(["--out", str(out), "--trials", "1"], FAKE) == 0
+    line = one_line_error(capfd, ["--out", out, "--trials", "1", "--latency-ms", "150", "300"])
+    assert "another grid: --latency-ms is 150 there, 150 300 here" in line, line
+    assert "--trials is 1 there, 2 here" in one_line_error(capfd, ["--out", out, "--trials", "2"])
+    assert "--modes" in one_line_error(capfd, ["--out", out, "--trials", "1", "--modes", "reactive"])
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "episodes.jsonl").write_text("")
+    assert "no sweep.json" in one_line_error(capfd, ["--out", tmp_path / "other"])
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--modes", "reactive", "bogus"], "--modes: unknown mode 'bogus'"),
+    (["--th-target", "0.6", "1.5"], "--th-target 1.5: must be in (0, 1)"),
+    (["--th-target", "0"], "--th-target 0.0: must be in (0, 1)"),
+    (["--latency-ms", "-5"], "argument --latency-ms: must be >= 0"),
+    (["--estimator", "ien", "nope"], "--estimator nope: unknown estimator 'nope'"),
+    (["--estimator", "no_such_module_xyz:Estimator"], "cannot import no_such_module_xyz"),
+    (["--estimator", "tests.scenarios.bad_estimators:Missing"], "has no class Missing"),
+    (["--estimator", "random", "--seed", "-1"], "--estimator random needs --seed >= 0"),
+    (["--checkpoint", "/no/such/checkpoint"], "--checkpoint /no/such/checkpoint: no such folder"),
+    (["--latency-ms", "150", "150"], "--latency-ms: 150.0 given twice"),
+    (["--workers", "0"], "argument --workers"),
+    (["--ray", "local", "--workers", "2"], "--ray and --workers"),
+])
+def test_bad_input_is_one_line_and_runs_nothing(tmp_path, capfd, argv, needle):
+    line = one_line_error(capfd, ["--out", tmp_path / "sweep", *argv])
+    assert needle in line, line
+    assert not (tmp_path / "sweep").exists()
+
+
+def test_out_file_message(tmp_path, capfd):
+    (tmp_path / "file").write_text("x")
+    line = one_line_error(capfd, ["--out", tmp_path / "file"])
+    assert f"--out {tmp_path / 'file'} exists and is not a folder" in line, line
+
+
+def test_two_workers_give_the_records_of_one(tmp_path):
+    argv = ["--latency-ms", "100", "400", "--estimator", "uniform", "nearest", "--trials", "3"]
+    assert main(["--out", str(tmp_path / "one"), *argv], FAKE) == 0
+    LOADS.clear()
+    assert main(["--out", str(tmp_path / "two"), *argv, "--workers", "2"], FAKE) == 0
+    one, two = records(tmp_path / "one"), records(tmp_path / "two")
+    assert len(one) == 2 * 2 * 3 * 2 and by_key(one) == by_key(two)
+    assert all(r["episode"]["model_load"] == 1 for r in two)  # each worker loads each estimator's models once
+    s1, s2 = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("one", "two"))
+    assert s1 == s2
+
+
+def fake_ray_module(calls: dict) -> types.ModuleType:
+    """The part of Ray the sweep uses; a task runs at once, its ObjectRef arguments resolved, as Ray's are."""
+    ray = types.ModuleType("ray")
+
+    class Ref:
+        def __init__(self, value):
+            self.value = value
+
+    def remote(fn):
+        calls["remote"] = fn
+        return types.SimpleNamespace(remote=lambda *a: Ref(fn(*[x.value if isinstance(x, Ref) else x for x in a])))
+
+    ray.init = lambda address=None: calls.setdefault("init", []).append(address)
+    ray.shutdown = lambda: calls.setdefault("shutdown", []).append(True)
+    ray.put, ray.remote, ray.get = Ref, remote, lambda ref: ref.value
+    ray.wait = lambda refs, num_returns=1: (refs[:num_returns], refs[num_returns:])
+    ray.exceptions = types.SimpleNamespace(RayTaskError=type("RayTaskError", (Exception,), {}))
+    return ray
+
+
+def test_ray_runs_the_same_per_episode_function(tmp_path, monkeypatch):
+    calls: dict = {}
+    monkeypatch.setitem(__import__("sys").modules, "ray", fake_ray_module(calls))
+    monkeypatch.setattr(sweep, "ray_available", lambda: True)
+    argv = ["--th-target", "0.5", "0.7", "--trials", "2"]
+    assert main(["--out", str(tmp_path / "ray"), *argv, "--ray", "local"], FAKE) == 0
+    assert calls["remote"] is sweep.run_job and calls["init"] == ["local"] and calls["shutdown"] == [True]
+    LOADS.clear()
+    assert main(["--out", str(tmp_path / "here"), *argv], FAKE) == 0
+    assert by_key(records(tmp_path / "ray")) == by_key(records(tmp_path / "here"))
+
+
+def test_ray_not_installed_says_how_to_install(tmp_path, capfd, monkeypatch):
+    monkeypatch.setattr(sweep, "ray_available", lambda: False)
+    line = one_line_error(capfd, ["--out", tmp_path / "sweep", "--ray", "auto"])
+    assert line.endswith('--ray needs Ray, which is not installed: pip install -e ".[cluster]" (or pip install '
+                         '"ray>=2.9")'), line
+    assert not (tmp_path / "sweep").exists()
+
+
+def test_a_cell_runs_with_the_pickup_runs_settings(tmp_path):
+    ck = tmp_path / "ck"
+    cfg = SweepConfig(out=tmp_path, latency_ms=[300.0], jitter_ms=[5.0], th_target=[0.8], estimator=["ien"],
+                      checkpoint=[ck], modes=["reactive", "proactive"], trials=4, seed=7, recordings=tmp_path / "r")
+    (cell,) = cfg.cells()
+    assert cfg.pickup_config(cell) == pickup.parse_args([
+        "--compare", "--reactive", "--proactive", "--latency-ms", "300", "--jitter-ms", "5", "--th-target", "0.8",
+        "--checkpoint", str(ck), "--trials", "4", "--seed", "7", "--recordings", str(tmp_path / "r")])
+    one = SweepConfig(out=tmp_path, estimator=["random"], modes=["proactive"])
+    assert one.pickup_config(one.cells()[0]) == pickup.parse_args(["--proactive", "--estimator", "random"])
+
+
+def test_checkpoint_is_an_axis_of_the_ien_only(tmp_path):
+    cfg = SweepConfig(out=tmp_path, estimator=["ien", "uniform"], checkpoint=[Path("a"), Path("b")])
+    assert [(c.estimator, c.checkpoint) for c in cfg.cells()] == [("ien", "a"), ("ien", "b"), ("uniform", None)]
+    assert Cell(150.0, 20.0, 0.6, "uniform", None).label() == "latency 150 ms, jitter 20 ms, th_target 0.6, uniform"
+
+
+def test_one_real_tiny_sweep(tmp_path):
+    """End to end with the real trials, models and episode: one fresh reach, reactive."""
+    out = tmp_path / "sweep"
+    assert main(["--out", str(out), "--modes", "reactive", "--trials", "1"]) == 0
+    (rec,) = records(out)
+    assert rec["cell"] == {"latency_ms": 150.0, "jitter_ms": 20.0, "th_target": 0.6, "estimator": "ien",
+                           "checkpoint": str(pickup.PickupConfig().checkpoint)}
+    ep = rec["episode"]
+    assert (ep["mode"], ep["trial"]) == ("reactive", 0) and ep["success"], ep["reason"]
+    assert {"safety", "control", "completion_s", "confirmation_sent_s"} <= set(ep)
+    (cell,) = json.loads((out / "summary.json").read_text())["cells"]
+    assert cell["modes"]["reactive"]["completion_s"]["mean"] == pytest.approx(ep["completion_s"])
+    assert not list(out.glob("*.png"))  # one mode: no saving to plot
