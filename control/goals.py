@@ -219,6 +219,7 @@ class GoalPlanner:
                                  rest.cup_index, self.estimates, *self.motion_state(), max_work_s=self.replan_work_s,
                                  only_grasp=rest.grasp)
         self.n_plans += 1
+        plan = self.cleared_from_here(plan)
         self.plan_wall_s += time.perf_counter() - t0
         return plan
 
@@ -271,9 +272,18 @@ class GoalPlanner:
             if plan is not None and plan is joined and not at_rest:
                 self.joined_plans += 1
         if plan is None and not rest_grasp_only:
-            plan = self.plan(cup, affordance)
+            plan = self.cleared_from_here(self.plan(cup, affordance))
         return plan if plan is not None else PickPlan(False, f"no clear junction to cup {cup}'s rest plan",
                                                       cup, affordance)
+
+    def cleared_from_here(self, plan: PickPlan) -> PickPlan:
+        """``plan`` if its reach, executed from the current motion state (a curve, when the robot
+        moves), stays clear as previewed; else a failure saying so. (A plan's own checks cover
+        its straight segments; a direct reach from a moving robot is previewed nowhere else.)"""
+        if not plan.success or self.preview_state()[0] is None or self.reach_ticks_from_here(plan):
+            return plan
+        return PickPlan(False, f"cup {plan.cup_index}: its reach from the moving robot would not stay clear",
+                        plan.cup_index, plan.affordance)
 
     def _faster_of(self, joined: PickPlan, cup: int, affordance: str, early) -> PickPlan:
         """A re-target: the joined rest plan or a plan of its own from the moving state, the
