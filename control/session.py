@@ -134,10 +134,12 @@ class PickSession:
             self.message = sp.message
             return False
         moving = not self.traj.finished
-        stop = self._brake() if moving else self.traj.position.copy()
+        stop, brake = self._braking() if moving else (self.traj.position.copy(), False)
         legs = self._retreat_legs(sp, stop)
         if legs is None:
-            return False
+            return False  # (the current motion goes on)
+        if brake:
+            self.traj.brake()
         points, joined = legs
         self.recoveries += 1
         queue = [*points, *joined.reach_targets()]
@@ -152,23 +154,21 @@ class PickSession:
         self.phase = "reach"
         return True
 
-    def _brake(self) -> np.ndarray | None:
-        """Brake now. On a straight segment along it (None: the stop lies on that segment, ahead
-        of the trail's last point); in a re-target every dof brakes if that short curve,
-        previewed, stays clear (returns where it stops), else the motion runs on to its target,
-        as it was previewed when planned (returns that target)."""
+    def _braking(self) -> tuple[np.ndarray | None, bool]:
+        """(where the robot will stop, whether to brake for that). On a straight segment it brakes
+        along it (None: the stop lies on that segment, ahead of the trail's last point); in a
+        re-target every dof brakes if that short curve, previewed, stays clear (that stop), else
+        the motion runs on to its target, as it was previewed when planned (that target)."""
         if self.traj.mode == "line":
-            self.traj.brake()
-            return None
+            return None, True
         preview = self.traj.copy_state()
         preview.brake()
         checker = self.ex.checker_for(self.estimates)
         checker.set_target(self.plan.cup_index if self.plan is not None else None)
         for k, s in enumerate(preview.run_to_end(int(10 / CONTROL_DT_S))):
             if k % 3 == 0 and checker.clearance(s.position, query_m=0.05, with_target=False) < RETREAT_CLEARANCE_M:
-                return self.traj.target.copy()
-        self.traj.brake()
-        return preview.target.copy()
+                return self.traj.target.copy(), False
+        return preview.target.copy(), True
 
     def _retreat_legs(self, sp: PickPlan, stop: np.ndarray | None) -> tuple[list[np.ndarray], PickPlan] | None:
         """The way back from ``stop`` (None: where the current straight segment brakes to, ahead
