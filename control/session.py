@@ -164,9 +164,9 @@ class PickSession:
         preview = self.traj.copy_state()
         preview.brake()
         checker = self.ex.checker_for(self.estimates)
-        checker.set_target(self.plan.cup_index if self.plan is not None else None)
+        checker.set_target(None)  # (the brake's curve keeps clear of every cup, the one it headed for too)
         for k, s in enumerate(preview.run_to_end(int(10 / CONTROL_DT_S))):
-            if k % 3 == 0 and checker.clearance(s.position, query_m=0.05, with_target=False) < RETREAT_CLEARANCE_M:
+            if k % 3 == 0 and checker.clearance(s.position, query_m=0.05) < RETREAT_CLEARANCE_M:
                 return self.traj.target.copy(), False
         return preview.target.copy(), True
 
@@ -199,15 +199,19 @@ class PickSession:
         heading for) by ``RETREAT_CLEARANCE_M``. None, with a message, if a leg of the trail
         itself is not clear."""
         checker = self.ex.checker_for(self.estimates)
-        checker.set_target(cup)
 
-        def clear(a, b) -> bool:
-            return checker.segment_free(a, b, RETREAT_CLEARANCE_M, with_target=False)
+        def clear(a, b, retraced: bool) -> bool:
+            # a leg that retraces the trail may pass the cup it came from as close as it came; a
+            # shortcut across the trail keeps clear of that cup too (one cut through it: seed 200 trial 1)
+            checker.set_target(cup)
+            checker.target_slack_m = 0.0
+            return checker.segment_free(a, b, RETREAT_CLEARANCE_M, with_target=not retraced)
 
         out, i = [polyline[0]], 0
         while i < len(polyline) - 1:
-            j = next(j for j in range(len(polyline) - 1, i, -1) if j == i + 1 or clear(polyline[i], polyline[j]))
-            if j == i + 1 and not clear(polyline[i], polyline[j]):
+            j = next(j for j in range(len(polyline) - 1, i, -1)
+                     if j == i + 1 or clear(polyline[i], polyline[j], retraced=False))
+            if j == i + 1 and not clear(polyline[i], polyline[j], retraced=True):
                 self.message = (f"no way back: the trail's leg {i} comes within {RETREAT_CLEARANCE_M * 1e3:.0f} mm "
                                 "of an obstacle")
                 return None
