@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -35,7 +36,7 @@ class BenchConfig:
     estimators: tuple[str, ...] = ESTIMATORS
     workers: int = 2
     json: Path | None = None
-    cache: Path = Path("/tmp/teleop-intent-bench-trials")  # the trials, made once per seed
+    cache: Path = Path(tempfile.gettempdir()) / "teleop-intent-bench-trials"  # the trials, made once per seed
 
 
 def runs(cfg: BenchConfig) -> list[tuple[int, str, str]]:

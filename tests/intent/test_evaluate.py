@@ -144,11 +144,10 @@ PAPER_TEX = "kojima-miura-early-intention-estimation.tex"
 
 
 def _paper_source() -> str:
-    """The paper's LaTeX source: next to the repository (``../shared/paper``) or /work/shared."""
-    here = Path(__file__).resolve().parents[2]
-    for folder in (here.parent / "shared" / "paper", Path("/work/shared/paper")):
-        if (folder / PAPER_TEX).is_file():
-            return (folder / PAPER_TEX).read_text()
+    """The paper's LaTeX source, next to the repository (``../shared/paper``)."""
+    source = Path(__file__).resolve().parents[2].parent / "shared" / "paper" / PAPER_TEX
+    if source.is_file():
+        return source.read_text()
     raise FileNotFoundError(f"the paper's source {PAPER_TEX} is not in ../shared/paper")
 
 
