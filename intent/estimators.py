@@ -130,6 +130,69 @@ class IENEstimator:
         return self.streaming.probabilities(heat)
 
 
+class AdaptiveIENEstimator:
+    """The streaming IEN that adapts to its operator after each confirmed pick (intent.adapt).
+
+    One object is one operator's session: ``confirmed(cup)`` labels the reach being watched, and
+    the next ``reset`` (between two picks) first learns from it (``OperatorAdapter.add_reach``);
+    ``finish()`` learns from a last pending reach (before ``adapter.save_state``)."""
+
+    def __init__(self, adapter, horizon_frames: int | None = None):
+        from intent.streaming import StreamingEstimator
+
+        self.adapter = adapter
+        self.streaming = StreamingEstimator(adapter.model, horizon_frames=horizon_frames)
+        self.modality = adapter.model.config.modality
+        self.last_heatmap: np.ndarray | None = None
+        self.update_s: list[float] = []
+        self._frames: list[np.ndarray] = []
+        self._perception: Perception | None = None
+        self._pending = None
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, horizon_frames: int | None = None,
+                        state: str | Path | None = None) -> AdaptiveIENEstimator:
+        from intent.adapt import OperatorAdapter
+
+        adapter = (OperatorAdapter.load_state(state, directory) if state is not None
+                   else OperatorAdapter.from_pretrained(directory))
+        return cls(adapter, horizon_frames)
+
+    def reset(self, perception: Perception) -> None:
+        self.finish()
+        self._perception, self._frames, self.last_heatmap = perception, [], None
+        self.streaming.reset(affordance=perception.affordance, cup_bboxes_px=perception.cup_bboxes_px)
+
+    def step(self, frame: np.ndarray) -> np.ndarray:
+        if len(self._frames) < self.adapter.config.window_frames:
+            self._frames.append(np.array(frame))
+        heat = self.streaming.step(frame)
+        if not np.all(np.isfinite(heat)):
+            raise RuntimeError("IEN heatmap contains NaN")
+        self.last_heatmap = heat
+        return self.streaming.probabilities(heat)
+
+    def confirmed(self, cup: int) -> None:
+        from intent.adapt import Reach
+
+        if self._perception is None or not self._frames:
+            return
+        hand = np.stack(self._frames)
+        mask = None
+        if self.modality == "rgb-hand":
+            from sim.hand_extraction import extract_hand
+
+            mask = np.stack([np.asarray(extract_hand(f), dtype=bool) for f in hand])
+        self._pending = Reach(hand=hand, hand_mask=mask, affordance=self._perception.affordance,
+                              cup_bboxes_px=self._perception.cup_bboxes_px, target_index=int(cup))
+
+    def finish(self) -> None:
+        """Learn from the reach confirmed last, if not done yet."""
+        if self._pending is not None:
+            reach, self._pending = self._pending, None
+            self.update_s.append(self.adapter.add_reach(reach))
+
+
 class RandomCup:
     """A uniformly random perceived cup, probability 1 from the first frame, held.
 
@@ -228,7 +291,7 @@ class LateSwitch:
         return (self._right if self.n_frames >= self.switch_frame else self._wrong).copy()
 
 
-BUILTIN = {"ien": IENEstimator, "random": RandomCup, "nearest": NearestCup, "uniform": UniformCups,
+BUILTIN = {"ien": IENEstimator, "ien-adaptive": AdaptiveIENEstimator, "random": RandomCup, "nearest": NearestCup, "uniform": UniformCups,
            "wrong-until-confirm": WrongUntilConfirm, "late-switch": LateSwitch}
 
 
@@ -239,13 +302,16 @@ def describe() -> dict[str, str]:
 
 # ----------------------------------------------------------------------------- registry
 def make_estimator(name: str, *, checkpoint: str | Path | None = None, horizon_frames: int | None = None,
-                   switch_frame: int = 40) -> IntentEstimator:
-    """A built-in by name (``checkpoint`` / ``horizon_frames``: the IEN's; ``switch_frame``:
-    late-switch's) or a user's ``module:Class``. The IEN's checkpoint errors pass through as
-    they are (OSError / ValueError); every other problem is an ``EstimatorError``."""
-    if name == "ien":
+                   switch_frame: int = 40, adapt_state: str | Path | None = None) -> IntentEstimator:
+    """A built-in by name (``checkpoint`` / ``horizon_frames``: the IEN's; ``adapt_state``: the
+    operator state ien-adaptive starts from; ``switch_frame``: late-switch's) or a user's
+    ``module:Class``. The IEN's checkpoint errors pass through as they are (OSError /
+    ValueError, adaptation states' too); every other problem is an ``EstimatorError``."""
+    if name in ("ien", "ien-adaptive"):
         if checkpoint is None:
             raise EstimatorError("the IEN needs a checkpoint folder")
+        if name == "ien-adaptive":
+            return AdaptiveIENEstimator.from_pretrained(checkpoint, horizon_frames, adapt_state)
         return IENEstimator.from_pretrained(checkpoint, horizon_frames)
     if name == "late-switch":
         return LateSwitch(switch_frame)

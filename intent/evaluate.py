@@ -2,6 +2,7 @@
 
     python -m intent.evaluate --checkpoint DIR [DIR ...] --data DIR [--json OUT] [--table]
                               [--plot OUT.png] [--affordance learned|oracle]
+                              [--adapt-first K [--adapt-state DIR] [--save-adapt-state DIR]]
 
 For each test trial the first k = 1..15 hand frames are fed to the IEN; the cup whose
 probability (heatmap mass in its box, normalised over cups) exceeds ``th_target`` is the
@@ -16,6 +17,10 @@ always names a uniformly random cup: P = R = mean 1/n_cups) and a scene-only bas
 (a conditional-logit model over per-cup scene features fitted on the training trials by
 ``intent.train`` and stored beside the weights): if the scene-only line is far above
 chance, the data leaks the target.
+
+``--adapt-first K``: the data folder is one operator's session (``intent.evaluate_adapt``): the
+first K trials are evaluated one by one and learnt from (``intent.adapt``), the rest are the
+test; the JSON adds ``adaptation`` (learning curve, update times, the online scores).
 """
 
 from __future__ import annotations
@@ -397,6 +402,12 @@ class EvaluateConfig:
     affordance_checkpoint: str = field(default=DEFAULT_AFFORDANCE_CHECKPOINT, metadata={
         "help": "AffordanceNet folder for --affordance learned"})
     threads: int = field(default=1, metadata={"help": "torch threads (cores are shared)"})
+    adapt_first: int | None = field(default=None, metadata={
+        "help": "one operator's trials: learn from the first K (each evaluated first), test on the rest"})
+    adapt_state: str = field(default="", metadata={
+        "help": "--adapt-first: start from this saved operator state (made for the same checkpoint)"})
+    save_adapt_state: str = field(default="", metadata={
+        "help": "--adapt-first: write the operator state after the K reaches here (one checkpoint)"})
 
 
 def parse_args(argv=None) -> EvaluateConfig:
@@ -414,7 +425,47 @@ def parse_args(argv=None) -> EvaluateConfig:
                    default=DEFAULT_AFFORDANCE_CHECKPOINT,
                    help="AffordanceNet folder for --affordance learned")
     p.add_argument("--threads", type=int, default=1, help="torch threads (cores are shared)")
-    return EvaluateConfig(**vars(p.parse_args(argv)))
+    for flag in ("adapt_first", "adapt_state", "save_adapt_state"):
+        meta = EvaluateConfig.__dataclass_fields__[flag].metadata
+        p.add_argument("--" + flag.replace("_", "-"), dest=flag, help=meta["help"],
+                       **({"type": _non_negative_int, "default": None, "metavar": "K"}
+                          if flag == "adapt_first" else {"default": "", "metavar": "DIR"}))
+    cfg = EvaluateConfig(**vars(p.parse_args(argv)))
+    if cfg.adapt_first is None and (cfg.adapt_state or cfg.save_adapt_state):
+        p.error("--adapt-state and --save-adapt-state go with --adapt-first K")
+    return cfg
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _evaluate_adaptive(cfg: EvaluateConfig, d: Path, trials: list[Trial], aff_net, baseline,
+                       n_checkpoints: int) -> dict:
+    from intent.adapt import AdaptationError
+    from intent.evaluate_adapt import evaluate_adaptive
+
+    if cfg.save_adapt_state and n_checkpoints > 1:
+        raise SystemExit("error: --save-adapt-state takes one --checkpoint (a state belongs to one model)")
+    try:
+        r, adapter = evaluate_adaptive(d, trials, cfg.adapt_first, affordance=cfg.affordance, aff_net=aff_net,
+                                       baseline=baseline, state=Path(cfg.adapt_state) if cfg.adapt_state else None)
+        if cfg.save_adapt_state:
+            adapter.save_state(cfg.save_adapt_state)
+    except AdaptationError as e:
+        raise SystemExit(f"error: {e}") from None
+    a = r["adaptation"]
+    print(f"{r['case']:<12s} operator {a['operator']}: f(th 0.6) at frame {8} on {a['n_test']} test trials after "
+          + ", ".join(f"{p['adaptation_reaches']}: {p['f_frame8']:.3f}" for p in a["learning_curve"])
+          + f" adaptation reaches; update {a['update_s']['median']:.2f} s (max {a['update_s']['max']:.2f})",
+          file=sys.stderr)
+    return r
 
 
 def main(argv=None) -> list[dict]:
@@ -446,7 +497,10 @@ def main(argv=None) -> list[dict]:
                                                 keep_robot_images=cfg.affordance == "learned")
             except ValueError as e:
                 raise SystemExit(f"error: {e}") from e
-        r = evaluate_model(model, trials_cache[key], cfg.affordance, aff_net, baseline)
+        if cfg.adapt_first is None:
+            r = evaluate_model(model, trials_cache[key], cfg.affordance, aff_net, baseline)
+        else:
+            r = _evaluate_adaptive(cfg, d, trials_cache[key], aff_net, baseline, len(model_dirs))
         r["checkpoint"] = str(d)
         r["model_config"] = model.config.to_dict()
         r["data"] = dataset_info(cfg.data)

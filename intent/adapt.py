@@ -1,0 +1,267 @@
+"""Operator adaptation: the IEN fine-tuned on one operator's confirmed picks, pick by pick.
+
+In tele-operation one operator makes pick after pick, and every confirmation labels the reach
+that came before it. ``OperatorAdapter`` starts from a shipped, user-independent IEN checkpoint
+and, after each confirmed pick (``add_reach``), takes a few Adam steps of the training loss (KL
+to a Gaussian on the confirmed cup, ``intent.ien.kl_loss``) on that operator's reaches so far:
+each step a mini-batch of the newest reach and others drawn from the operator's buffer, the
+reach's first ``window_frames`` frames (early intent is what the robot acts on), ``decode_steps``
+of them decoded. The whole network adapts (the operator's hand appearance, the camera pose and
+the bow of the path all change the image stream the ConvLSTM reads; a decoder-only adapter cannot
+reach the first two), pulled back towards the shipped weights by an L2-SP term so a few reaches
+cannot carry it far.
+
+State (``save_state`` / ``load_state``): ``adapter.json`` (config, the checkpoint's weights
+hash, the operator, counts) + ``adapter.safetensors`` (adapted weights, the optimizer's moments,
+the operator's buffered reaches). The shipped checkpoint is never written; a state saved for
+another checkpoint is refused on load. Everything an update does is seeded by
+(``seed``, reaches seen), so a reloaded state continues exactly as an unbroken session would.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from intent.ien import IEN, WEIGHTS_NAME, gaussian_target, hand_inputs, kl_loss, scene_inputs
+
+STATE_CONFIG = "adapter.json"
+STATE_TENSORS = "adapter.safetensors"
+STATE_TYPE = "teleop-intent/ien-operator-adaptation"
+STATE_VERSION = 1
+
+
+class AdaptationError(ValueError):
+    """A bad reach for adaptation, or an adaptation state that cannot be used."""
+
+
+@dataclass
+class AdaptConfig:
+    steps_per_update: int = field(default=6, metadata={"help": "Adam steps after each confirmed pick"})
+    batch_reaches: int = field(default=4, metadata={"help": "reaches per step: the newest + drawn from the buffer"})
+    lr: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
+    l2sp: float = field(default=1e-3, metadata={"help": "pull towards the shipped weights (sum of squares)"})
+    window_frames: int = field(default=15, metadata={"help": "frames of each reach learnt from (from its start)"})
+    decode_steps: int = field(default=5, metadata={"help": "frames of the window decoded per step"})
+    target_sigma_px: float = field(default=5.0, metadata={"help": "Gaussian on the confirmed cup (as in training)"})
+    max_reaches: int = field(default=60, metadata={"help": "buffer size: older reaches are dropped"})
+    grad_clip: float = field(default=1.0, metadata={"help": "gradient norm clip"})
+    seed: int = field(default=0, metadata={"help": "seeds the mini-batches and decoded frames"})
+
+    def __post_init__(self) -> None:
+        for name in ("steps_per_update", "batch_reaches", "window_frames", "decode_steps", "max_reaches"):
+            if int(getattr(self, name)) < 1:
+                raise AdaptationError(f"adaptation {name} must be >= 1, got {getattr(self, name)}")
+        if self.decode_steps > self.window_frames:
+            raise AdaptationError("adaptation decode_steps must be <= window_frames")
+        if not (self.lr > 0 and self.l2sp >= 0 and self.target_sigma_px > 0):
+            raise AdaptationError("adaptation needs lr > 0, l2sp >= 0, target_sigma_px > 0")
+
+
+def checkpoint_id(directory: str | Path) -> str:
+    """SHA-256 of a checkpoint's weights file: which shipped model a state belongs to."""
+    h = hashlib.sha256()
+    with open(Path(directory) / WEIGHTS_NAME, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass
+class Reach:
+    """One confirmed reach: its first frames, the scene it was made for and the confirmed cup."""
+
+    hand: np.ndarray  # (T, H, W) uint16 depth mm or (T, H, W, 3) uint8 rgb
+    hand_mask: np.ndarray | None  # (T, H, W) bool (rgb-hand)
+    affordance: np.ndarray  # (Hr, Wr) uint8 labels
+    cup_bboxes_px: np.ndarray  # (N, 4)
+    target_index: int  # row of cup_bboxes_px that was confirmed
+
+
+class OperatorAdapter:
+    """One operator's adapted IEN (see the module doc)."""
+
+    def __init__(self, base: IEN, base_id: str, config: AdaptConfig | None = None,
+                 operator: str | None = None):
+        self.config = config or AdaptConfig()
+        self.base_id = base_id
+        self.operator = operator
+        self.model = copy.deepcopy(base).eval()
+        self._anchor = {n: p.detach().clone() for n, p in base.named_parameters()}
+        self._opt = torch.optim.Adam(self.model.parameters(), lr=self.config.lr)
+        self.reaches: list[Reach] = []
+        self._inputs: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        self.n_reaches = 0  # reaches learnt from, dropped ones included
+        self.last_update_s = 0.0
+
+    @classmethod
+    def from_pretrained(cls, checkpoint: str | Path, config: AdaptConfig | None = None,
+                        operator: str | None = None) -> OperatorAdapter:
+        return cls(IEN.from_pretrained(checkpoint), checkpoint_id(checkpoint), config, operator)
+
+    # -- learning ----------------------------------------------------------------------
+    def add_reach(self, reach: Reach) -> float:
+        """Learn from one confirmed reach; returns the update's wall time (s)."""
+        self._check(reach)
+        n = min(len(reach.hand), self.config.window_frames)
+        reach = dataclasses.replace(reach, hand=np.asarray(reach.hand)[:n],
+                                    hand_mask=None if reach.hand_mask is None else np.asarray(reach.hand_mask)[:n])
+        self.reaches.append(reach)
+        self._inputs.append(self._tensors(reach))
+        if len(self.reaches) > self.config.max_reaches:
+            del self.reaches[0], self._inputs[0]
+        t0 = time.perf_counter()
+        self._update()
+        self.n_reaches += 1
+        self.last_update_s = time.perf_counter() - t0
+        return self.last_update_s
+
+    def _check(self, reach: Reach) -> None:
+        boxes = np.asarray(reach.cup_bboxes_px)
+        if boxes.ndim != 2 or boxes.shape[1] != 4:
+            raise AdaptationError(f"cup boxes must be (N, 4), got {boxes.shape}")
+        if not 0 <= int(reach.target_index) < len(boxes) or boxes[int(reach.target_index), 0] < 0:
+            raise AdaptationError(f"confirmed cup {reach.target_index} is not a visible cup box (0..{len(boxes) - 1})")
+        if len(reach.hand) < 1:
+            raise AdaptationError("a reach needs at least one hand frame")
+
+    def _tensors(self, reach: Reach) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        cfg = self.model.config
+        hand = hand_inputs(reach.hand, cfg, reach.hand_mask)
+        pad = self.config.window_frames - len(hand)
+        if pad > 0:  # a short reach: its last frame holds (as the evaluation does)
+            hand = torch.cat([hand, hand[-1:].expand(pad, -1, -1, -1)])
+        scene = scene_inputs(reach.affordance, np.asarray(reach.cup_bboxes_px), cfg)
+        box = np.asarray(reach.cup_bboxes_px)[int(reach.target_index)]
+        target = torch.from_numpy(gaussian_target(box, cfg, self.config.target_sigma_px))
+        return hand, scene, target
+
+    def _update(self) -> None:
+        cfg = self.config
+        rng = np.random.default_rng([cfg.seed, self.n_reaches])
+        newest = len(self._inputs) - 1
+        self.model.train()
+        for _ in range(cfg.steps_per_update):
+            others = rng.permutation(newest)[:cfg.batch_reaches - 1].tolist()
+            ids = [newest] + others
+            hand = torch.stack([self._inputs[i][0] for i in ids])
+            scene = torch.stack([self._inputs[i][1] for i in ids])
+            target = torch.stack([self._inputs[i][2] for i in ids])
+            steps = sorted(rng.permutation(cfg.window_frames)[:cfg.decode_steps].tolist())
+            logits, _ = self.model(hand, scene, decode_steps=steps)
+            loss = kl_loss(logits, self.model.grid_target(target)[:, None].expand_as(logits))
+            if cfg.l2sp:
+                loss = loss + cfg.l2sp * sum(((p - self._anchor[n]) ** 2).sum()
+                                             for n, p in self.model.named_parameters())
+            self._opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+            self._opt.step()
+        self.model.eval()
+
+    # -- state files -------------------------------------------------------------------
+    def save_state(self, directory: str | Path) -> None:
+        """Write this operator's state (never into a model checkpoint folder)."""
+        d = Path(directory)
+        if (d / WEIGHTS_NAME).exists():
+            raise AdaptationError(f"{d} holds a model checkpoint: save an operator's state in its own folder")
+        d.mkdir(parents=True, exist_ok=True)
+        tensors = {f"model.{k}": v.detach().contiguous().clone() for k, v in self.model.state_dict().items()}
+        names = [n for n, _ in self.model.named_parameters()]
+        for name, p in zip(names, self.model.parameters()):
+            for key, value in self._opt.state.get(p, {}).items():
+                tensors[f"adam.{key}.{name}"] = torch.as_tensor(value).detach().clone().reshape(-1 if key == "step" else value.shape)
+        for i, r in enumerate(self.reaches):
+            tensors[f"reach.{i}.hand"] = torch.from_numpy(np.ascontiguousarray(r.hand).astype(
+                np.int32 if r.hand.dtype == np.uint16 else np.uint8))
+            tensors[f"reach.{i}.affordance"] = torch.from_numpy(np.ascontiguousarray(r.affordance, dtype=np.uint8))
+            tensors[f"reach.{i}.boxes"] = torch.from_numpy(np.asarray(r.cup_bboxes_px, dtype=np.int64))
+            if r.hand_mask is not None:
+                tensors[f"reach.{i}.hand_mask"] = torch.from_numpy(np.ascontiguousarray(r.hand_mask, dtype=np.uint8))
+        meta = {"state_type": STATE_TYPE, "format_version": STATE_VERSION, "checkpoint_sha256": self.base_id,
+                "model_config": self.model.config.to_dict(), "adapt_config": dataclasses.asdict(self.config),
+                "operator": self.operator, "n_reaches": self.n_reaches,
+                "targets": [int(r.target_index) for r in self.reaches]}
+        save_file(tensors, str(d / STATE_TENSORS), metadata={"state_type": STATE_TYPE})
+        (d / STATE_CONFIG).write_text(json.dumps(meta, indent=1) + "\n")
+
+    @classmethod
+    def load_state(cls, directory: str | Path, checkpoint: str | Path) -> OperatorAdapter:
+        """An operator's state for ``checkpoint``; AdaptationError (one line) if unusable."""
+        d = Path(directory)
+        meta = _read_meta(d)
+        base_id = checkpoint_id(checkpoint)
+        if meta["checkpoint_sha256"] != base_id:
+            raise AdaptationError(f"adaptation state {d} was saved for another checkpoint than {checkpoint} "
+                                  f"(weights sha256 {str(meta['checkpoint_sha256'])[:12]}..., not {base_id[:12]}...)")
+        try:
+            config = AdaptConfig(**meta["adapt_config"])
+        except TypeError as exc:
+            raise AdaptationError(f"{d / STATE_CONFIG}: bad adapt_config ({exc})") from None
+        adapter = cls(IEN.from_pretrained(checkpoint), base_id, config, meta.get("operator"))
+        try:
+            tensors = load_file(str(d / STATE_TENSORS))
+        except (SafetensorError, OSError, ValueError) as exc:
+            raise AdaptationError(f"{d / STATE_TENSORS} is not a readable safetensors file ({exc})") from None
+        adapter._restore(tensors, meta, d)
+        return adapter
+
+    def _restore(self, tensors: dict, meta: dict, d: Path) -> None:
+        model_state = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+        expected = self.model.state_dict()
+        if set(model_state) != set(expected) or any(model_state[k].shape != v.shape for k, v in expected.items()):
+            raise AdaptationError(f"{d / STATE_TENSORS}: its weights do not fit the checkpoint's IEN")
+        if not all(torch.isfinite(v).all() for v in model_state.values() if v.is_floating_point()):
+            raise AdaptationError(f"{d / STATE_TENSORS}: its weights contain NaN or Inf")
+        self.model.load_state_dict(model_state)
+        for name, p in self.model.named_parameters():
+            if f"adam.step.{name}" in tensors:
+                self._opt.state[p] = {"step": tensors[f"adam.step.{name}"].reshape(()),
+                                      "exp_avg": tensors[f"adam.exp_avg.{name}"],
+                                      "exp_avg_sq": tensors[f"adam.exp_avg_sq.{name}"]}
+        targets = meta.get("targets", [])
+        for i, target in enumerate(targets):
+            try:
+                hand = tensors[f"reach.{i}.hand"].numpy()
+                mask = tensors.get(f"reach.{i}.hand_mask")
+                reach = Reach(hand=hand.astype(np.uint16) if hand.dtype == np.int32 else hand,
+                              hand_mask=None if mask is None else mask.numpy().astype(bool),
+                              affordance=tensors[f"reach.{i}.affordance"].numpy(),
+                              cup_bboxes_px=tensors[f"reach.{i}.boxes"].numpy(), target_index=int(target))
+            except KeyError as exc:
+                raise AdaptationError(f"{d / STATE_TENSORS}: reach {i} is missing {exc}") from None
+            self._check(reach)
+            self.reaches.append(reach)
+            self._inputs.append(self._tensors(reach))
+        self.n_reaches = int(meta["n_reaches"])
+
+
+def _read_meta(d: Path) -> dict:
+    path = d / STATE_CONFIG
+    if not path.is_file():
+        raise AdaptationError(f"{d} is not an adaptation state (no {STATE_CONFIG})")
+    try:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise AdaptationError(f"{path} is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("state_type") != STATE_TYPE:
+        raise AdaptationError(f"{path} is not an IEN adaptation state (state_type != {STATE_TYPE})")
+    if meta.get("format_version") != STATE_VERSION:
+        raise AdaptationError(f"{path}: unknown format_version {meta.get('format_version')!r}")
+    for key in ("checkpoint_sha256", "adapt_config", "n_reaches"):
+        if key not in meta:
+            raise AdaptationError(f"{path} is missing {key!r}")
+    return meta
+
+
+__all__ = ["AdaptConfig", "AdaptationError", "OperatorAdapter", "Reach", "checkpoint_id"]
