@@ -24,6 +24,17 @@ Kinematics mode (replay a recorded wrist path instead of the generator)::
 The CSV has columns ``t_s, x_m, y_m, z_m, aperture_m`` and optionally ``wrist_roll_rad``; the
 path starts at its own origin and is mapped onto the reach from the user's rest position to
 the perceived target (``sim.user.kinematics_reach``). The scene is trial 0 of seed S.
+
+Kinematics folder mode (a session of recorded reaches, e.g. ``python -m sim.human_reach``'s)::
+
+    python -m sim.record --kinematics DIR --seed S --out OUTDIR [--trials N] [--cups 2|3|2-3]
+                         [--user NAME|--user-seed K] [--workers K]
+
+Trial i replays the i-th CSV of DIR (file-name order; the first N with ``--trials N``, default
+all) onto trial i of seed S exactly as generator mode makes trial i (scene search, balanced
+target and grasp, user), so OUTDIR is a dataset folder like generator mode's (resumable,
+``index.json``, each entry also naming its CSV under ``"kinematics"``). ``--target`` is refused:
+the targets come from the balance.
 """
 
 from __future__ import annotations
@@ -131,7 +142,9 @@ class RecordConfig:
             raise ValueError("--frames must be >= 1 and --fps a finite number > 0")
         if self.workers < 1:
             raise ValueError("--workers must be >= 1")
-        if self.kinematics is None:
+        if self.kinematics_folder():
+            self._validate_kinematics_folder()
+        elif self.kinematics is None:
             if self.trials < 1:
                 raise ValueError("--trials must be >= 1 (or give --kinematics FILE.csv)")
             if self.target is not None:
@@ -147,6 +160,29 @@ class RecordConfig:
                 raise ValueError(f"--target {self.target} is not a cup index of seed {self.seed}'s scene "
                                  f"(0..{n_cups - 1})")
             check_output_file(self.out, "--out", (".npz",))
+
+
+    def kinematics_folder(self) -> bool:
+        """--kinematics names a folder of CSVs (folder mode), not one CSV file."""
+        return self.kinematics is not None and self.kinematics.is_dir()
+
+    def _validate_kinematics_folder(self) -> None:
+        if self.target is not None:
+            raise ValueError(f"--target is for one --kinematics FILE.csv; with the folder {self.kinematics} "
+                             "the targets come from the balance, as in generator mode")
+        n = len(kinematics_files(self.kinematics))
+        if n == 0:
+            raise ValueError(f"--kinematics {self.kinematics}: the folder has no .csv files")
+        if self.trials < 0 or self.trials > n:
+            raise ValueError(f"--trials {self.trials}: the folder {self.kinematics} has {n} CSV files "
+                             f"(give 1..{n}, or leave --trials out for all)")
+        check_output_dir(self.out, "--out")
+
+    def n_trials(self) -> int:
+        """Trials of a dataset folder: --trials, or in folder mode the CSV count when not given."""
+        if self.kinematics_folder() and self.trials == 0:
+            return len(kinematics_files(self.kinematics))
+        return self.trials
 
 
 # ----------------------------------------------------------------------------- one trial
@@ -318,35 +354,54 @@ def _close_worker() -> None:
         _MAKER = None
 
 
-def _record_one(args: tuple[int, int, str]) -> dict:
-    seed, index, out = args
+def _record_one(args: tuple[int, int, str, dict | None]) -> dict:
+    seed, index, out, kin = args
     path = trial_path(Path(out), index)
-    trial = _MAKER.make(seed, index)
+    try:
+        trial = _MAKER.make(seed, index, kinematics=kin)
+    except ValueError as exc:
+        if kin is None:
+            raise
+        raise ValueError(f"{kin['file']}: {exc}") from None
     save_trial(path, trial)
     return index_entry(path, trial)
 
 
-def record_dataset(cfg: RecordConfig, progress: bool = True, quiet_workers: bool = True) -> dict:
-    from tqdm import tqdm
-
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    for stale in cfg.out.glob(".*.partial"):
-        stale.unlink()
-    entries: dict[int, dict] = {}
-    todo = []
-    for i in range(cfg.trials):
+def _existing_entries(cfg: RecordConfig, n: int, source: str) -> tuple[dict[int, dict], list[int]]:
+    """Trials of ``cfg.out`` already complete (same seed, index and source): their index entries,
+    and the indices still to record."""
+    entries, todo = {}, []
+    for i in range(n):
         path = trial_path(cfg.out, i)
         if path.is_file():
             try:
                 t = load_trial(path)
-                if t["seed"] == cfg.seed and t["trial_index"] == i:
+                if t["seed"] == cfg.seed and t["trial_index"] == i and t["source"] == source:
                     entries[i] = index_entry(path, t)
                     continue
             except RecordingError:
                 pass
-        todo.append((cfg.seed, i, str(cfg.out)))
+        todo.append(i)
+    return entries, todo
+
+
+def record_dataset(cfg: RecordConfig, progress: bool = True, quiet_workers: bool = True,
+                   kinematics: list[dict] | None = None) -> dict:
+    """Record trials 0..N-1 of ``cfg.seed`` into the folder ``cfg.out`` (resumable) and write
+    ``index.json``. With ``kinematics`` (folder mode: :func:`read_kinematics_folder`, read from
+    ``cfg.kinematics`` when not given) trial i replays ``kinematics[i]`` and N is their count."""
+    from tqdm import tqdm
+
+    if kinematics is None and cfg.kinematics_folder():
+        kinematics = read_kinematics_folder(cfg)
+    n = cfg.trials if kinematics is None else len(kinematics)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    for stale in cfg.out.glob(".*.partial"):
+        stale.unlink()
+    entries, todo_indices = _existing_entries(cfg, n, "generator" if kinematics is None else "kinematics")
+    todo = [(cfg.seed, i, str(cfg.out), None if kinematics is None else kinematics[i]) for i in todo_indices]
     t0 = time.perf_counter()
-    bar = tqdm(total=cfg.trials, initial=len(entries), unit="trial", disable=not progress, desc="recording")
+    bar = tqdm(total=n, initial=len(entries), unit="trial", disable=not progress, desc="recording")
     if todo:
         if cfg.workers == 1:
             _init_worker(cfg, quiet=False)
@@ -368,14 +423,17 @@ def record_dataset(cfg: RecordConfig, progress: bool = True, quiet_workers: bool
     bar.close()
     elapsed = time.perf_counter() - t0
     n_frames = len(todo) * cfg.frames
-    index = {"format_version": FORMAT_VERSION, "seed": cfg.seed, "trials": cfg.trials,
+    if kinematics is not None:
+        for i, e in entries.items():
+            e["kinematics"] = kinematics[i]["file"]
+    index = {"format_version": FORMAT_VERSION, "seed": cfg.seed, "trials": n,
              "config": {f.name: (str(getattr(cfg, f.name)) if isinstance(getattr(cfg, f.name), Path)
                                  else getattr(cfg, f.name)) for f in fields(cfg)},
              "entries": [entries[i] for i in sorted(entries)]}
     tmp = cfg.out / ".index.json.partial"
     tmp.write_text(json.dumps(index, indent=1))
     os.replace(tmp, cfg.out / "index.json")
-    return {"recorded": len(todo), "skipped": cfg.trials - len(todo), "seconds": elapsed,
+    return {"recorded": len(todo), "skipped": n - len(todo), "seconds": elapsed,
             "frames_per_s": n_frames / elapsed if elapsed > 0 and n_frames else 0.0, "index": index}
 
 
@@ -423,12 +481,27 @@ def read_kinematics_csv(path: Path) -> dict:
             "aperture_m": cols["aperture_m"], "wrist_roll_rad": cols.get("wrist_roll_rad")}
 
 
+def kinematics_files(folder: Path) -> list[Path]:
+    """The ``.csv`` files of a --kinematics folder, in file-name order (trial i replays the i-th)."""
+    return sorted((p for p in Path(folder).iterdir() if p.suffix.lower() == ".csv" and p.is_file()),
+                  key=lambda p: p.name)
+
+
+def read_kinematics_folder(cfg: RecordConfig) -> list[dict]:
+    """The first ``cfg.n_trials()`` CSVs of the folder ``cfg.kinematics``, each as
+    :func:`read_kinematics_csv` reads it plus ``"file"`` (its name); ValueError (one line) on
+    the first bad one."""
+    return [{"file": p.name, **read_kinematics_csv(p)} for p in kinematics_files(cfg.kinematics)[: cfg.n_trials()]]
+
+
 # ----------------------------------------------------------------------------- CLI
 def parse_args(argv: list[str] | None = None) -> RecordConfig:
     ap = OneLineArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    ap.add_argument("--trials", type=int, default=0, help="number of trials (generator mode)")
+    ap.add_argument("--trials", type=int, default=0,
+                    help="number of trials (generator mode; with a --kinematics folder the first N CSVs, default all)")
     ap.add_argument("--seed", type=non_negative_int, required=True, help="dataset seed S: trial i is a function of (S, i)")
-    ap.add_argument("--out", type=Path, required=True, help="output folder (generator) or .npz file (--kinematics)")
+    ap.add_argument("--out", type=Path, required=True,
+                    help="output folder (generator, --kinematics DIR) or .npz file (--kinematics FILE.csv)")
     ap.add_argument("--cups", default="2-3", help="cups per scene: 2, 3 or 2-3 (default)")
     who = ap.add_mutually_exclusive_group()
     who.add_argument("--user", default=None, help="a named user style (sim.user.NAMED_USERS)")
@@ -436,8 +509,9 @@ def parse_args(argv: list[str] | None = None) -> RecordConfig:
     who.add_argument("--population", action="store_true",
                      help="every trial its own person from the population prior (never a named user)")
     ap.add_argument("--workers", type=int, default=1, help="parallel worker processes")
-    ap.add_argument("--kinematics", type=Path, default=None, help="replay this wrist-path CSV instead of the generator")
-    ap.add_argument("--target", type=int, default=None, help="target cup index (--kinematics mode)")
+    ap.add_argument("--kinematics", type=Path, default=None,
+                    help="replay this wrist-path CSV instead of the generator, or a folder of them (trial i: the i-th)")
+    ap.add_argument("--target", type=int, default=None, help="target cup index (--kinematics FILE.csv mode)")
     ap.add_argument("--frames", type=int, default=60, help="frames per trial (default 60)")
     ap.add_argument("--fps", type=positive_float, default=30.0, help="frame rate (default 30)")
     ap.add_argument("--hand-size", default="80x60", help="hand camera WxH, 4:3 (default 80x60, the IEN input)")
@@ -450,28 +524,40 @@ def parse_args(argv: list[str] | None = None) -> RecordConfig:
     return cfg
 
 
+def _record_file(cfg: RecordConfig) -> int:
+    """File mode: one CSV replayed onto trial 0 of the seed, written to the .npz ``cfg.out``."""
+    try:
+        kin = read_kinematics_csv(cfg.kinematics)
+    except ValueError as exc:
+        return fail(PROG, exc)
+    maker = TrialMaker(cfg)
+    try:
+        trial = maker.make(cfg.seed, 0, kinematics=kin, target=cfg.target)
+    except ValueError as exc:
+        return fail(PROG, exc)
+    finally:
+        maker.close()
+    try:
+        save_trial(cfg.out, trial)
+    except OSError as exc:
+        return fail(PROG, f"cannot write {cfg.out}: {exc.strerror or exc}")
+    print(f"wrote {cfg.out} (target {trial['target_index']}, {trial['grasp_type']} grasp, {len(trial['t_s'])} frames)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     cfg = parse_args(argv)
-    if cfg.kinematics is not None:
-        try:
-            kin = read_kinematics_csv(cfg.kinematics)
-        except ValueError as exc:
-            return fail(PROG, exc)
-        maker = TrialMaker(cfg)
-        try:
-            trial = maker.make(cfg.seed, 0, kinematics=kin, target=cfg.target)
-        except ValueError as exc:
-            return fail(PROG, exc)
-        finally:
-            maker.close()
-        try:
-            save_trial(cfg.out, trial)
-        except OSError as exc:
-            return fail(PROG, f"cannot write {cfg.out}: {exc.strerror or exc}")
-        print(f"wrote {cfg.out} (target {trial['target_index']}, {trial['grasp_type']} grasp, {len(trial['t_s'])} frames)")
-        return 0
+    if cfg.kinematics is not None and not cfg.kinematics_folder():
+        return _record_file(cfg)
+    kinematics = None
     try:
-        res = record_dataset(cfg)
+        if cfg.kinematics_folder():
+            kinematics = read_kinematics_folder(cfg)  # every CSV is checked before any trial is made
+        res = record_dataset(cfg, kinematics=kinematics)
+    except ValueError as exc:
+        if kinematics is None:  # (generator mode: a bug, not bad input)
+            raise
+        return fail(PROG, exc)
     except OSError as exc:
         return fail(PROG, f"cannot write to {cfg.out}: {exc.strerror or exc}")
     print(f"recorded {res['recorded']} trials, skipped {res['skipped']} existing, in {res['seconds']:.1f} s "
