@@ -9,7 +9,10 @@ reach's first ``window_frames`` frames (early intent is what the robot acts on),
 of them decoded. The whole network adapts (the operator's hand appearance, the camera pose and
 the bow of the path all change the image stream the ConvLSTM reads; a decoder-only adapter cannot
 reach the first two), pulled back towards the shipped weights by an L2-SP term so a few reaches
-cannot carry it far.
+cannot carry it far. Before learning from a reach, both the shipped and the adapted IEN are scored
+on it (prequential: the log-probability each gave the confirmed cup); ``active_model`` is the one
+that has predicted this operator's recent confirmations better, so adaptation that does not help
+an operator is not acted on.
 
 State (``save_state`` / ``load_state``): ``adapter.json`` (config, the checkpoint's weights
 hash, the operator, counts) + ``adapter.safetensors`` (adapted weights, the optimizer's moments,
@@ -33,7 +36,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from intent.ien import IEN, WEIGHTS_NAME, gaussian_target, hand_inputs, kl_loss, scene_inputs
+from intent.ien import IEN, WEIGHTS_NAME, cup_probabilities, gaussian_target, hand_inputs, kl_loss, scene_inputs
 
 STATE_CONFIG = "adapter.json"
 STATE_TENSORS = "adapter.safetensors"
@@ -47,19 +50,23 @@ class AdaptationError(ValueError):
 
 @dataclass
 class AdaptConfig:
-    steps_per_update: int = field(default=6, metadata={"help": "Adam steps after each confirmed pick"})
-    batch_reaches: int = field(default=4, metadata={"help": "reaches per step: the newest + drawn from the buffer"})
-    lr: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
+    steps_per_update: int = field(default=8, metadata={"help": "Adam steps after each confirmed pick"})
+    batch_reaches: int = field(default=3, metadata={"help": "reaches per step: the newest + drawn from the buffer"})
+    lr: float = field(default=3e-4, metadata={"help": "Adam learning rate"})
     l2sp: float = field(default=1e-3, metadata={"help": "pull towards the shipped weights (sum of squares)"})
     window_frames: int = field(default=15, metadata={"help": "frames of each reach learnt from (from its start)"})
-    decode_steps: int = field(default=5, metadata={"help": "frames of the window decoded per step"})
+    decode_steps: int = field(default=4, metadata={"help": "frames of the window decoded per step"})
     target_sigma_px: float = field(default=5.0, metadata={"help": "Gaussian on the confirmed cup (as in training)"})
     max_reaches: int = field(default=60, metadata={"help": "buffer size: older reaches are dropped"})
     grad_clip: float = field(default=1.0, metadata={"help": "gradient norm clip"})
     seed: int = field(default=0, metadata={"help": "seeds the mini-batches and decoded frames"})
+    select: bool = field(default=True, metadata={
+        "help": "act on the adapted IEN only while it has named this operator's confirmed cups better than the shipped one"})
+    select_window: int = field(default=20, metadata={"help": "the last this many reaches decide (select)"})
 
     def __post_init__(self) -> None:
-        for name in ("steps_per_update", "batch_reaches", "window_frames", "decode_steps", "max_reaches"):
+        for name in ("steps_per_update", "batch_reaches", "window_frames", "decode_steps", "max_reaches",
+                     "select_window"):
             if int(getattr(self, name)) < 1:
                 raise AdaptationError(f"adaptation {name} must be >= 1, got {getattr(self, name)}")
         if self.decode_steps > self.window_frames:
@@ -96,13 +103,17 @@ class OperatorAdapter:
         self.config = config or AdaptConfig()
         self.base_id = base_id
         self.operator = operator
+        self.shipped = base.eval()
         self.model = copy.deepcopy(base).eval()
+        # prequential scores: each reach scored by both IENs before it is learnt from
+        self.scores: dict[str, list[float]] = {"shipped": [], "adapted": []}
         self._anchor = {n: p.detach().clone() for n, p in base.named_parameters()}
         self._opt = torch.optim.Adam(self.model.parameters(), lr=self.config.lr)
         self.reaches: list[Reach] = []
         self._inputs: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
         self.n_reaches = 0  # reaches learnt from, dropped ones included
         self.last_update_s = 0.0
+        self.last_update_cpu_s = 0.0
 
     @classmethod
     def from_pretrained(cls, checkpoint: str | Path, config: AdaptConfig | None = None,
@@ -120,11 +131,32 @@ class OperatorAdapter:
         self._inputs.append(self._tensors(reach))
         if len(self.reaches) > self.config.max_reaches:
             del self.reaches[0], self._inputs[0]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
+        self._score(self._inputs[-1], int(reach.target_index), np.asarray(reach.cup_bboxes_px))
         self._update()
         self.n_reaches += 1
         self.last_update_s = time.perf_counter() - t0
+        self.last_update_cpu_s = time.thread_time() - c0  # = the wall time on a core of its own
         return self.last_update_s
+
+    @property
+    def active_model(self) -> IEN:
+        """The IEN to act on: the adapted one where it has been the better predictor of this
+        operator's recent confirmations (mean log-probability of the confirmed cup over the
+        window's frames, each reach scored before it was learnt), else the shipped one."""
+        if not self.config.select:
+            return self.model
+        w = self.config.select_window
+        adapted, shipped = self.scores["adapted"][-w:], self.scores["shipped"][-w:]
+        return self.model if adapted and sum(adapted) > sum(shipped) else self.shipped
+
+    @torch.no_grad()
+    def _score(self, inputs: tuple, target: int, boxes: np.ndarray) -> None:
+        hand, scene, _ = inputs
+        for name, model in (("shipped", self.shipped), ("adapted", self.model)):
+            logits, _ = model(hand[None], scene[None])
+            probs = cup_probabilities(model.heatmap(logits[0]), boxes)
+            self.scores[name].append(float(np.log(np.clip(probs[:, target], 1e-4, 1.0)).mean()))
 
     def _check(self, reach: Reach) -> None:
         boxes = np.asarray(reach.cup_bboxes_px)
@@ -191,7 +223,7 @@ class OperatorAdapter:
         meta = {"state_type": STATE_TYPE, "format_version": STATE_VERSION, "checkpoint_sha256": self.base_id,
                 "model_config": self.model.config.to_dict(), "adapt_config": dataclasses.asdict(self.config),
                 "operator": self.operator, "n_reaches": self.n_reaches,
-                "targets": [int(r.target_index) for r in self.reaches]}
+                "targets": [int(r.target_index) for r in self.reaches], "scores": self.scores}
         save_file(tensors, str(d / STATE_TENSORS), metadata={"state_type": STATE_TYPE})
         (d / STATE_CONFIG).write_text(json.dumps(meta, indent=1) + "\n")
 
@@ -244,6 +276,10 @@ class OperatorAdapter:
             self.reaches.append(reach)
             self._inputs.append(self._tensors(reach))
         self.n_reaches = int(meta["n_reaches"])
+        scores = meta.get("scores", {"shipped": [], "adapted": []})
+        if not (isinstance(scores, dict) and all(isinstance(scores.get(k), list) for k in ("shipped", "adapted"))):
+            raise AdaptationError(f"{d / STATE_CONFIG}: bad scores")
+        self.scores = {k: [float(v) for v in scores[k]] for k in ("shipped", "adapted")}
 
 
 def _read_meta(d: Path) -> dict:

@@ -133,6 +133,9 @@ class IENEstimator:
 class AdaptiveIENEstimator:
     """The streaming IEN that adapts to its operator after each confirmed pick (intent.adapt).
 
+    Each reach is watched by the adapter's ``active_model`` (the adapted IEN where it has predicted
+    this operator's confirmations better than the shipped one, else the shipped one).
+
     One object is one operator's session: ``confirmed(cup)`` labels the reach being watched, and
     the next ``reset`` (between two picks) first learns from it (``OperatorAdapter.add_reach``);
     ``finish()`` learns from a last pending reach (before ``adapter.save_state``)."""
@@ -141,7 +144,9 @@ class AdaptiveIENEstimator:
         from intent.streaming import StreamingEstimator
 
         self.adapter = adapter
-        self.streaming = StreamingEstimator(adapter.model, horizon_frames=horizon_frames)
+        self._streams = {id(m): StreamingEstimator(m, horizon_frames=horizon_frames)
+                         for m in (adapter.model, adapter.shipped)}
+        self.streaming = self._streams[id(adapter.active_model)]
         self.modality = adapter.model.config.modality
         self.last_heatmap: np.ndarray | None = None
         self.update_s: list[float] = []
@@ -161,6 +166,7 @@ class AdaptiveIENEstimator:
     def reset(self, perception: Perception) -> None:
         self.finish()
         self._perception, self._frames, self.last_heatmap = perception, [], None
+        self.streaming = self._streams[id(self.adapter.active_model)]  # chosen between picks, held for the reach
         self.streaming.reset(affordance=perception.affordance, cup_bboxes_px=perception.cup_bboxes_px)
 
     def step(self, frame: np.ndarray) -> np.ndarray:

@@ -69,15 +69,15 @@ def evaluate_adaptive(checkpoint: Path, trials: list[Trial], adapt_first: int, *
         adapter = OperatorAdapter.from_pretrained(checkpoint, config, operator)
     adapt, test = trials[:adapt_first], trials[adapt_first:]
     points = set(curve_points(adapt_first))
-    curve, online_rows, update_s, skipped = [], [], [], 0
+    curve, online_rows, update_s, update_cpu_s, skipped = [], [], [], [], 0
 
     def test_f8() -> float:
-        return float(evaluate_model(adapter.model, test, affordance, aff_net)["th_target"]["0.6"]["f"][CURVE_FRAME - 1])
+        return float(evaluate_model(adapter.active_model, test, affordance, aff_net)["th_target"]["0.6"]["f"][CURVE_FRAME - 1])
 
     for i, tr in enumerate(adapt):
         if i in points:
             curve.append({"adaptation_reaches": i, "f_frame8": test_f8()})
-        online_rows.append(evaluate_model(adapter.model, [tr], affordance, aff_net)["per_trial"][0])
+        online_rows.append(evaluate_model(adapter.active_model, [tr], affordance, aff_net)["per_trial"][0])
         labels, boxes = affordance_scene(tr, affordance, aff_net)
         to_gt = np.arange(len(boxes)) if affordance == "oracle" else match_boxes(boxes, tr.cup_bboxes_px)
         reach = confirmed_reach(tr, labels, boxes, to_gt)
@@ -85,19 +85,26 @@ def evaluate_adaptive(checkpoint: Path, trials: list[Trial], adapt_first: int, *
             skipped += 1
             continue
         update_s.append(adapter.add_reach(reach))
-    result = evaluate_model(adapter.model, test, affordance, aff_net, baseline)
+        update_cpu_s.append(adapter.last_update_cpu_s)
+    result = evaluate_model(adapter.active_model, test, affordance, aff_net, baseline)
     curve.append({"adaptation_reaches": adapt_first, "f_frame8": float(result["th_target"]["0.6"]["f"][CURVE_FRAME - 1])})
     result["adaptation"] = {
         "operator": operator, "adapt_first": adapt_first, "n_test": len(test),
         "started_from_state": None if state is None else str(state),
         "reaches_learnt": adapter.n_reaches, "reaches_skipped_no_box": skipped,
+        "acting_on": "adapted" if adapter.active_model is adapter.model else "shipped",
+        "prequential_scores": adapter.scores,
         "config": adapter.config.__dict__.copy(),
         "learning_curve": curve,
-        "update_s": {"median": float(np.median(update_s)) if update_s else 0.0,
-                     "max": float(max(update_s)) if update_s else 0.0},
+        "update_s": _stats(update_s), "update_cpu_s": _stats(update_cpu_s),
         "online": online_summary(online_rows, adapt),
     }
     return result, adapter
+
+
+def _stats(values: list[float]) -> dict:
+    """Median and max wall (or CPU) seconds of the updates."""
+    return {"median": float(np.median(values)) if values else 0.0, "max": float(max(values)) if values else 0.0}
 
 
 def online_summary(rows: list[dict], trials: list[Trial]) -> dict:

@@ -36,10 +36,9 @@ SMOOTH_SD_S = 0.020
 
 
 def human_tsv_path() -> Path:
-    """The human data: next to the repository (``../shared``) or under /work/shared."""
-    for candidate in (HUMAN_TSV, Path("/work/shared/data/human_reach/rtg_trials_00-29.tsv")):
-        if candidate.is_file():
-            return candidate
+    """The human data, next to the repository (``../shared/data/human_reach``)."""
+    if HUMAN_TSV.is_file():
+        return HUMAN_TSV
     raise FileNotFoundError(f"human reach data not found at {HUMAN_TSV}")
 
 
