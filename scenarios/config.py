@@ -6,6 +6,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 MODES = ("reactive", "proactive", "oracle", "hedge")
+ESTIMATE_MODES = ("proactive", "hedge")  # the modes whose robot reads the intent estimator
+ADAPTIVE = "ien-adaptive"  # the estimator that learns across a mode's trials: they are one operator's session
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_IEN = REPO / "checkpoints" / "depth-ao"
 DEFAULT_AFFORDANCE = REPO / "checkpoints" / "affordance"
@@ -31,6 +33,8 @@ class PickupConfig:
     estimator: str = "ien"  # a built-in of intent.estimators.BUILTIN or a user's module:Class
     switch_frame: int = 40  # late-switch: the first frame (1-based) that names the target
     checkpoint: Path = DEFAULT_IEN  # IEN checkpoint (default: the shipped depth-ao)
+    adapt_state: Path | None = None  # ien-adaptive: the saved operator state it starts from (else the checkpoint)
+    save_adapt_state: Path | None = None  # ien-adaptive: where the proactive mode's operator state goes after the run
     affordance_checkpoint: Path = DEFAULT_AFFORDANCE
     affordance: str = "learned"  # "learned" (the network on the robot's view) or "oracle" (ground truth)
     th_target: float = 0.6
@@ -86,8 +90,18 @@ class PickupConfig:
             raise PickupError("--estimator random needs --seed >= 0")
         if sum(getattr(self, m) for m in MODES) > 1 and not self.compare:
             raise PickupError("several modes given: add --compare to run them side by side")
+        self._validate_adaptation()
         if self.gui:
             import os
 
             if not os.environ.get("DISPLAY"):
                 raise PickupError("--gui needs a display (DISPLAY is not set); the default is headless")
+
+    def _validate_adaptation(self) -> None:
+        given = [f for f, v in (("--adapt-state", self.adapt_state), ("--save-adapt-state", self.save_adapt_state))
+                 if v is not None]
+        if given and self.estimator != ADAPTIVE:
+            raise PickupError(f"{' and '.join(given)}: only with --estimator {ADAPTIVE} (an operator's adaptation "
+                              "state), not --estimator " + self.estimator)
+        if self.save_adapt_state is not None and "proactive" not in self.modes():
+            raise PickupError("--save-adapt-state saves the proactive mode's operator state: run --proactive")

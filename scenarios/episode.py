@@ -13,7 +13,8 @@ import dataclasses
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -118,8 +119,33 @@ def confirmed_cup_of(trial: dict, boxes: np.ndarray) -> int:
 
 @dataclass
 class Models:
-    estimator: object  # intent.estimators.IntentEstimator (reset per episode)
+    """The run's models: the affordance network and, per mode that reads an estimate, an intent
+    estimator of its own (``make_estimator()`` builds each, on first use, then it is kept).
+
+    One instance per mode, not one shared: the estimators reset per episode, so for most this
+    changes nothing, but a learning one (ien-adaptive) must see a mode's trials as one operator's
+    session, each confirmed reach learnt once, in order (proactive and hedge on the same trials
+    would otherwise teach one adapter every reach twice, interleaved)."""
+
+    make_estimator: Callable[[], object]  # -> intent.estimators.IntentEstimator
     affordance_net: object | None
+    estimators: dict[str, object] = field(default_factory=dict)  # mode -> its estimator, once built
+
+    def estimator_for(self, mode: str) -> object:
+        if mode not in self.estimators:
+            self.estimators[mode] = self.make_estimator()
+        return self.estimators[mode]
+
+    @property
+    def estimator(self) -> object:
+        """The proactive mode's (the one the Gymnasium environment drives)."""
+        return self.estimator_for("proactive")
+
+    def finish(self) -> None:
+        """The end of the run's sessions: a learning estimator learns from its last confirmed reach."""
+        for est in self.estimators.values():
+            if callable(getattr(est, "finish", None)):
+                est.finish()
 
 
 def hand_frame(trial: dict, k: int, modality: str) -> np.ndarray:
@@ -254,11 +280,17 @@ class PickupEpisode:
         return channel
 
     def _reset_estimator(self) -> None:
-        self.estimator = self.models.estimator
+        self.estimator = self.models.estimator_for(self.mode)
         told = self.confirmed_cup if getattr(self.estimator, "needs_target", False) else None  # robustness tests only
         base_xy = self.scene.robot.base_xy_yaw[:2]
+        updates = len(getattr(self.estimator, "update_s", ()))
         self.estimator.reset(estimator_perception(self.percept, base_xy, (self.cfg.seed, self.trial_index), told))
         self.modality = getattr(self.estimator, "modality", "depth")
+        adapter = getattr(self.estimator, "adapter", None)
+        if adapter is not None:  # ien-adaptive: its reset has just learnt the previous confirmed reach, if any
+            new = self.estimator.update_s[updates:]
+            self.ep["adaptation"] = {"reaches_learnt_before": int(adapter.n_reaches),
+                                     "update_s": float(new[-1]) if new else None}
 
     # ------------------------------------------------------------------ messages
     def on_frame(self, k: int, arrival_s: float) -> None:

@@ -38,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios.config import MODES, PickupConfig, PickupError
+from scenarios.config import ADAPTIVE, ESTIMATE_MODES, MODES, PickupConfig, PickupError
 from scenarios.episode import Models, run_episode
 from scenarios.media import EpisodeLog, VideoWriter, plot_episode
-from scenarios.report import aggregate, format_table
+from scenarios.report import format_blocks, format_table, summary_of
 from sim.cli import OneLineArgumentParser
 
 
@@ -80,6 +80,7 @@ def load_models(cfg: PickupConfig) -> Models:
     import threadpoolctl
     import torch
 
+    from intent.adapt import AdaptationError
     from intent.estimators import EstimatorError, make_estimator
 
     # The IEN runs at batch 1, one frame at a time, beside the physics in this process: one
@@ -93,22 +94,31 @@ def load_models(cfg: PickupConfig) -> Models:
     # with one thread, 3.7-4.4 s with two; in parallel the first plan 2.0-2.2 s vs 2.3-2.9 s)
     threadpoolctl.threadpool_limits(1, user_api="blas")
 
-    try:
-        estimator = make_estimator(cfg.estimator, checkpoint=cfg.checkpoint,
-                                   horizon_frames=cfg.ien_horizon_frames or None, switch_frame=cfg.switch_frame)
-    except EstimatorError as exc:
-        raise PickupError(f"--estimator {cfg.estimator}: {exc}") from None
-    except (OSError, ValueError) as exc:  # the IEN's checkpoint
-        raise PickupError(f"--checkpoint {cfg.checkpoint}: {exc}") from None
-    net = None
+    def build():  # one per mode that reads an estimate (Models.estimator_for)
+        try:
+            return make_estimator(cfg.estimator, checkpoint=cfg.checkpoint,
+                                  horizon_frames=cfg.ien_horizon_frames or None, switch_frame=cfg.switch_frame,
+                                  adapt_state=cfg.adapt_state)
+        except EstimatorError as exc:
+            raise PickupError(f"--estimator {cfg.estimator}: {exc}") from None
+        except AdaptationError as exc:  # (a ValueError: before the checkpoint's)
+            raise PickupError(f"--adapt-state: {exc}") from None
+        except (OSError, ValueError) as exc:  # the IEN's checkpoint
+            raise PickupError(f"--checkpoint {cfg.checkpoint}: {exc}") from None
+
+    models = Models(build, None)
+    # built now, so that a bad estimator or state stops the run before any episode (whatever the
+    # modes, as when one estimator served them all)
+    for mode in [m for m in ESTIMATE_MODES if m in cfg.modes()] or ["proactive"]:
+        models.estimator_for(mode)
     if cfg.affordance == "learned":
         from intent.affordance_net import AffordanceNet
 
         try:
-            net = AffordanceNet.from_pretrained(cfg.affordance_checkpoint)
+            models.affordance_net = AffordanceNet.from_pretrained(cfg.affordance_checkpoint)
         except (OSError, ValueError) as exc:
             raise PickupError(f"affordance checkpoint {cfg.affordance_checkpoint}: {exc}") from None
-    return Models(estimator, net)
+    return models
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -137,7 +147,14 @@ def parse_args(argv: list[str] | None = None) -> PickupConfig:
     ap.add_argument("--estimator", default=d.estimator, metavar="NAME|module:Class", help=estimator_help())
     ap.add_argument("--switch-frame", type=int, default=d.switch_frame,
                     help="late-switch: the first hand frame (1-based) that names the target")
-    ap.add_argument("--checkpoint", type=Path, default=d.checkpoint, help="IEN checkpoint folder (--estimator ien)")
+    ap.add_argument("--checkpoint", type=Path, default=d.checkpoint,
+                    help="IEN checkpoint folder (--estimator ien, ien-adaptive)")
+    ap.add_argument("--adapt-state", type=Path, default=None, metavar="DIR",
+                    help=f"--estimator {ADAPTIVE}: start from this operator's saved adaptation state "
+                         "(else from the checkpoint alone)")
+    ap.add_argument("--save-adapt-state", type=Path, default=None, metavar="DIR",
+                    help=f"--estimator {ADAPTIVE}: after the run, write the proactive mode's operator state here "
+                         "(every confirmed reach learnt; --adapt-state DIR goes on from it)")
     ap.add_argument("--affordance-checkpoint", type=Path, default=d.affordance_checkpoint)
     ap.add_argument("--affordance", choices=("learned", "oracle"), default=d.affordance)
     ap.add_argument("--th-target", type=float, default=d.th_target)
@@ -174,10 +191,35 @@ def _check_writable(path: Path | None, flag: str) -> None:
         raise PickupError(f"{flag} {path}: cannot write there ({exc.strerror or exc})") from None
 
 
+def _check_state_folder(path: Path | None) -> None:
+    """--save-adapt-state: checked before the run (the state is written after it)."""
+    if path is None:
+        return
+    from intent.ien import WEIGHTS_NAME
+
+    if path.exists() and not path.is_dir():
+        raise PickupError(f"--save-adapt-state {path}: a file, not a folder")
+    if (path / WEIGHTS_NAME).exists():
+        raise PickupError(f"--save-adapt-state {path}: holds a model checkpoint; save an operator's state in its "
+                          "own folder")
+    _check_writable(path / "adapter.json", "--save-adapt-state")
+
+
+def save_adapt_state(models: Models, cfg: PickupConfig) -> None:
+    """The proactive mode's operator state, every confirmed reach of the run learnt (Models.finish first)."""
+    from intent.adapt import AdaptationError
+
+    try:
+        models.estimator_for("proactive").adapter.save_state(cfg.save_adapt_state)
+    except (AdaptationError, OSError) as exc:
+        raise PickupError(f"--save-adapt-state {cfg.save_adapt_state}: {exc}") from None
+
+
 def run(cfg: PickupConfig) -> dict:
     cfg.validate()
     for path, flag in ((cfg.json, "--json"), (cfg.video, "--video"), (cfg.plot, "--plot")):
         _check_writable(path, flag)
+    _check_state_folder(cfg.save_adapt_state)
     models = load_models(cfg)
     trials = load_trials(cfg)
 
@@ -188,6 +230,7 @@ def run(cfg: PickupConfig) -> dict:
         for mode in modes:
             # every episode's planner starts from the shipped via experience alone (a fresh
             # PickExecutor), so a trial's result does not depend on the order or on the others
+            # (but for ien-adaptive's estimate: each mode's learns from its trials before)
             first = i == 0 and mode == shown_mode
             log = EpisodeLog() if first and (cfg.plot or cfg.video) else None
             video = VideoWriter(cfg.video, trial, log=log, mode=mode, th_target=cfg.th_target) \
@@ -202,11 +245,18 @@ def run(cfg: PickupConfig) -> dict:
             print(episode_line(ep), flush=True)
             if log is not None and cfg.plot:
                 plot_episode(log, ep, cfg.plot)
-    summary = aggregate(episodes)
+    if models is not None:
+        models.finish()  # the sessions' last confirmed reaches learnt (ien-adaptive)
+    if cfg.save_adapt_state is not None:
+        save_adapt_state(models, cfg)
+    summary = summary_of(episodes)  # with the per-block figures for a long or an adaptive run
     result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
               "modes": summary, "episodes": episodes}
     print()
     print(format_table(summary))
+    blocks = format_blocks(summary)
+    if blocks:
+        print(f"\n{blocks}")
     if cfg.json is not None:
         cfg.json.write_text(json.dumps(result, indent=2, default=_json_default))
     return result

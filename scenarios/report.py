@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios.config import MODES, PickupError
+from scenarios.config import ADAPTIVE, MODES, PickupError
 from sim.cli import OneLineArgumentParser, check_output_file, fail
 
 
@@ -75,6 +75,71 @@ def aggregate(episodes: list[dict]) -> dict:
     return out
 
 
+# ----------------------------------------------------------------------------- blocks of trials
+BLOCK_TRIALS = 10  # trials per block of the per-block table
+BLOCK_KEYS = ("time_saved_vs_reactive_pct", "oracle_share", "wrong_commits")  # aggregate's, per block
+
+
+def trial_position(trial) -> int:
+    """A trial's index within its run: the trial itself, or the last part of a pooled key (source, seed, trial)."""
+    return int(trial[-1]) if isinstance(trial, tuple) else int(trial)
+
+
+def shows_blocks(episodes: list[dict]) -> bool:
+    """The per-block table is worth showing: a run of two blocks or more, or an adaptive estimator's
+    (its trials are one operator's session, and the blocks show it learning)."""
+    return any(e.get("estimator") == ADAPTIVE for e in episodes) or \
+        any(trial_position(e["trial"]) >= BLOCK_TRIALS for e in episodes)
+
+
+def block_summary(episodes: list[dict], size: int = BLOCK_TRIALS) -> dict[str, list[dict]]:
+    """Per mode other than reactive, per block of ``size`` consecutive trials (trials 0-9, 10-19, ...
+    of a run; pooled runs' k-th blocks together): ``aggregate`` over the block's episodes of every
+    mode, so, as for the whole run, on the block's trials every mode completed, the saving only
+    where reactive ran them and the oracle share only where the oracle did too."""
+    by_block: dict[int, list[dict]] = {}
+    for ep in episodes:
+        by_block.setdefault(trial_position(ep["trial"]) // size, []).append(ep)
+    out: dict[str, list[dict]] = {}
+    for k in sorted(by_block):
+        for mode, s in aggregate(by_block[k]).items():
+            if mode == "reactive":
+                continue
+            mine = sorted({trial_position(e["trial"]) for e in by_block[k] if e["mode"] == mode})
+            out.setdefault(mode, []).append({"block": k, "trials": [mine[0], mine[-1]], "n_episodes": s["n_episodes"],
+                                             "n_compared": s["completion_s"]["n"],
+                                             **{key: s.get(key) for key in BLOCK_KEYS}})
+    return {m: out[m] for m in MODES if m in out}
+
+
+def summary_of(episodes: list[dict]) -> dict:
+    """``aggregate``, and where the per-block table is shown (``shows_blocks``) each mode's ``blocks``."""
+    summary = aggregate(episodes)
+    if shows_blocks(episodes):
+        for mode, blocks in block_summary(episodes).items():
+            summary[mode]["blocks"] = blocks
+    return summary
+
+
+def format_blocks(summary: dict) -> str:
+    """The per-block table of a summary with ``blocks`` ("" without)."""
+    rows = [(m, b) for m, s in summary.items() for b in s.get("blocks", [])]
+    if not rows:
+        return ""
+    head = f"{'mode':<10} {'trials':<8} {'saved %':>8} {'oracle share':>13} {'wrong commits':>14}"
+    lines = [f"per block of {BLOCK_TRIALS} consecutive trials", head, "-" * len(head)]
+    for m, b in rows:
+        trials = f"{b['trials'][0]}-{b['trials'][1]}"
+        lines.append(f"{m:<10} {trials:<8} {_number(b['time_saved_vs_reactive_pct'], '8.1f'):>8} "
+                     f"{_number(b['oracle_share'], '13.2f'):>13} {b['wrong_commits']:>14d}")
+    return "\n".join(lines)
+
+
+def _number(v, spec: str) -> str:
+    """A table cell: the number, or "-" where there is none (no baseline, no oracle)."""
+    return format(v, spec) if isinstance(v, (int, float)) else "-"
+
+
 def _safety_events(ep: dict) -> int:
     """Control ticks with a limit violation plus ticks with a collision (0 for an episode that never moved)."""
     s = ep.get("safety") or {}
@@ -90,8 +155,7 @@ def format_table(summary: dict) -> str:
         ci = f"{c['mean']:.2f} [{c['ci95'][0]:.2f}, {c['ci95'][1]:.2f}]" if c["mean"] is not None else "n/a"
 
         def fmt(key, spec, s=s):
-            v = s.get(key)
-            return format(v, spec) if isinstance(v, (int, float)) else "-"
+            return _number(s.get(key), spec)
 
         lines.append(f"{m:<10} {ci:<26} {fmt('time_saved_vs_reactive_s', '8.2f'):>8} "
                      f"{fmt('time_saved_vs_reactive_pct', '8.1f'):>8} {fmt('oracle_share', '13.2f'):>13} "
@@ -199,7 +263,7 @@ def pool(sources: list[Source]) -> dict:
         raise ReportError("no episodes in the given paths")
     return {"sources": [{"path": s.path, "kind": s.kind, "cell": s.cell, "seed": s.seed,
                          "n_episodes": len(s.episodes)} for s in sources],
-            "n_episodes": len(episodes), "modes": aggregate(episodes)}
+            "n_episodes": len(episodes), "modes": summary_of(episodes)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -221,6 +285,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{Source(s['path'], s['kind'], s['seed'], [], s['cell']).name}: {s['n_episodes']} episodes")
     print(f"pooled {result['n_episodes']} episodes; modes compared on the trials of each source\n")
     print(format_table(result["modes"]))
+    blocks = format_blocks(result["modes"])
+    if blocks:
+        print(f"\n{blocks}")
     if ns.json is not None:
         ns.json.write_text(json.dumps(result, indent=2) + "\n")
     return 0

@@ -5,10 +5,15 @@
         [--recordings DIR] [--workers K] [--ray ADDRESS]
 
 A cell is one combination of the grid's flags (latency x jitter x threshold x estimator, and x
-checkpoint for the IEN, the one estimator that reads one); every cell runs every mode on every
+checkpoint for the IEN estimators, the ones that read one); every cell runs every mode on every
 trial, each episode once, with the same ``scenarios.episode.run_episode`` and the
 ``PickupConfig`` that ``python -m scenarios.pickup`` builds from the same flags. The trials are
 made once (``scenarios.pickup.load_trials``), so every cell sees the same reaches.
+
+An ``ien-adaptive`` cell is one operator's session: its estimator learns from each confirmed
+trial before the next, so its episodes run in order, in one process, with models of their own
+(:func:`sessions`); the other cells' episodes run anywhere, in any order. A session cannot resume
+in the middle: a re-run drops a partly run adaptive cell's records and runs the whole cell again.
 
 Files in DIR (docs/episode-format.md): ``sweep.json`` (the grid; a folder made with another grid
 is refused), ``episodes.jsonl`` (one record per episode, appended as each ends: a re-run runs
@@ -26,6 +31,7 @@ import importlib.util
 import itertools
 import json
 import multiprocessing as mp
+import os
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -33,8 +39,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from scenarios import episode, pickup
-from scenarios.config import DEFAULT_IEN, MODES, PickupConfig, PickupError
-from scenarios.report import aggregate, format_table
+from scenarios.config import ADAPTIVE, DEFAULT_IEN, MODES, PickupConfig, PickupError
+from scenarios.report import format_blocks, format_table, summary_of
 from sim.cli import OneLineArgumentParser, check_output_dir, fail, non_negative_float, positive_int
 
 PROG = "python -m scenarios.sweep"
@@ -44,6 +50,7 @@ GRID_AXES = ("latency_ms", "jitter_ms", "th_target", "estimator", "checkpoint") 
 IDENTITY = (*GRID_AXES, "modes", "trials", "seed", "recordings")
 RAY_MISSING = '--ray needs Ray, which is not installed: pip install -e ".[cluster]" (or pip install "ray>=2.9")'
 _DEFAULTS = PickupConfig()
+IEN_ESTIMATORS = ("ien", ADAPTIVE)  # the estimators that read --checkpoint (a grid axis for them only)
 
 
 class SweepError(PickupError):
@@ -63,7 +70,7 @@ class Cell:
     jitter_ms: float
     th_target: float
     estimator: str
-    checkpoint: str | None  # the IEN's checkpoint; None for the other estimators, which read none
+    checkpoint: str | None  # the IEN's checkpoint (ien, ien-adaptive); None for the other estimators, which read none
 
     def label(self) -> str:
         ck = f" ({Path(self.checkpoint).name})" if self.checkpoint else ""
@@ -107,7 +114,7 @@ class SweepConfig:
     def cells(self) -> list[Cell]:
         out = []
         for lat, jit, th, est in itertools.product(self.latency_ms, self.jitter_ms, self.th_target, self.estimator):
-            for ck in (self.checkpoint if est == "ien" else [None]):
+            for ck in (self.checkpoint if est in IEN_ESTIMATORS else [None]):
                 out.append(Cell(float(lat), float(jit), float(th), est, None if ck is None else str(ck)))
         return out
 
@@ -157,7 +164,7 @@ class SweepConfig:
             raise SweepError("--trials and --workers must be >= 1")
         for est in self.estimator:
             check_estimator(est)
-        if "ien" in self.estimator:
+        if set(IEN_ESTIMATORS) & set(self.estimator):
             missing = [c for c in self.checkpoint if not Path(c).is_dir()]
             if missing:
                 raise SweepError(f"--checkpoint {missing[0]}: no such folder (an IEN checkpoint folder)")
@@ -223,32 +230,64 @@ def run_job(job: Job, trial: dict, sweep: SweepConfig, fns: EpisodeFunctions, mo
     return json.loads(json.dumps(record, default=pickup._json_default))
 
 
-def run_here(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> Iterator[dict]:
-    models: dict = {}
+def sessions(jobs: list[Job]) -> list[list[Job]]:
+    """The jobs as units, each run in one place, in order: all of an adaptive cell's jobs, in the
+    order given (one operator's session: its estimator learns from each trial before the next),
+    and every other job alone (its estimator resets per episode: it may run anywhere)."""
+    units: list[list[Job]] = []
+    adaptive: dict[Cell, list[Job]] = {}
     for job in jobs:
-        yield run_job(job, trials[job.trial], sweep, fns, models)
+        if job.cell.estimator != ADAPTIVE:
+            units.append([job])
+            continue
+        if job.cell not in adaptive:
+            adaptive[job.cell] = []
+            units.append(adaptive[job.cell])
+        adaptive[job.cell].append(job)
+    return units
+
+
+def is_session(unit: list[Job]) -> bool:
+    return unit[0].cell.estimator == ADAPTIVE
+
+
+def run_session(unit: list[Job], sweep: SweepConfig, fns: EpisodeFunctions, *trials: dict) -> list[dict]:
+    """A unit's records, its episodes run in order (``trials``: each job's trial); an adaptive
+    session gets models of its own, made for it and dropped after (no other cell's learning in
+    them), a lone job this process's (``_MODELS``)."""
+    models = {} if is_session(unit) else None
+    return [run_job(job, trial, sweep, fns, models) for job, trial in zip(unit, trials)]
+
+
+def run_here(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> Iterator[dict]:
+    shared: dict = {}
+    for unit in sessions(jobs):
+        models = {} if is_session(unit) else shared
+        for job in unit:
+            yield run_job(job, trials[job.trial], sweep, fns, models)
 
 
 def _init_worker(trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> None:
     _WORKER.update(trials=trials, sweep=sweep, fns=fns)
 
 
-def _worker_job(job: Job) -> dict:
-    return run_job(job, _WORKER["trials"][job.trial], _WORKER["sweep"], _WORKER["fns"])
+def _worker_session(unit: list[Job]) -> list[dict]:
+    return run_session(unit, _WORKER["sweep"], _WORKER["fns"], *[_WORKER["trials"][job.trial] for job in unit])
 
 
 def run_in_processes(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions,
                      workers: int) -> Iterator[dict]:
-    """The jobs in ``workers`` local processes; records as the episodes end. Forked where the
-    platform allows (the trials are then inherited, not pickled), else spawned."""
+    """The jobs in ``workers`` local processes; records as the episodes end (an adaptive session's
+    all at its end). Forked where the platform allows (the trials are then inherited, not pickled),
+    else spawned."""
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
     pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(trials, sweep, fns))
     try:
-        pending = {pool.submit(_worker_job, job) for job in jobs}
+        pending = {pool.submit(_worker_session, unit) for unit in sessions(jobs)}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
-                yield future.result()
+                yield from future.result()
     finally:  # a failed episode (or a stopped run) cancels the jobs not yet started
         pool.shutdown(wait=True, cancel_futures=True)
 
@@ -256,21 +295,27 @@ def run_in_processes(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fn
 def run_on_ray(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions,
                address: str) -> Iterator[dict]:
     """The jobs as Ray tasks of :func:`run_job` ("local": a Ray started here; "auto": the running
-    cluster). Each Ray worker process keeps its models between tasks (``_MODELS``). On a cluster,
-    every node needs this project installed and the checkpoints at the same paths."""
+    cluster), an adaptive session as one task of :func:`run_session`. Each Ray worker process keeps
+    its models between tasks (``_MODELS``; not a session's). On a cluster, every node needs this
+    project installed and the checkpoints at the same paths."""
     try:
         import ray
     except ImportError:
         raise SweepError(RAY_MISSING) from None
     ray.init(address=address)
     try:
+        units = sessions(jobs)
         task = ray.remote(run_job)
+        session_task = ray.remote(run_session) if any(map(is_session, units)) else None
         trial_refs = [ray.put(t) for t in trials]  # each trial shipped once, not once per episode
-        pending = [task.remote(job, trial_refs[job.trial], sweep, fns) for job in jobs]
+        # (a session's trials as top-level arguments: Ray resolves those references, not ones inside a list)
+        pending = [session_task.remote(u, sweep, fns, *[trial_refs[j.trial] for j in u]) if is_session(u)
+                   else task.remote(u[0], trial_refs[u[0].trial], sweep, fns) for u in units]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             try:
-                yield ray.get(done[0])
+                records = ray.get(done[0])  # one episode's (run_job), or a session's (run_session)
+                yield from (records if isinstance(records, list) else [records])
             except ray.exceptions.RayTaskError as exc:  # a bad input found in the task: its own one line
                 if isinstance(exc.cause, PickupError):
                     raise exc.cause from None
@@ -349,6 +394,14 @@ class SweepFolder:
     def finished(self) -> list[dict]:
         return read_records(self.episodes, repair=True) if self.episodes.exists() else []
 
+    def drop(self, keys: set[tuple]) -> None:
+        """Rewrite episodes.jsonl without the records of these (cell, trial, mode) keys (in a
+        temporary file first: a kill leaves the old file or the new one, never half of one)."""
+        kept = [rec for rec in self.finished() if record_key(rec) not in keys]
+        tmp = self.episodes.with_name(self.episodes.name + ".tmp")
+        tmp.write_text("".join(json.dumps(rec) + "\n" for rec in kept))
+        os.replace(tmp, self.episodes)
+
     def append(self, record: dict) -> None:
         with open(self.episodes, "a") as f:
             f.write(json.dumps(record) + "\n")
@@ -373,14 +426,17 @@ def summarise(sweep: SweepConfig, records: Iterable[dict]) -> dict:
     cells = []
     for cell in sweep.cells():
         eps = sorted(by_cell.get(cell, []), key=lambda e: (e["trial"], MODES.index(e["mode"])))
-        cells.append({"cell": dataclasses.asdict(cell), "n_episodes": len(eps), "modes": aggregate(eps)})
+        cells.append({"cell": dataclasses.asdict(cell), "n_episodes": len(eps), "modes": summary_of(eps)})
     return {"format_version": FORMAT_VERSION, "grid": sweep.grid(), "cells": cells}
 
 
 def format_cells(summary: dict) -> str:
-    blocks = [f"{Cell(**c['cell']).label()} ({c['n_episodes']} episodes)\n{format_table(c['modes'])}"
-              for c in summary["cells"]]
-    return "\n\n".join(blocks)
+    shown = []
+    for c in summary["cells"]:
+        per_block = format_blocks(c["modes"])  # (a long or an adaptive cell's)
+        shown.append(f"{Cell(**c['cell']).label()} ({c['n_episodes']} episodes)\n{format_table(c['modes'])}"
+                     + (f"\n\n{per_block}" if per_block else ""))
+    return "\n\n".join(shown)
 
 
 def plot_savings(summary: dict, out: Path) -> list[Path]:
@@ -452,6 +508,7 @@ def run(sweep: SweepConfig, fns: EpisodeFunctions | None = None) -> dict:
     for rec in folder.finished():
         if record_key(rec) in wanted:
             records.setdefault(record_key(rec), rec)
+    restart_broken_sessions(jobs, records, folder)
     todo = [job for job in jobs if job.key() not in records]
     if todo:
         trials = trials if trials is not None else fns.load_trials(sweep.pickup_config())
@@ -468,6 +525,23 @@ def run(sweep: SweepConfig, fns: EpisodeFunctions | None = None) -> dict:
     for path in plot_savings(summary, sweep.out):
         print(f"plot: {path}")
     return summary
+
+
+def restart_broken_sessions(jobs: list[Job], records: dict[tuple, dict], folder: SweepFolder) -> None:
+    """An adaptive cell run in part (a stopped run) cannot go on from there (its estimator's learning
+    is not in the folder): its records are dropped, from ``records`` and the folder, and the whole
+    cell runs again from its first trial."""
+    dropped: set[tuple] = set()
+    for unit in sessions(jobs):
+        done = [job.key() for job in unit if job.key() in records]
+        if is_session(unit) and 0 < len(done) < len(unit):
+            print(f"{unit[0].cell.label()}: an adaptive session cannot resume in the middle: its {len(done)} "
+                  f"finished episodes of {len(unit)} are dropped and the cell runs again", file=sys.stderr)
+            dropped.update(done)
+    if dropped:
+        folder.drop(dropped)
+        for key in dropped:
+            del records[key]
 
 
 def _progress(records: Iterator[dict], total: int, done: int) -> Iterator[dict]:
@@ -493,9 +567,11 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
     ap.add_argument("--jitter-ms", type=non_negative_float, nargs="+", default=d.jitter_ms, metavar="J")
     ap.add_argument("--th-target", type=float, nargs="+", default=d.th_target, metavar="T", help="each in (0, 1)")
     ap.add_argument("--estimator", nargs="+", default=d.estimator, metavar="E",
-                    help="built-ins of python -m scenarios.pickup --estimator, or module:Class")
+                    help="built-ins of python -m scenarios.pickup --estimator, or module:Class. An ien-adaptive cell "
+                         "is one operator's session: its episodes run in order in one process, and a re-run does not "
+                         "resume a partly run one, it runs the whole cell again")
     ap.add_argument("--checkpoint", type=Path, nargs="+", default=d.checkpoint, metavar="C",
-                    help="IEN checkpoint folders (a grid axis of --estimator ien only)")
+                    help="IEN checkpoint folders (a grid axis of --estimator ien and ien-adaptive only)")
     ap.add_argument("--modes", nargs="+", default=d.modes, metavar="M",
                     help=f"some of {' '.join(MODES)} (saving needs reactive; default reactive proactive)")
     ap.add_argument("--trials", type=positive_int, default=d.trials, metavar="N", help="trials per cell, the same in every cell")
