@@ -136,7 +136,8 @@ def test_two_blocks_from_synthetic_episodes():
 def test_block_keys_are_documented():
     named = set(re.findall(r"`([^`\s]+)`", (REPO / "docs" / "episode-format.md").read_text()))
     keys = {k for b in block_summary(synthetic(20))["proactive"] for k in b} | {"blocks", "adaptation",
-                                                                                "reaches_learnt_before", "update_s"}
+                                                                                "reaches_learnt_before", "update_s",
+                                                                                "acting_on"}
     assert keys - named == set()
 
 
