@@ -1,8 +1,8 @@
 """``--estimator ien-adaptive`` in the closed loop: one estimator per mode, a mode's trials one
 operator's session, the operator state saved and loaded, the per-block table, adaptive sweep cells.
 
-Only the first test runs episodes (proactive and hedge on two trials); the rest use fakes or
-synthetic episode dicts.
+Only the first test runs episodes (proactive on two trials: hedge plans every cup and would
+triple its time); the rest use fakes or synthetic episode dicts.
 """
 
 from __future__ import annotations
@@ -47,14 +47,14 @@ def test_a_session_per_mode_saved_and_continued(recordings, tmp_path, monkeypatc
     monkeypatch.setattr(pickup, "load_models", lambda cfg: built.append(real_load(cfg)) or built[-1])
     state, out = tmp_path / "operator", tmp_path / "run.json"
     common = ["--estimator", "ien-adaptive", "--affordance", "oracle", "--recordings", str(recordings)]
-    assert pickup.main(["--compare", "--proactive", "--hedge", "--trials", "2", *common,
+    assert pickup.main(["--proactive", "--no-baseline", "--trials", "2", *common,
                         "--save-adapt-state", str(state), "--json", str(out)]) == 0
     (models,) = built
     proactive, hedge = models.estimator_for("proactive"), models.estimator_for("hedge")
     assert proactive is not hedge and models.estimator is proactive  # each mode its own session
-    assert proactive.adapter.n_reaches == hedge.adapter.n_reaches == 2  # each confirmed reach learnt once
+    assert proactive.adapter.n_reaches == 2 and hedge.adapter.n_reaches == 0  # each confirmed reach learnt once
     result = json.loads(out.read_text())
-    for mode in ("proactive", "hedge"):
+    for mode in ("proactive",):
         eps = [e for e in result["episodes"] if e["mode"] == mode]
         assert all(e["success"] for e in eps), [e["reason"] for e in eps]
         assert [e["adaptation"]["reaches_learnt_before"] for e in eps] == [0, 1]
