@@ -83,13 +83,15 @@ def streaming_step_ms(cfg: BenchAdaptConfig, n_frames: int = 60) -> dict:
     rng = np.random.default_rng(0)
     boxes = np.array([[30, 40, 59, 79], [100, 40, 129, 79]])
     est.reset(Perception(np.zeros((c.robot_height, c.robot_width), np.uint8), boxes, (None, None), np.zeros(2)))
-    times = []
+    wall, cpu = [], []
     for _ in range(n_frames):
         frame = rng.integers(250, 1500, (c.hand_height, c.hand_width)).astype(np.uint16)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         est.step(frame)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return {"median_ms": float(np.median(times)), "p90_ms": float(np.percentile(times, 90))}
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)  # what the step takes on a core of its own
+    return {"median_ms": float(np.median(wall)), "p90_ms": float(np.percentile(wall, 90)),
+            "cpu_median_ms": float(np.median(cpu)), "cpu_p90_ms": float(np.percentile(cpu, 90))}
 
 
 def summary_table(rows: list[dict]) -> str:
@@ -125,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     mean = np.mean([r["f06_adapted"] for r in rows if r["session"].startswith("user-seed")], axis=0)
     print(summary_table(rows))
     print(f"simulated users, mean f at frames {TABLE_FRAMES}: " + " ".join(f"{mean[k - 1]:.2f}" for k in TABLE_FRAMES))
-    print(f"streaming step: {step['median_ms']:.2f} ms median, {step['p90_ms']:.2f} ms p90")
+    print(f"streaming step: {step['median_ms']:.2f} ms median, {step['p90_ms']:.2f} ms p90 wall; "
+          f"{step['cpu_median_ms']:.2f} ms median, {step['cpu_p90_ms']:.2f} ms p90 CPU")
     if cfg.json is not None:
         cfg.json.parent.mkdir(parents=True, exist_ok=True)
         cfg.json.write_text(json.dumps({"config": {k: (str(v) if isinstance(v, Path) else v)
