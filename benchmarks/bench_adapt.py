@@ -70,7 +70,8 @@ def run_session(cfg: BenchAdaptConfig, name: str, data: Path, adapt_first: int) 
            "f06_shipped_all_trials": shipped, "wall_s": time.perf_counter() - t0}
     print(f"{name}: f(th 0.6) at frames {'/'.join(map(str, TABLE_FRAMES))} after {adapt_first} reaches: "
           + " ".join(f"{row['f06_adapted'][k - 1]:.2f}" for k in TABLE_FRAMES)
-          + " | curve " + ", ".join(f"{p['adaptation_reaches']}: {p['f_frame8']:.2f}" for p in a["learning_curve"])
+          + " | curve (acted on / adapted) " + ", ".join(f"{p['adaptation_reaches']}: {p['f_frame8']:.2f} / "
+                                                       f"{p['f_frame8_adapted']:.2f}" for p in a["learning_curve"])
           + f" | update {a['update_s']['median']:.2f} s wall (max {a['update_s']['max']:.2f}), "
           f"{a['update_cpu_s']['median']:.2f} s CPU (max {a['update_cpu_s']['max']:.2f}) | acting on {a['acting_on']}",
           flush=True)

@@ -6,7 +6,9 @@ the confirmed cup is the trial's target); the remaining trials are the test, eva
 with the IEN adapted on all K. Reported: the paper's f / precision / recall at frames 1..15 on
 the test trials (the keys of the plain evaluation), the same on the K adaptation trials as each
 was met (``adaptation.online``), and a learning curve: f (th 0.6) at frame 8 on the test trials
-after 0, 5, 10, 20, 40, ... adaptation reaches and after all K.
+after 0, 5, 10, 20, 40, ... adaptation reaches and after all K, of the IEN acted on
+(``f_frame8``: adapted or shipped, ``intent.adapt`` selection) and of the adapted IEN itself
+(``f_frame8_adapted``).
 """
 
 from __future__ import annotations
@@ -71,12 +73,15 @@ def evaluate_adaptive(checkpoint: Path, trials: list[Trial], adapt_first: int, *
     points = set(curve_points(adapt_first))
     curve, online_rows, update_s, update_cpu_s, skipped = [], [], [], [], 0
 
-    def test_f8() -> float:
-        return float(evaluate_model(adapter.active_model, test, affordance, aff_net)["th_target"]["0.6"]["f"][CURVE_FRAME - 1])
+    def curve_point(n: int) -> dict:
+        """f at frame 8 on the test trials of the IEN acted on, and of the adapted one (acted on or not)."""
+        f8 = {name: float(evaluate_model(m, test, affordance, aff_net)["th_target"]["0.6"]["f"][CURVE_FRAME - 1])
+              for name, m in (("acted_on", adapter.active_model), ("adapted", adapter.model))}
+        return {"adaptation_reaches": n, "f_frame8": f8["acted_on"], "f_frame8_adapted": f8["adapted"]}
 
     for i, tr in enumerate(adapt):
         if i in points:
-            curve.append({"adaptation_reaches": i, "f_frame8": test_f8()})
+            curve.append(curve_point(i))
         online_rows.append(evaluate_model(adapter.active_model, [tr], affordance, aff_net)["per_trial"][0])
         labels, boxes = affordance_scene(tr, affordance, aff_net)
         to_gt = np.arange(len(boxes)) if affordance == "oracle" else match_boxes(boxes, tr.cup_bboxes_px)
@@ -87,7 +92,7 @@ def evaluate_adaptive(checkpoint: Path, trials: list[Trial], adapt_first: int, *
         update_s.append(adapter.add_reach(reach))
         update_cpu_s.append(adapter.last_update_cpu_s)
     result = evaluate_model(adapter.active_model, test, affordance, aff_net, baseline)
-    curve.append({"adaptation_reaches": adapt_first, "f_frame8": float(result["th_target"]["0.6"]["f"][CURVE_FRAME - 1])})
+    curve.append(curve_point(adapt_first))
     result["adaptation"] = {
         "operator": operator, "adapt_first": adapt_first, "n_test": len(test),
         "started_from_state": None if state is None else str(state),
