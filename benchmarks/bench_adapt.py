@@ -97,14 +97,15 @@ def streaming_step_ms(cfg: BenchAdaptConfig, n_frames: int = 60) -> dict:
 
 def summary_table(rows: list[dict]) -> str:
     head = "| session | adaptation reaches | f at frames " + " / ".join(map(str, TABLE_FRAMES)) + \
-        " | shipped on the same test trials, frame 8 | acting on | update s: wall median, max; CPU median, max |"
-    lines = [head, "| --- | --- | --- | --- | --- | --- |"]
+        " | frame 8: shipped on the same test trials | frame 8: the adapted IEN | acting on |" \
+        " update s: wall median, max; CPU median, max |"
+    lines = [head, "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         f = " / ".join(f"{r['f06_adapted'][k - 1]:.2f}" for k in TABLE_FRAMES)
         u, c = r["update_s"], r["update_cpu_s"]
         lines.append(f"| {r['session']} | {r['adapt_first']} | {f} | {r['learning_curve'][0]['f_frame8']:.2f} | "
-                     f"{r['acting_on']} | {u['median']:.2f}, {u['max']:.2f}; {c['median']:.2f}, {c['max']:.2f} |")
-    lines.append("| paper Depth-AO | - | " + " / ".join(f"{v:.2f}" for v in PAPER_TABLE1["0.6"]["depth-ao"]) + " | | | |")
+                     f"{r['learning_curve'][-1]['f_frame8_adapted']:.2f} | {r['acting_on']} | {u['median']:.2f}, {u['max']:.2f}; {c['median']:.2f}, {c['max']:.2f} |")
+    lines.append("| paper Depth-AO | - | " + " / ".join(f"{v:.2f}" for v in PAPER_TABLE1["0.6"]["depth-ao"]) + " | | | | |")
     return "\n".join(lines)
 
 
