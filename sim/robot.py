@@ -227,15 +227,14 @@ class Tiago:
 
     def set_joint_targets(self, positions: dict[str, float], velocities: dict[str, float] | None = None) -> None:
         """Position (and velocity) references for PyBullet's joint motors, by joint name."""
-        # One call per joint: only setJointMotorControl2 takes maxVelocity, which caps the motor at
-        # the URDF velocity limit as the robot's own joint controllers do (PyBullet ignores the
-        # URDF's limit, so a sharp change of the reference overshot it).
-        for name, q in positions.items():
-            max_velocity = self.joint_limits[name][3]
-            extra = {"maxVelocity": max_velocity} if max_velocity > 0 else {}
-            p.setJointMotorControl2(self.body_id, self.joint_index[name], p.POSITION_CONTROL, targetPosition=q,
-                                    targetVelocity=0.0 if velocities is None else velocities.get(name, 0.0),
-                                    force=self._motor_force(name), physicsClientId=self.client, **extra)
+        names = list(positions)
+        idx = [self.joint_index[n] for n in names]
+        forces = [self._motor_force(n) for n in names]
+        kwargs = {}
+        if velocities is not None:
+            kwargs["targetVelocities"] = [velocities.get(n, 0.0) for n in names]
+        p.setJointMotorControlArray(self.body_id, idx, p.POSITION_CONTROL, targetPositions=[positions[n] for n in names],
+                                    forces=forces, physicsClientId=self.client, **kwargs)
 
     def _motor_force(self, name: str) -> float:
         effort = self.joint_limits[name][2]
