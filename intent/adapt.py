@@ -10,9 +10,10 @@ of them decoded. The whole network adapts (the operator's hand appearance, the c
 the bow of the path all change the image stream the ConvLSTM reads; a decoder-only adapter cannot
 reach the first two), pulled back towards the shipped weights by an L2-SP term so a few reaches
 cannot carry it far. Before learning from a reach, both the shipped and the adapted IEN are scored
-on it (prequential: the log-probability each gave the confirmed cup); ``active_model`` is the one
-that has predicted this operator's recent confirmations better, so adaptation that does not help
-an operator is not acted on.
+on it (prequential): what committing on each one's estimates would have been worth
+(``commit_utility``: an early right commit scores up to 1, a wrong one -1); ``active_model`` is
+the one that would have served this operator's recent reaches better, so adaptation that does
+not help an operator (or makes it commit wrong more often) is not acted on.
 
 State (``save_state`` / ``load_state``): ``adapter.json`` (config, the checkpoint's weights
 hash, the operator, counts) + ``adapter.safetensors`` (adapted weights, the optimizer's moments,
@@ -61,12 +62,14 @@ class AdaptConfig:
     grad_clip: float = field(default=1.0, metadata={"help": "gradient norm clip"})
     seed: int = field(default=0, metadata={"help": "seeds the mini-batches and decoded frames"})
     select: bool = field(default=True, metadata={
-        "help": "act on the adapted IEN only while it has named this operator's confirmed cups better than the shipped one"})
+        "help": "act on the adapted IEN only while acting on it would have served this operator better"})
     select_window: int = field(default=20, metadata={"help": "the last this many reaches decide (select)"})
+    select_th_target: float = field(default=0.6, metadata={"help": "the commit rule scored (scenarios.pickup's default)"})
+    select_commit_frames: int = field(default=2, metadata={"help": "consecutive frames above select_th_target to commit"})
 
     def __post_init__(self) -> None:
         for name in ("steps_per_update", "batch_reaches", "window_frames", "decode_steps", "max_reaches",
-                     "select_window"):
+                     "select_window", "select_commit_frames"):
             if int(getattr(self, name)) < 1:
                 raise AdaptationError(f"adaptation {name} must be >= 1, got {getattr(self, name)}")
         if self.decode_steps > self.window_frames:
@@ -141,9 +144,9 @@ class OperatorAdapter:
 
     @property
     def active_model(self) -> IEN:
-        """The IEN to act on: the adapted one where it has been the better predictor of this
-        operator's recent confirmations (mean log-probability of the confirmed cup over the
-        window's frames, each reach scored before it was learnt), else the shipped one."""
+        """The IEN to act on: the adapted one where acting on it would have served this operator's
+        recent reaches better (``commit_utility`` summed over the last ``select_window``, each reach
+        scored before it was learnt), else the shipped one (ties included)."""
         if not self.config.select:
             return self.model
         w = self.config.select_window
@@ -156,7 +159,8 @@ class OperatorAdapter:
         for name, model in (("shipped", self.shipped), ("adapted", self.model)):
             logits, _ = model(hand[None], scene[None])
             probs = cup_probabilities(model.heatmap(logits[0]), boxes)
-            self.scores[name].append(float(np.log(np.clip(probs[:, target], 1e-4, 1.0)).mean()))
+            self.scores[name].append(commit_utility(probs, target, self.config.select_th_target,
+                                                    self.config.select_commit_frames))
 
     def _check(self, reach: Reach) -> None:
         boxes = np.asarray(reach.cup_bboxes_px)
@@ -281,6 +285,23 @@ class OperatorAdapter:
             raise AdaptationError(f"{d / STATE_CONFIG}: bad scores")
         self.scores = {k: [float(v) for v in scores[k]] for k in ("shipped", "adapted")}
 
+def commit_utility(probs: np.ndarray, target: int, th_target: float, commit_frames: int) -> float:
+    """What committing on these per-frame cup probabilities (T, N) would have been worth: the
+    first cup above ``th_target`` on ``commit_frames`` consecutive frames scores 1 - k / T if it is
+    the confirmed cup (k its frame: earlier is worth more) and -1 if it is another (a wrong commit
+    costs the robot a recovery); no commit scores 0."""
+    cup, run = -1, 0
+    for k, p in enumerate(np.asarray(probs)):
+        best = int(np.argmax(p))
+        if p[best] > th_target:
+            run, cup = (run + 1 if best == cup else 1), best
+        else:
+            run, cup = 0, -1
+        if run >= commit_frames:
+            return 1.0 - k / len(probs) if best == target else -1.0
+    return 0.0
+
+
 
 def _read_meta(d: Path) -> dict:
     path = d / STATE_CONFIG
@@ -300,4 +321,4 @@ def _read_meta(d: Path) -> dict:
     return meta
 
 
-__all__ = ["AdaptConfig", "AdaptationError", "OperatorAdapter", "Reach", "checkpoint_id"]
+__all__ = ["AdaptConfig", "AdaptationError", "OperatorAdapter", "Reach", "checkpoint_id", "commit_utility"]

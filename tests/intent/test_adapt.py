@@ -133,3 +133,13 @@ def test_ien_adaptive_learns_each_confirmed_reach_between_picks(trials, tmp_path
     est.adapter.save_state(tmp_path / "op")
     again = make_estimator("ien-adaptive", checkpoint=CKPT, adapt_state=tmp_path / "op")
     assert again.adapter.n_reaches == 2
+
+
+def test_commit_utility_scores_the_first_commit_as_the_robot_would_make_it():
+    from intent.adapt import commit_utility
+
+    p = np.array([[0.5, 0.5], [0.7, 0.3], [0.8, 0.2], [0.1, 0.9], [0.1, 0.9]])
+    assert commit_utility(p, 0, 0.6, 2) == pytest.approx(1 - 2 / 5)  # cup 0 above 0.6 on frames 2 and 3
+    assert commit_utility(p, 1, 0.6, 2) == -1.0  # ... a wrong commit, whatever comes later
+    assert commit_utility(p, 1, 0.6, 3) == 0.0  # three frames needed: cup 1 holds only two
+    assert commit_utility(p[[1, 0, 2]], 0, 0.6, 2) == 0.0  # not consecutive
