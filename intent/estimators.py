@@ -133,8 +133,9 @@ class IENEstimator:
 class AdaptiveIENEstimator:
     """The streaming IEN that adapts to its operator after each confirmed pick (intent.adapt).
 
-    Each reach is watched by the adapter's ``active_model`` (the adapted IEN where it has predicted
-    this operator's confirmations better than the shipped one, else the shipped one).
+    Each reach is watched by the adapter's ``active_model`` (the adapted IEN where committing on
+    it would have served this operator's recent reaches better than the shipped one, else the
+    shipped one).
 
     One object is one operator's session: ``confirmed(cup)`` labels the reach being watched, and
     the next ``reset`` (between two picks) first learns from it (``OperatorAdapter.add_reach``);
