@@ -64,12 +64,15 @@ class AdaptConfig:
     select: bool = field(default=True, metadata={
         "help": "act on the adapted IEN only while acting on it would have served this operator better"})
     select_window: int = field(default=20, metadata={"help": "the last this many reaches decide (select)"})
+    select_min_reaches: int = field(default=10, metadata={"help": "reaches scored before the adapted IEN may be acted on"})
+    select_margin: float = field(default=2.0, metadata={
+        "help": "the adapted IEN's summed score must exceed the shipped one's by this (2 = two wrong commits)"})
     select_th_target: float = field(default=0.6, metadata={"help": "the commit rule scored (scenarios.pickup's default)"})
     select_commit_frames: int = field(default=2, metadata={"help": "consecutive frames above select_th_target to commit"})
 
     def __post_init__(self) -> None:
         for name in ("steps_per_update", "batch_reaches", "window_frames", "decode_steps", "max_reaches",
-                     "select_window", "select_commit_frames"):
+                     "select_window", "select_commit_frames", "select_min_reaches"):
             if int(getattr(self, name)) < 1:
                 raise AdaptationError(f"adaptation {name} must be >= 1, got {getattr(self, name)}")
         if self.decode_steps > self.window_frames:
@@ -145,13 +148,16 @@ class OperatorAdapter:
     @property
     def active_model(self) -> IEN:
         """The IEN to act on: the adapted one where acting on it would have served this operator's
-        recent reaches better (``commit_utility`` summed over the last ``select_window``, each reach
-        scored before it was learnt), else the shipped one (ties included)."""
-        if not self.config.select:
+        recent reaches clearly better (``commit_utility`` summed over the last ``select_window``, each
+        reach scored before it was learnt: by ``select_margin`` or more, after ``select_min_reaches``),
+        else the shipped one. Clearly: a few reaches' scores are noise, and in a closed-loop session
+        a looser rule acted on an adapted IEN that committed wrong more often."""
+        cfg = self.config
+        if not cfg.select:
             return self.model
-        w = self.config.select_window
-        adapted, shipped = self.scores["adapted"][-w:], self.scores["shipped"][-w:]
-        return self.model if adapted and sum(adapted) > sum(shipped) else self.shipped
+        adapted, shipped = self.scores["adapted"][-cfg.select_window:], self.scores["shipped"][-cfg.select_window:]
+        clear = len(self.scores["adapted"]) >= cfg.select_min_reaches and sum(adapted) >= sum(shipped) + cfg.select_margin
+        return self.model if clear else self.shipped
 
     @torch.no_grad()
     def _score(self, inputs: tuple, target: int, boxes: np.ndarray) -> None:
