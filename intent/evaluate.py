@@ -365,7 +365,12 @@ def plot(results: list[dict], out: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(TH_TARGETS), figsize=(11, 4), sharey=True)
+    adaptive = [r for r in results if "adaptation" in r]
+    n = len(TH_TARGETS) + bool(adaptive)
+    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4), sharey=True)
+    if adaptive:
+        _plot_learning_curves(axes[-1], adaptive)
+        axes = axes[:-1]
     for ax, th in zip(axes, (f"{t}" for t in TH_TARGETS)):
         for r in results:
             ax.plot(r["frames"], r["th_target"][th]["f"], marker="o", ms=3, label=r["case"])
@@ -387,6 +392,21 @@ def plot(results: list[dict], out: str) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
+
+
+def _plot_learning_curves(ax, results: list[dict]) -> None:
+    """--adapt-first: f (th 0.6) at frame 8 on the test trials against the reaches learnt."""
+    for r in results:
+        curve = r["adaptation"]["learning_curve"]
+        n = [p["adaptation_reaches"] for p in curve]
+        ax.plot(n, [p["f_frame8"] for p in curve], marker="o", ms=3, label=f"{r['case']}, acted on")
+        ax.plot(n, [p["f_frame8_adapted"] for p in curve], marker="s", ms=3, ls="--",
+                color=ax.lines[-1].get_color(), label=f"{r['case']}, adapted IEN")
+    ax.set_title("learning curve: f (th 0.6) at frame 8, test trials")
+    ax.set_xlabel("adaptation reaches")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
 
 
 @dataclass
