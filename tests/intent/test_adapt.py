@@ -143,3 +143,15 @@ def test_commit_utility_scores_the_first_commit_as_the_robot_would_make_it():
     assert commit_utility(p, 1, 0.6, 2) == -1.0  # ... a wrong commit, whatever comes later
     assert commit_utility(p, 1, 0.6, 3) == 0.0  # three frames needed: cup 1 holds only two
     assert commit_utility(p[[1, 0, 2]], 0, 0.6, 2) == 0.0  # not consecutive
+
+
+def test_the_cli_writes_the_adaptation_json_and_the_learning_curve_panel(trial_dir, tmp_path):
+    from intent import evaluate
+
+    out, png = tmp_path / "m.json", tmp_path / "m.png"
+    (result,) = evaluate.main(["--checkpoint", str(CKPT), "--data", str(trial_dir), "--adapt-first", "2",
+                               "--json", str(out), "--plot", str(png)])
+    saved = json.loads(out.read_text())
+    assert saved["adaptation"]["adapt_first"] == 2 and saved["n_trials"] == 4
+    assert [p["adaptation_reaches"] for p in saved["adaptation"]["learning_curve"]] == [0, 2]
+    assert png.stat().st_size > 0
