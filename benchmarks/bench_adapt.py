@@ -30,7 +30,7 @@ import torch
 from intent.adapt import AdaptConfig
 from intent.data import load_trials
 from intent.estimators import Perception, make_estimator
-from intent.evaluate import PAPER_TABLE1, TABLE_FRAMES
+from intent.evaluate import PAPER_TABLE1, TABLE_FRAMES, evaluate_model
 from intent.evaluate_adapt import evaluate_adaptive
 from intent.ien import IEN
 
@@ -58,11 +58,12 @@ def recorded_user(cfg: BenchAdaptConfig, user_seed: int) -> Path:
 
 
 def run_session(cfg: BenchAdaptConfig, name: str, data: Path, adapt_first: int) -> dict:
-    trials = load_trials(data, IEN.from_pretrained(cfg.checkpoint).config)
+    shipped_ien = IEN.from_pretrained(cfg.checkpoint)
+    trials = load_trials(data, shipped_ien.config)
     t0 = time.perf_counter()
     result, _ = evaluate_adaptive(cfg.checkpoint, trials, adapt_first, config=AdaptConfig())
     a = result["adaptation"]
-    shipped = evaluate_adaptive(cfg.checkpoint, trials, 0)[0]["th_target"]["0.6"]["f"]  # all trials, no adaptation
+    shipped = evaluate_model(shipped_ien, trials)["th_target"]["0.6"]["f"]  # all trials, as --adapt-first 0
     row = {"session": name, "data": str(data), "n_trials": len(trials), "adapt_first": adapt_first,
            "f06_adapted": result["th_target"]["0.6"]["f"], "f08_adapted": result["th_target"]["0.8"]["f"],
            "top1_adapted": result["top1"], "learning_curve": a["learning_curve"], "update_s": a["update_s"],
@@ -109,6 +110,13 @@ def summary_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _shown(value):
+    """A config value for the JSON: paths inside the repository relative to it (no machine path)."""
+    if not isinstance(value, Path):
+        return value
+    return str(value.relative_to(REPO)) if value.is_relative_to(REPO) else str(value)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_adapt", description=__doc__.split("\n\n")[0])
     d = BenchAdaptConfig()
@@ -133,8 +141,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{step['cpu_median_ms']:.2f} ms median, {step['cpu_p90_ms']:.2f} ms p90 CPU")
     if cfg.json is not None:
         cfg.json.parent.mkdir(parents=True, exist_ok=True)
-        cfg.json.write_text(json.dumps({"config": {k: (str(v) if isinstance(v, Path) else v)
-                                                   for k, v in dataclasses.asdict(cfg).items()},
+        cfg.json.write_text(json.dumps({"config": {k: _shown(v) for k, v in dataclasses.asdict(cfg).items()},
                                         "adapt_config": dataclasses.asdict(AdaptConfig()), "sessions": rows,
                                         "mean_f06_simulated": mean.tolist(), "streaming_step": step}, indent=1) + "\n")
     return 0

@@ -215,8 +215,7 @@ class OperatorAdapter:
     def save_state(self, directory: str | Path) -> None:
         """Write this operator's state (never into a model checkpoint folder)."""
         d = Path(directory)
-        if (d / WEIGHTS_NAME).exists():
-            raise AdaptationError(f"{d} holds a model checkpoint: save an operator's state in its own folder")
+        check_state_folder(d)
         d.mkdir(parents=True, exist_ok=True)
         tensors = {f"model.{k}": v.detach().contiguous().clone() for k, v in self.model.state_dict().items()}
         names = [n for n, _ in self.model.named_parameters()]
@@ -308,6 +307,14 @@ def commit_utility(probs: np.ndarray, target: int, th_target: float, commit_fram
     return 0.0
 
 
+def check_state_folder(directory: str | Path) -> None:
+    """A folder an operator's state may be written to: not a file, not a model checkpoint's."""
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise AdaptationError(f"{d} is a file, not a folder")
+    if (d / WEIGHTS_NAME).exists():
+        raise AdaptationError(f"{d} holds a model checkpoint: save an operator's state in its own folder")
+
 
 def _read_meta(d: Path) -> dict:
     path = d / STATE_CONFIG
@@ -327,4 +334,4 @@ def _read_meta(d: Path) -> dict:
     return meta
 
 
-__all__ = ["AdaptConfig", "AdaptationError", "OperatorAdapter", "Reach", "checkpoint_id", "commit_utility"]
+__all__ = ["AdaptConfig", "AdaptationError", "OperatorAdapter", "Reach", "check_state_folder", "checkpoint_id", "commit_utility"]

@@ -36,6 +36,7 @@ import torch
 
 from intent.data import Trial, dataset_info, load_trials, trial_hand_inputs
 from intent.ien import IEN, CheckpointError, cup_probabilities, scene_inputs
+from sim.cli import non_negative_int
 
 TH_TARGETS = (0.6, 0.8)
 N_EVAL_FRAMES = 15
@@ -448,22 +449,13 @@ def parse_args(argv=None) -> EvaluateConfig:
     for flag in ("adapt_first", "adapt_state", "save_adapt_state"):
         meta = EvaluateConfig.__dataclass_fields__[flag].metadata
         p.add_argument("--" + flag.replace("_", "-"), dest=flag, help=meta["help"],
-                       **({"type": _non_negative_int, "default": None, "metavar": "K"}
+                       **({"type": non_negative_int, "default": None, "metavar": "K"}
                           if flag == "adapt_first" else {"default": "", "metavar": "DIR"}))
     cfg = EvaluateConfig(**vars(p.parse_args(argv)))
     if cfg.adapt_first is None and (cfg.adapt_state or cfg.save_adapt_state):
         p.error("--adapt-state and --save-adapt-state go with --adapt-first K")
     return cfg
 
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
 
 
 def _evaluate_adaptive(cfg: EvaluateConfig, d: Path, trials: list[Trial], aff_net, baseline,

@@ -73,11 +73,16 @@ def evaluate_adaptive(checkpoint: Path, trials: list[Trial], adapt_first: int, *
     points = set(curve_points(adapt_first))
     curve, online_rows, update_s, update_cpu_s, skipped = [], [], [], [], 0
 
-    def curve_point(n: int) -> dict:
-        """f at frame 8 on the test trials of the IEN acted on, and of the adapted one (acted on or not)."""
-        f8 = {name: float(evaluate_model(m, test, affordance, aff_net)["th_target"]["0.6"]["f"][CURVE_FRAME - 1])
-              for name, m in (("acted_on", adapter.active_model), ("adapted", adapter.model))}
-        return {"adaptation_reaches": n, "f_frame8": f8["acted_on"], "f_frame8_adapted": f8["adapted"]}
+    def f8(model, scored: dict | None = None) -> float:
+        scored = scored or evaluate_model(model, test, affordance, aff_net)
+        return float(scored["th_target"]["0.6"]["f"][CURVE_FRAME - 1])
+
+    def curve_point(n: int, acted_on: dict | None = None) -> dict:
+        """f at frame 8 on the test trials of the IEN acted on (``acted_on``: its evaluation, if
+        made), and of the adapted one, acted on or not (each IEN evaluated once)."""
+        acted = f8(adapter.active_model, acted_on)
+        adapted = acted if adapter.active_model is adapter.model else f8(adapter.model)
+        return {"adaptation_reaches": n, "f_frame8": acted, "f_frame8_adapted": adapted}
 
     for i, tr in enumerate(adapt):
         if i in points:
@@ -92,7 +97,7 @@ def evaluate_adaptive(checkpoint: Path, trials: list[Trial], adapt_first: int, *
         update_s.append(adapter.add_reach(reach))
         update_cpu_s.append(adapter.last_update_cpu_s)
     result = evaluate_model(adapter.active_model, test, affordance, aff_net, baseline)
-    curve.append(curve_point(adapt_first))
+    curve.append(curve_point(adapt_first, result))
     result["adaptation"] = {
         "operator": operator, "adapt_first": adapt_first, "n_test": len(test),
         "started_from_state": None if state is None else str(state),

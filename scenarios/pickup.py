@@ -195,13 +195,12 @@ def _check_state_folder(path: Path | None) -> None:
     """--save-adapt-state: checked before the run (the state is written after it)."""
     if path is None:
         return
-    from intent.ien import WEIGHTS_NAME
+    from intent.adapt import AdaptationError, check_state_folder
 
-    if path.exists() and not path.is_dir():
-        raise PickupError(f"--save-adapt-state {path}: a file, not a folder")
-    if (path / WEIGHTS_NAME).exists():
-        raise PickupError(f"--save-adapt-state {path}: holds a model checkpoint; save an operator's state in its "
-                          "own folder")
+    try:
+        check_state_folder(path)
+    except AdaptationError as exc:
+        raise PickupError(f"--save-adapt-state: {exc}") from None
     _check_writable(path / "adapter.json", "--save-adapt-state")
 
 
@@ -245,7 +244,7 @@ def run(cfg: PickupConfig) -> dict:
             print(episode_line(ep), flush=True)
             if log is not None and cfg.plot:
                 plot_episode(log, ep, cfg.plot)
-    if models is not None:
+    if models is not None:  # (None: the tests' stand-in models)
         models.finish()  # the sessions' last confirmed reaches learnt (ien-adaptive)
     if cfg.save_adapt_state is not None:
         save_adapt_state(models, cfg)
