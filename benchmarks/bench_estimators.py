@@ -23,7 +23,8 @@ import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from scenarios.pickup import PickupConfig, _json_default, load_models, load_trials
+from scenarios.jsonable import json_default
+from scenarios.pickup import PickupConfig, load_models, load_trials
 from scenarios.report import aggregate, format_table
 
 ESTIMATORS = ("ien", "uniform", "random", "nearest", "wrong-until-confirm")
@@ -126,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     if cfg.json is not None:
         cfg.json.parent.mkdir(parents=True, exist_ok=True)
         cfg.json.write_text(json.dumps({"config": dataclasses.asdict(cfg), "summary": rows, "episodes": episodes},
-                                       indent=1, default=_json_default) + "\n")
+                                       indent=1, default=json_default) + "\n")
     return 0
 
 

@@ -36,10 +36,9 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from scenarios.config import ADAPTIVE, ESTIMATE_MODES, MODES, PickupConfig, PickupError
 from scenarios.episode import Models, run_episode
+from scenarios.jsonable import json_default
 from scenarios.media import EpisodeLog, VideoWriter, plot_episode
 from scenarios.report import format_blocks, format_table, summary_of
 from sim.cli import OneLineArgumentParser
@@ -257,7 +256,7 @@ def run(cfg: PickupConfig) -> dict:
     if blocks:
         print(f"\n{blocks}")
     if cfg.json is not None:
-        cfg.json.write_text(json.dumps(result, indent=2, default=_json_default))
+        cfg.json.write_text(json.dumps(result, indent=2, default=json_default))
     return result
 
 
@@ -287,16 +286,6 @@ def episode_line(ep: dict) -> str:
         line += (f"  SAFETY: {safety['limit_violations']} limit-violation ticks, {safety['collisions']} "
                  f"collision ticks ({first})")
     return line
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
 def main(argv: list[str] | None = None) -> int:

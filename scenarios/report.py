@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from scenarios.config import ADAPTIVE, MODES, PickupError
+from scenarios.sweep_files import read_grid, read_records
 from sim.cli import OneLineArgumentParser, check_output_file, fail
 
 
@@ -223,8 +224,6 @@ def read_pickup_result(path: Path) -> Source:
 
 def read_sweep_folder(folder: Path) -> list[Source]:
     """A ``python -m scenarios.sweep --out DIR`` folder: one source per cell, in the order the cells first appear."""
-    from scenarios.sweep import read_grid, read_records  # (the sweep imports this module)
-
     if not (folder / "episodes.jsonl").is_file():
         raise ReportError(f"{folder}: a folder without episodes.jsonl (not a sweep folder)")
     seed = (read_grid(folder) or {}).get("seed")
@@ -279,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
             except ValueError as exc:
                 raise ReportError(str(exc)) from None
         result = pool(read_sources(ns.paths))
-    except (ReportError, PickupError) as exc:  # PickupError: a sweep file's (scenarios.sweep.SweepError)
+    except (ReportError, PickupError) as exc:  # PickupError: a sweep file's (scenarios.sweep_files.SweepError)
         return fail(PROG, exc)
     for s in result["sources"]:
         print(f"{Source(s['path'], s['kind'], s['seed'], [], s['cell']).name}: {s['n_episodes']} episodes")

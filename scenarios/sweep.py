@@ -31,7 +31,6 @@ import importlib.util
 import itertools
 import json
 import multiprocessing as mp
-import os
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -40,12 +39,21 @@ from pathlib import Path
 
 from scenarios import episode, pickup
 from scenarios.config import ADAPTIVE, DEFAULT_IEN, MODES, PickupConfig, PickupError
+from scenarios.jsonable import json_default
 from scenarios.report import format_blocks, format_table, summary_of
+from scenarios.sweep_files import (
+    FORMAT_VERSION,
+    GRID_AXES,
+    Cell,
+    SweepError,
+    SweepFolder,
+    episode_key,
+    flag,
+    record_key,
+)
 from sim.cli import OneLineArgumentParser, check_output_dir, fail, non_negative_float, positive_int
 
 PROG = "python -m scenarios.sweep"
-FORMAT_VERSION = 1
-GRID_AXES = ("latency_ms", "jitter_ms", "th_target", "estimator", "checkpoint")  # the flags that vary by cell
 # what fixes a sweep's episodes (sweep.json); --out, --workers and --ray only say where they run
 IDENTITY = (*GRID_AXES, "modes", "trials", "seed", "recordings")
 RAY_MISSING = '--ray needs Ray, which is not installed: pip install -e ".[cluster]" (or pip install "ray>=2.9")'
@@ -53,31 +61,7 @@ _DEFAULTS = PickupConfig()
 IEN_ESTIMATORS = ("ien", ADAPTIVE)  # the estimators that read --checkpoint (a grid axis for them only)
 
 
-class SweepError(PickupError):
-    """A bad option, folder or file of the sweep: reported as one line, no traceback."""
-
-
-def flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
 # ----------------------------------------------------------------------------- the grid
-@dataclass(frozen=True)
-class Cell:
-    """One combination of the grid's flags."""
-
-    latency_ms: float
-    jitter_ms: float
-    th_target: float
-    estimator: str
-    checkpoint: str | None  # the IEN's checkpoint (ien, ien-adaptive); None for the other estimators, which read none
-
-    def label(self) -> str:
-        ck = f" ({Path(self.checkpoint).name})" if self.checkpoint else ""
-        return (f"latency {self.latency_ms:g} ms, jitter {self.jitter_ms:g} ms, th_target {self.th_target:g}, "
-                f"{self.estimator}{ck}")
-
-
 @dataclass(frozen=True)
 class Job:
     """One episode of the sweep: a mode on a trial in a cell."""
@@ -87,11 +71,7 @@ class Job:
     mode: str
 
     def key(self) -> tuple:
-        return (*dataclasses.astuple(self.cell), self.trial, self.mode)
-
-
-def record_key(record: dict) -> tuple:
-    return Job(Cell(**record["cell"]), record["trial"], record["mode"]).key()
+        return episode_key(self.cell, self.trial, self.mode)
 
 
 @dataclass
@@ -227,7 +207,7 @@ def run_job(job: Job, trial: dict, sweep: SweepConfig, fns: EpisodeFunctions, mo
     ep["th_target"] = cfg.th_target  # as scenarios.pickup.run records it
     record = {"cell": dataclasses.asdict(job.cell), "trial": job.trial, "mode": job.mode, "episode": ep}
     # what a record reads back as from episodes.jsonl (numpy scalars to numbers), wherever it ran
-    return json.loads(json.dumps(record, default=pickup._json_default))
+    return json.loads(json.dumps(record, default=json_default))
 
 
 def sessions(jobs: list[Job]) -> list[list[Job]]:
@@ -330,91 +310,6 @@ def execute(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: Episod
     if sweep.workers > 1:
         return run_in_processes(jobs, trials, sweep, fns, sweep.workers)
     return run_here(jobs, trials, sweep, fns)
-
-
-# ----------------------------------------------------------------------------- the folder
-def read_grid(folder: Path) -> dict | None:
-    path = folder / "sweep.json"
-    if not path.is_file():
-        return None
-    try:
-        grid = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SweepError(f"{path}: not a sweep grid ({exc})") from None
-    if not isinstance(grid, dict):
-        raise SweepError(f"{path}: not a sweep grid (not a JSON object)")
-    return grid
-
-
-def read_records(path: Path, repair: bool = False) -> list[dict]:
-    """episodes.jsonl's records. A last line cut off mid-write (a killed run) is left out, and with
-    ``repair`` cut from the file so that appending goes on cleanly; any other bad line is an error."""
-    raw = path.read_bytes()
-    end = raw.rfind(b"\n") + 1
-    if repair and end < len(raw):
-        with open(path, "r+b") as f:
-            f.truncate(end)
-    records = []
-    for n, line in enumerate(raw[:end].decode("utf-8", "replace").splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise SweepError(f"{path} line {n}: not a JSON record ({exc.msg})") from None
-        if not (isinstance(rec, dict) and {"cell", "trial", "mode", "episode"} <= rec.keys()
-                and isinstance(rec["cell"], dict) and set(rec["cell"]) == set(GRID_AXES)):
-            raise SweepError(f"{path} line {n}: not a sweep episode record (cell, trial, mode, episode)")
-        records.append(rec)
-    return records
-
-
-class SweepFolder:
-    """DIR of ``--out``: the grid, the records appended as episodes end, the summary and the plots."""
-
-    def __init__(self, out: Path):
-        self.out = Path(out)
-        self.episodes = self.out / "episodes.jsonl"
-
-    def claim(self, grid: dict) -> None:
-        """Write the grid into a new folder; refuse one made with another grid, naming the flag."""
-        old = read_grid(self.out)
-        if old is None:
-            if self.episodes.exists():
-                raise SweepError(f"--out {self.out} has episodes.jsonl but no sweep.json: not a folder this sweep made")
-            self.out.mkdir(parents=True, exist_ok=True)
-            (self.out / "sweep.json").write_text(json.dumps(grid, indent=2) + "\n")
-            return
-        for name, value in grid.items():
-            if old.get(name) != value:
-                where = "format_version" if name == "format_version" else flag(name)
-                raise SweepError(f"--out {self.out} holds a sweep with another grid: {where} is {_shown(old.get(name))} "
-                                 f"there, {_shown(value)} here (give another --out, or that folder's flags)")
-
-    def finished(self) -> list[dict]:
-        return read_records(self.episodes, repair=True) if self.episodes.exists() else []
-
-    def drop(self, keys: set[tuple]) -> None:
-        """Rewrite episodes.jsonl without the records of these (cell, trial, mode) keys (in a
-        temporary file first: a kill leaves the old file or the new one, never half of one)."""
-        kept = [rec for rec in self.finished() if record_key(rec) not in keys]
-        tmp = self.episodes.with_name(self.episodes.name + ".tmp")
-        tmp.write_text("".join(json.dumps(rec) + "\n" for rec in kept))
-        os.replace(tmp, self.episodes)
-
-    def append(self, record: dict) -> None:
-        with open(self.episodes, "a") as f:
-            f.write(json.dumps(record) + "\n")
-
-    def write_summary(self, summary: dict) -> None:
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-
-
-def _shown(value) -> str:
-    """A sweep.json value as the flags give it."""
-    if isinstance(value, list):
-        return " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
-    return str(value)
 
 
 # ----------------------------------------------------------------------------- summary, table, plots

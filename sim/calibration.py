@@ -42,7 +42,8 @@ def human_tsv_path() -> Path:
     raise FileNotFoundError(f"human reach data not found at {HUMAN_TSV}")
 
 
-def _smooth(x: np.ndarray) -> np.ndarray:
+def smooth(x: np.ndarray) -> np.ndarray:
+    """``x`` on the 200 Hz grid smoothed with the calibration's Gaussian (SMOOTH_SD_S)."""
     sd = SMOOTH_SD_S / GRID_DT_S
     k = np.arange(-int(4 * sd), int(4 * sd) + 1)
     g = np.exp(-0.5 * (k / sd) ** 2)
@@ -59,8 +60,8 @@ def reach_statistics(t_s: np.ndarray, midpoint_mm: np.ndarray, aperture_mm: np.n
     ``valid_grid(tu) -> bool array`` marks grid times backed by real samples (for gaps).
     """
     tu = np.arange(t_s[0], t_s[-1], GRID_DT_S)
-    mid = np.stack([_smooth(np.interp(tu, t_s, midpoint_mm[:, j])) for j in range(3)], 1)
-    ap = _smooth(np.interp(tu, t_s, aperture_mm))
+    mid = np.stack([smooth(np.interp(tu, t_s, midpoint_mm[:, j])) for j in range(3)], 1)
+    ap = smooth(np.interp(tu, t_s, aperture_mm))
     speed = np.linalg.norm(np.gradient(mid, tu, axis=0), axis=1)
     far = int(np.argmax(np.linalg.norm(mid - mid[0], axis=1)))
     peak = int(np.argmax(speed[: far + 1]))
@@ -125,7 +126,8 @@ def load_human_trials(path: Path | None = None) -> list[dict]:
     return trials
 
 
-def _gap_checker(t_valid: np.ndarray, max_gap_s: float = 0.10):
+def gap_checker(t_valid: np.ndarray, max_gap_s: float = 0.10):
+    """``valid(tu) -> bool array``: grid times with real samples at most ``max_gap_s`` apart around them."""
     def valid(tu: np.ndarray) -> np.ndarray:
         j = np.clip(np.searchsorted(t_valid, tu), 1, len(t_valid) - 1)
         return (t_valid[j] - t_valid[j - 1]) <= max_gap_s
@@ -136,7 +138,7 @@ def human_statistics(path: Path | None = None) -> tuple[list[dict], list[int]]:
     """Per-trial statistics of the human data and the list of excluded trial numbers."""
     rows, excluded = [], []
     for tr in load_human_trials(path):
-        st = reach_statistics(tr["t_s"], tr["midpoint_mm"], tr["aperture_mm"], _gap_checker(tr["t_s"]))
+        st = reach_statistics(tr["t_s"], tr["midpoint_mm"], tr["aperture_mm"], gap_checker(tr["t_s"]))
         if st is None:
             excluded.append(tr["trial"])
         else:

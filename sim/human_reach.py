@@ -10,7 +10,7 @@ number), with the columns ``t_s, x_m, y_m, z_m, aperture_m`` that
 
 - the path is the thumb-index midpoint and the aperture the thumb-index distance, both cleaned,
   put on the 200 Hz grid and smoothed exactly as the calibration does it
-  (:func:`sim.calibration.load_human_trials`, ``sim.calibration._smooth``), in metres;
+  (:func:`sim.calibration.load_human_trials`, ``sim.calibration.smooth``), in metres;
 - it is cut from ``PRE_ONSET_SAMPLES`` grid samples (10 ms) before the movement onset to
   ``POST_END_S`` (100 ms) after the movement end, or less where the hand speeds up again (the
   grasp's adjustments after the end), onset and end as :func:`sim.calibration.reach_statistics`
@@ -56,10 +56,10 @@ import numpy as np
 from sim.calibration import (
     GRID_DT_S,
     HUMAN_TSV,
-    _gap_checker,
-    _smooth,
+    gap_checker,
     load_human_trials,
     reach_statistics,
+    smooth,
 )
 from sim.cli import OneLineArgumentParser, check_output_dir, fail, one_line
 
@@ -77,11 +77,11 @@ def reach_window(trial: dict) -> dict | None:
     cannot be measured. Keys: ``t_s`` (grid), ``midpoint_mm`` (G,3), ``aperture_mm`` (G,),
     ``speed_mm_s`` (G,), ``onset``, ``end``, ``threshold_mm_s`` (5 % of the peak speed)."""
     t, mid, ap = trial["t_s"], trial["midpoint_mm"], trial["aperture_mm"]
-    stats = reach_statistics(t, mid, ap, _gap_checker(t))
+    stats = reach_statistics(t, mid, ap, gap_checker(t))
     if stats is None:
         return None
     tu = np.arange(t[0], t[-1], GRID_DT_S)  # the grid and smoothing of reach_statistics
-    grid = np.stack([_smooth(np.interp(tu, t, c)) for c in np.column_stack([mid, ap]).T], 1)
+    grid = np.stack([smooth(np.interp(tu, t, c)) for c in np.column_stack([mid, ap]).T], 1)
     speed = np.linalg.norm(np.gradient(grid[:, :3], tu, axis=0), axis=1)
     # reach_statistics gives the onset and end as fractions of the time from the peak speed,
     # the fastest point of the outward reach (before the hand is farthest from its start)

@@ -1,0 +1,158 @@
+"""The packages' import graph, read from the source with ``ast`` (imports inside functions
+included): no import circle, no private name imported across modules, and data flowing one
+way, ``sim -> intent -> control -> scenarios``."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("sim", "intent", "control", "scenarios")  # in the direction data flows
+# An import circle still waiting for its fix, each named with who fixes it. The test below fails
+# once the circle is gone, so that the exemption is removed with it.
+EXEMPT_CIRCLES = {
+    frozenset({"intent.evaluate", "intent.evaluate_adapt"}):
+        "issue 25: the evaluation metrics move out of the CLI module intent/evaluate.py",
+}
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def _modules() -> dict[str, ast.Module]:
+    return {_module_name(p): ast.parse(p.read_text(), str(p))
+            for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))}
+
+
+MODULES = _modules()
+
+
+def _resolve(name: str, current: str, level: int) -> str:
+    """The absolute module of ``from <level dots><name> import ...`` in module ``current``."""
+    if level == 0:
+        return name
+    is_package = (ROOT / Path(*current.split("."))).is_dir()
+    parts = current.split(".")[: len(current.split(".")) - level + is_package]
+    return ".".join([*parts, name] if name else parts)
+
+
+def _imports(module: str, tree: ast.Module) -> list[tuple[str, str | None, int]]:
+    """(imported project module, the name taken from it or None, line) for every import anywhere in the module."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(a.name, None, node.lineno) for a in node.names if a.name.split(".")[0] in PACKAGES]
+        elif isinstance(node, ast.ImportFrom):
+            base = _resolve(node.module or "", module, node.level)
+            if base.split(".")[0] not in PACKAGES:
+                continue
+            for a in node.names:
+                sub = f"{base}.{a.name}"
+                if sub in MODULES:  # ``from scenarios import pickup``: the module itself
+                    out.append((sub, None, node.lineno))
+                else:
+                    out.append((base, a.name, node.lineno))
+    return out
+
+
+def _graph() -> dict[str, set[str]]:
+    graph = {}
+    for name, tree in MODULES.items():
+        deps = {dep for dep, _, _ in _imports(name, tree) if dep in MODULES and dep != name}
+        # a package's __init__ is imported on the way to each of its modules: not an edge of a circle
+        graph[name] = {d for d in deps if d not in PACKAGES}
+    return graph
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_graph_sees_imports_inside_functions():
+    """(The test's own check: a function-level import is an edge.)"""
+    tree = ast.parse("def f():\n    from scenarios.sweep_files import read_grid\n")
+    assert ("scenarios.sweep_files", "read_grid", 2) in _imports("scenarios.x", tree)
+
+
+def test_no_import_circle_in_any_package():
+    circles = [c for c in _circles(_graph()) if frozenset(c) not in EXEMPT_CIRCLES]
+    assert not circles, "import circles (imports inside functions count): " + "; ".join(" <-> ".join(c) for c in circles)
+
+
+@pytest.mark.parametrize("circle", sorted(EXEMPT_CIRCLES, key=sorted), ids=lambda c: "-".join(sorted(c)))
+def test_an_exempt_circle_is_still_there(circle):
+    """An exemption lives as long as its circle: once it is fixed, remove it from EXEMPT_CIRCLES."""
+    assert sorted(circle) in _circles(_graph()), \
+        f"{' <-> '.join(sorted(circle))} is no longer a circle: remove its exemption ({EXEMPT_CIRCLES[circle]})"
+
+
+def test_no_private_name_imported_across_modules():
+    bad = []
+    for name, tree in MODULES.items():
+        modules_here = {}  # local name -> project module, for ``module._private`` attribute reads
+        for dep, taken, line in _imports(name, tree):
+            if taken is not None and taken.startswith("_") and not taken.startswith("__"):
+                bad.append(f"{name}:{line} imports {dep}.{taken}")
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                base = _resolve(node.module or "", name, node.level)
+                for a in node.names:
+                    if f"{base}.{a.name}" in MODULES:
+                        modules_here[a.asname or a.name] = f"{base}.{a.name}"
+            elif isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.name in MODULES and a.asname:
+                        modules_here[a.asname] = a.name
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in modules_here
+                    and node.attr.startswith("_") and not node.attr.startswith("__")):
+                bad.append(f"{name}:{node.lineno} reads {modules_here[node.value.id]}.{node.attr}")
+    assert not bad, "private names used across modules: " + "; ".join(bad)
+
+
+def test_data_flows_one_way():
+    """A package imports only itself and the packages before it in PACKAGES."""
+    bad = []
+    for name, tree in MODULES.items():
+        mine = PACKAGES.index(name.split(".")[0])
+        for dep, _, line in _imports(name, tree):
+            if PACKAGES.index(dep.split(".")[0]) > mine:
+                bad.append(f"{name}:{line} imports {dep}")
+    assert not bad, "imports against sim -> intent -> control -> scenarios: " + "; ".join(bad)
