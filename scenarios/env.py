@@ -19,14 +19,22 @@ estimator, and the agent, not the commit rule, decides. One step = one incoming 
 * Reward: minus the simulated seconds each step spans (the first step also counts the time
   before the first frame arrived, so a success returns -completion_s), and ``-failure_penalty``
   more when the pick fails.
+* Info: ``trial`` (the episode's trial index), ``phase``, ``t_s``, ``frames_read``, ``committed``
+  (the perceived cup headed for, -1 before any commit), ``confirmed``, ``action_ignored``, once
+  the confirmation has arrived ``confirmation_arrived_s``, and once the episode is over
+  ``episode``, its report (docs/episode-format.md). A key keeps one type, as vector
+  environments need (they stack each key of their environments' infos into one array).
 * Terminated when the confirmed cup is lifted or the pick fails (the confirmation crosses the
   same channel as in the scenario); truncated after ``max_episode_s``.
 
-``reset(seed=i)`` runs trial i of ``python -m scenarios.pickup --seed <seed>`` (a fresh reach
-of ``user``, or recording i modulo their number with ``recordings=``); the same seed gives the
-same episode. Keyword arguments: any :class:`scenarios.config.PickupConfig` field
-(``estimator``, ``latency_ms``, ``affordance``, ``serial_planning``, ...), ``recordings`` also as
-a list of trial dicts, ``max_cups``, ``failure_penalty``.
+Gymnasium's semantics: ``reset(seed=s)`` seeds the environment's own random generator
+(``np_random``), from which each reset without a trial draws the episode's trial: a fresh reach
+of ``user`` (trial k of ``python -m scenarios.pickup --seed <seed>``, k drawn) or one of the
+``recordings``; the same seed gives the same sequence of episodes. ``reset(options={"trial": i})``
+runs trial i itself (recording i modulo their number with ``recordings=``), whatever the
+generator. Keyword arguments: any :class:`scenarios.config.PickupConfig` field (``estimator``,
+``latency_ms``, ``affordance``, ``serial_planning``, ...), ``recordings`` also as a list of trial
+dicts, ``max_cups``, ``failure_penalty``.
 """
 
 from __future__ import annotations
@@ -138,12 +146,7 @@ class TeleopPickupEnv(gym.Env):
         from scenarios.episode import PickupEpisode
 
         super().reset(seed=seed)
-        if seed is not None:
-            index = int(seed)
-        else:  # the next trial of the seeded sequence
-            index = int(self.np_random.integers(len(self.recordings) if self.recordings else 2**31 - 1))
-        if self.recordings is not None:
-            index %= len(self.recordings)
+        index = self._trial_index(options)
         self._close_episode()
         self.episode = PickupEpisode(self._trial(index), index, "proactive", self.cfg, self.models, decide=False)
         self._t_rewarded, self._final, self._joints, self._needs_reset = 0.0, None, None, False
@@ -153,6 +156,20 @@ class TeleopPickupEnv(gym.Env):
         if self.episode.done:  # (nothing to pick: the first step reports the failure)
             self._end()
         return self._observation(), self._info(action_ignored=False)
+
+    def _trial_index(self, options: dict | None) -> int:
+        """``options["trial"]``, else a trial drawn from the environment's generator."""
+        unknown = sorted(set(options or {}) - {"trial"})
+        if unknown:
+            raise ValueError(f"TeleopPickupEnv.reset: unknown option {', '.join(map(repr, unknown))} (only 'trial')")
+        trial = (options or {}).get("trial")
+        if trial is None:
+            index = int(self.np_random.integers(len(self.recordings) if self.recordings else 2**31 - 1))
+        elif isinstance(trial, int | np.integer) and trial >= 0:
+            index = int(trial)
+        else:
+            raise ValueError(f"TeleopPickupEnv.reset: options['trial'] must be an integer >= 0, got {trial!r}")
+        return index % len(self.recordings) if self.recordings is not None else index
 
     def step(self, action):
         if self.episode is None or self._needs_reset:
@@ -246,9 +263,12 @@ class TeleopPickupEnv(gym.Env):
 
     def _info(self, action_ignored: bool) -> dict:
         ep = self.episode
-        info = {"phase": ep.session.phase if ep.session is not None else "idle", "t_s": float(ep.scene.t_s),
-                "frames_read": ep.frames_read, "committed": ep.committed, "confirmed": ep.confirmed,
-                "confirmation_arrived_s": ep.ep.get("confirmation_arrived_s"), "action_ignored": action_ignored}
+        info = {"trial": ep.trial_index, "phase": ep.session.phase if ep.session is not None else "idle",
+                "t_s": float(ep.scene.t_s),
+                "frames_read": ep.frames_read, "committed": -1 if ep.committed is None else ep.committed,
+                "confirmed": ep.confirmed, "action_ignored": action_ignored}
+        if ep.ep.get("confirmation_arrived_s") is not None:
+            info["confirmation_arrived_s"] = float(ep.ep["confirmation_arrived_s"])
         if self._final is not None:
             info["episode"] = _copy(self._final)
         return info

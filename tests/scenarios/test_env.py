@@ -89,7 +89,7 @@ def _without_wall(ep: dict) -> dict:
 
 
 def test_the_rule_as_a_policy_gives_the_scenarios_episode(trial):
-    """reset(seed=0) is trial 0 of ``python -m scenarios.pickup --seed 0``; the proactive rule
+    """reset(options={"trial": 0}) is trial 0 of ``python -m scenarios.pickup --seed 0``; the proactive rule
     over the environment gives that trial's proactive episode, completion time and all."""
     env = gymnasium.make("scenarios:TeleopPickup-v0", serial_planning=True)
     try:
@@ -97,7 +97,7 @@ def test_the_rule_as_a_policy_gives_the_scenarios_episode(trial):
         confirmed = []
         models.estimator.confirmed = confirmed.append  # the optional hook: told the confirmed cup
         rule = ProactiveRule(cfg.th_target, cfg.commit_frames)
-        obs, info = env.reset(seed=0)
+        obs, info = env.reset(options={"trial": 0})
         assert np.array_equal(env.unwrapped.episode.trial["hand_depth_mm"], trial["hand_depth_mm"])
         ret, steps, over = 0.0, 0, False
         while not over:
@@ -113,3 +113,39 @@ def test_the_rule_as_a_policy_gives_the_scenarios_episode(trial):
     assert ret == pytest.approx(-by_env["completion_s"])  # each step costs the simulated time it spans
     assert steps >= cfg.ien_frames
     assert confirmed == [by_env["target_perceived"]] * 2
+
+
+def test_the_seed_seeds_the_generator_and_options_name_the_trial():
+    """Gymnasium's semantics: ``seed`` seeds the draws of the trials, ``options["trial"]`` names one."""
+    env = gymnasium.make("scenarios:TeleopPickup-v0", affordance="oracle", serial_planning=True)
+    try:
+        drawn = [env.reset(seed=7)[1]["trial"], env.reset()[1]["trial"]]
+        again = [env.reset(seed=7)[1]["trial"], env.reset()[1]["trial"]]
+        assert drawn == again and drawn[0] != drawn[1]  # the same seed, the same sequence of trials
+        assert env.reset(seed=8)[1]["trial"] != drawn[0]
+        obs, info = env.reset(seed=7, options={"trial": 2})
+        assert info["trial"] == 2  # whatever the seed
+        with pytest.raises(ValueError, match="trial"):
+            env.reset(options={"trial": -1})
+        with pytest.raises(ValueError, match="unknown option 'episode'"):
+            env.reset(options={"episode": 1})
+    finally:
+        env.close()
+
+
+def test_a_vector_of_two_environments_runs(trial):
+    def make():
+        return gymnasium.make("scenarios:TeleopPickup-v0", recordings=[trial], affordance="oracle",
+                              serial_planning=True)
+
+    envs = gymnasium.vector.SyncVectorEnv([make, make])
+    try:
+        obs, info = envs.reset(seed=0, options={"trial": 0})
+        assert obs["frame"].shape == (2, *trial["hand_depth_mm"].shape[1:]) and list(info["trial"]) == [0, 0]
+        for actions in ([0, 0], [1, 0], [0, 2]):
+            obs, reward, terminated, truncated, info = envs.step(np.array(actions))
+            assert reward.shape == (2,) and (reward < 0).all() and not terminated.any() and not truncated.any()
+        assert envs.observation_space["probabilities"].shape == (2, 3)
+        assert envs.single_observation_space.contains({k: v[0] for k, v in obs.items()})
+    finally:
+        envs.close()
