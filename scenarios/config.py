@@ -52,6 +52,7 @@ class PickupConfig:
     json: Path | None = None
     video: Path | None = None
     plot: Path | None = None
+    rerun: Path | None = None  # the run as one Rerun recording (.rrd; scenarios.rerun_log, extra [viz])
     gui: bool = False
 
     def modes(self) -> list[str]:

@@ -41,6 +41,7 @@ from scenarios.episode import Models, run_episode
 from scenarios.jsonable import json_default
 from scenarios.media import EpisodeLog, VideoWriter, plot_episode
 from scenarios.report import format_blocks, format_table, summary_of
+from scenarios.rerun_log import chain
 from sim.cli import OneLineArgumentParser
 
 
@@ -131,16 +132,10 @@ def estimator_help() -> str:
             "(reset(perception), step(frame) -> per-cup probabilities; intent.estimators), built with no arguments")
 
 
-def parse_args(argv: list[str] | None = None) -> PickupConfig:
-    ap = OneLineArgumentParser(prog="python -m scenarios.pickup",
-                        description="Tele-operated cup pickup: proactive (IEN) vs reactive, with the time saved.")
-    d = PickupConfig()
-    for m in MODES:
-        ap.add_argument(f"--{m}", action="store_true", help=f"run the {m} mode")
-    ap.add_argument("--compare", action="store_true", help="run the chosen modes (default all four) on the same trials")
-    ap.add_argument("--no-baseline", action="store_true",
-                    help="run the one chosen mode alone (by default reactive runs after it on the same trials, "
-                         "for the time saved)")
+def add_setting_flags(ap, d: PickupConfig | None = None) -> None:
+    """The flags of every episode setting and of the run's outputs that ``scenarios.live`` shares
+    (one definition: its parser adds these, then its own)."""
+    d = d or PickupConfig()
     ap.add_argument("--trials", type=int, default=d.trials)
     ap.add_argument("--seed", type=int, default=d.seed)
     ap.add_argument("--estimator", default=d.estimator, metavar="NAME|module:Class", help=estimator_help())
@@ -159,8 +154,6 @@ def parse_args(argv: list[str] | None = None) -> PickupConfig:
     ap.add_argument("--th-target", type=float, default=d.th_target)
     ap.add_argument("--latency-ms", type=float, default=d.latency_ms)
     ap.add_argument("--jitter-ms", type=float, default=d.jitter_ms)
-    ap.add_argument("--recordings", type=Path, default=None, help="a trial .npz or a folder of them")
-    ap.add_argument("--user", default=d.user, help="simulated user for fresh reaches")
     ap.add_argument("--ien-frames", type=int, default=d.ien_frames)
     ap.add_argument("--ien-horizon-frames", type=int, default=d.ien_horizon_frames,
                     help="at most this many past frames behind each estimate (IEN training window); 0 = unbounded")
@@ -170,11 +163,33 @@ def parse_args(argv: list[str] | None = None) -> PickupConfig:
     ap.add_argument("--serial-planning", action="store_true",
                     help="plan in this process only (default with the IEN: a second process plans the cups ahead; same plans)")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd",
+                    help="write the run as one Rerun recording (one timeline per episode; pip install -e '.[viz]'; "
+                         "open it with: rerun FILE.rrd)")
+
+
+def config_from_args(ns) -> PickupConfig:
+    """The PickupConfig of parsed flags (a field with no flag in ``ns`` keeps its default)."""
+    return PickupConfig(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(PickupConfig) if hasattr(ns, f.name)})
+
+
+def parse_args(argv: list[str] | None = None) -> PickupConfig:
+    ap = OneLineArgumentParser(prog="python -m scenarios.pickup",
+                        description="Tele-operated cup pickup: proactive (IEN) vs reactive, with the time saved.")
+    d = PickupConfig()
+    for m in MODES:
+        ap.add_argument(f"--{m}", action="store_true", help=f"run the {m} mode")
+    ap.add_argument("--compare", action="store_true", help="run the chosen modes (default all four) on the same trials")
+    ap.add_argument("--no-baseline", action="store_true",
+                    help="run the one chosen mode alone (by default reactive runs after it on the same trials, "
+                         "for the time saved)")
+    add_setting_flags(ap, d)
+    ap.add_argument("--recordings", type=Path, default=None, help="a trial .npz or a folder of them")
+    ap.add_argument("--user", default=d.user, help="simulated user for fresh reaches")
     ap.add_argument("--video", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
     ap.add_argument("--gui", action="store_true", help="PyBullet GUI (only where a display exists)")
-    ns = ap.parse_args(argv)
-    return PickupConfig(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(PickupConfig)})
+    return config_from_args(ap.parse_args(argv))
 
 
 def _check_writable(path: Path | None, flag: str) -> None:
@@ -213,14 +228,17 @@ def save_adapt_state(models: Models, cfg: PickupConfig) -> None:
         raise PickupError(f"--save-adapt-state {cfg.save_adapt_state}: {exc}") from None
 
 
-def run(cfg: PickupConfig) -> dict:
-    cfg.validate()
-    for path, flag in ((cfg.json, "--json"), (cfg.video, "--video"), (cfg.plot, "--plot")):
-        _check_writable(path, flag)
-    _check_state_folder(cfg.save_adapt_state)
-    models = load_models(cfg)
-    trials = load_trials(cfg)
+def open_rerun(cfg: PickupConfig):
+    """``--rerun``: the run's Rerun recording (scenarios.rerun_log), checked before any work; else None."""
+    if cfg.rerun is None:
+        return None
+    from scenarios.rerun_log import RerunLog
 
+    return RerunLog(cfg.rerun)
+
+
+def run_trials(cfg: PickupConfig, models: Models, trials: list[dict], rerun=None) -> list[dict]:
+    """Every mode on every trial, in order; each episode's line printed as it ends."""
     modes = cfg.modes()
     shown_mode = shown_mode_of(modes)
     episodes = []
@@ -230,19 +248,41 @@ def run(cfg: PickupConfig) -> dict:
             # PickExecutor), so a trial's result does not depend on the order or on the others
             # (but for ien-adaptive's estimate: each mode's learns from its trials before)
             first = i == 0 and mode == shown_mode
-            log = EpisodeLog() if first and (cfg.plot or cfg.video) else None
+            log = EpisodeLog() if (first and (cfg.plot or cfg.video)) or rerun is not None else None
             video = VideoWriter(cfg.video, trial, log=log, mode=mode, th_target=cfg.th_target) \
                 if first and cfg.video else None
+            shown = None if rerun is None else rerun.episode(trial, i, mode, cfg.th_target, log=log)
             try:
-                ep = run_episode(trial, i, mode, cfg, models, log=log, frame_callback=video)
+                ep = run_episode(trial, i, mode, cfg, models, log=log, frame_callback=chain(video, shown))
             finally:
                 if video is not None:
                     video.close()
             ep["th_target"] = cfg.th_target
+            if shown is not None:
+                shown.end(ep)
             episodes.append(ep)
             print(episode_line(ep), flush=True)
-            if log is not None and cfg.plot:
+            if first and log is not None and cfg.plot:
                 plot_episode(log, ep, cfg.plot)
+    return episodes
+
+
+def run(cfg: PickupConfig) -> dict:
+    cfg.validate()
+    for path, flag in ((cfg.json, "--json"), (cfg.video, "--video"), (cfg.plot, "--plot")):
+        _check_writable(path, flag)
+    _check_state_folder(cfg.save_adapt_state)
+    rerun = open_rerun(cfg)
+    try:
+        models = load_models(cfg)
+        trials = load_trials(cfg)
+        episodes = run_trials(cfg, models, trials, rerun)
+    except BaseException:
+        if rerun is not None:
+            rerun.close(ok=False)  # nothing half-written
+        raise
+    if rerun is not None:
+        rerun.close()
     if models is not None:  # (None: the tests' stand-in models)
         models.finish()  # the sessions' last confirmed reaches learnt (ien-adaptive)
     if cfg.save_adapt_state is not None:

@@ -1,0 +1,262 @@
+"""Live tele-operation: a person's hand (a depth camera, a webcam, or a recording at its own pace)
+drives the simulated robot in real time, watched on a web page.
+
+    python -m scenarios.live --source SPEC [--mode proactive|hedge|reactive] [every setting flag of
+        scenarios.pickup] [--trials N] [--seed S] [--save DIR] [--port P] [--host H] [--json OUT]
+        [--rerun FILE.rrd] [--no-server] [--view-fps F]
+
+SPEC: ``realsense``, ``webcam[:N]``, or a recording ``FILE.npz`` / ``DIR`` (``scenarios.live_sources``).
+Each trial is one episode of the chosen mode (``scenarios.live_episode``: the simulation's clock
+follows the wall clock; the estimator steps on each frame as it arrives). A recording source runs
+its trials one after another (``--trials N``: the first N by name) and the run then ends by itself;
+a camera's trials start with the page's "next trial" button and end when the user's confirmed
+cup is lifted (its "confirm cup k" buttons), until ``--trials N`` or Ctrl-C. The page is at
+http://127.0.0.1:P (``--port``, default 8765; ``--host`` to listen elsewhere). ``--save DIR`` writes
+each trial as a recording (``docs/recording-format.md``) that ``scenarios.pickup --recordings DIR``
+replays; ``--json`` is ``scenarios.pickup``'s, each episode with its ``live`` figures (lag in camera
+frames, frame-to-command latency); ``--rerun`` writes the run as one Rerun recording.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from scenarios.config import PickupConfig, PickupError
+from scenarios.jsonable import json_default
+from scenarios.live_episode import LagMeter, LiveEpisode, run_paced
+from scenarios.live_server import LiveHub, LiveServer, bind, require_web
+from scenarios.live_sources import parse_source, recording_of
+from scenarios.live_view import LiveView
+from scenarios.media import EpisodeLog
+from scenarios.pickup import add_setting_flags, config_from_args, episode_line, load_models, open_rerun
+from scenarios.report import format_table, summary_of
+from sim.cli import OneLineArgumentParser, check_output_dir, fail, non_negative_int, positive_float
+
+PROG = "python -m scenarios.live"
+LIVE_MODES = ("proactive", "hedge", "reactive")
+
+
+@dataclass
+class LiveOptions:
+    """The flags of ``scenarios.live`` that ``PickupConfig`` has not."""
+
+    source: str
+    mode: str = "proactive"
+    save: Path | None = None
+    port: int = 8765
+    host: str = "127.0.0.1"
+    no_server: bool = False
+    view_fps: float = 4.0
+    trials: int | None = None  # None: every recording, or until stopped (a camera)
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[PickupConfig, LiveOptions]:
+    ap = OneLineArgumentParser(prog=PROG, description="Live tele-operation of the simulated robot, on a web page.")
+    ap.add_argument("--source", required=True, metavar="SPEC",
+                    help="realsense, webcam[:N], or a recording FILE.npz / DIR played as if live")
+    ap.add_argument("--mode", choices=LIVE_MODES, default="proactive")
+    add_setting_flags(ap)  # scenarios.pickup's settings (--estimator, --latency-ms, --th-target, ...)
+    ap.set_defaults(trials=None)
+    ap.add_argument("--save", type=Path, default=None, metavar="DIR", help="write each trial as a recording here")
+    ap.add_argument("--port", type=non_negative_int, default=8765, help="the page's port (0: any free one)")
+    ap.add_argument("--host", default="127.0.0.1", help="the address the page listens on (default loopback only)")
+    ap.add_argument("--no-server", action="store_true", help="no page (a recording source runs headless)")
+    ap.add_argument("--view-fps", type=positive_float, default=4.0,
+                    help="the page's images per second of wall time (rendering costs the simulation's thread)")
+    ns = ap.parse_args(argv)
+    if ns.trials is not None and ns.trials < 1:
+        ap.error("--trials must be >= 1")
+    opts = LiveOptions(source=ns.source, mode=ns.mode, save=ns.save, port=ns.port, host=ns.host,
+                       no_server=ns.no_server, view_fps=ns.view_fps, trials=ns.trials)
+    ns.trials = ns.trials or 1  # (PickupConfig's count: the live run counts its own)
+    cfg = config_from_args(ns)
+    setattr(cfg, opts.mode, True)
+    cfg.no_baseline = True
+    return cfg, opts
+
+
+# ----------------------------------------------------------------------------- checks before any work
+def check_outputs(cfg: PickupConfig, opts: LiveOptions) -> None:
+    from sim.cli import check_output_file
+
+    try:
+        if cfg.json is not None:
+            check_output_file(cfg.json, "--json")
+        if opts.save is not None:
+            check_output_dir(opts.save, "--save")
+    except ValueError as exc:
+        raise PickupError(str(exc)) from None
+
+
+def check_modality(models, cfg: PickupConfig, source) -> None:
+    """A colour-only camera needs an estimator that reads colour; a camera's trials have no target
+    known in advance, so the estimators told the target cannot run on one."""
+    if cfg.modes()[0] == "reactive":  # (reads no estimate)
+        return
+    est = models.estimator_for(cfg.modes()[0])
+    modality = getattr(est, "modality", "depth")
+    if source.kind == "camera" and modality == "depth" and "depth" not in source.camera.modalities:
+        raise PickupError(f"--source {source.camera.name} gives colour only, and --estimator {cfg.estimator} reads "
+                          "depth: give an RGB checkpoint (e.g. --checkpoint checkpoints/rgb-hand-ao)")
+    if source.kind == "camera" and getattr(est, "needs_target", False):
+        raise PickupError(f"--estimator {cfg.estimator} is told the target, which a live camera trial does not know")
+
+
+# ----------------------------------------------------------------------------- one trial
+def run_trial(i: int, trial: dict, source, cfg: PickupConfig, opts: LiveOptions, models, hub: LiveHub,
+              rerun, base: dict) -> dict:
+    mode = cfg.modes()[0]
+    log = EpisodeLog() if rerun is not None else None
+    shown = None if rerun is None else rerun.episode(trial, i, mode, cfg.th_target, log=log)
+    episode = LiveEpisode(trial, i, mode, cfg, models, target_known=source.has_reach_end, log=log,
+                          frame_callback=shown)
+    fps = float(trial["fps"])
+    meter = LagMeter(fps)
+    try:
+        hub.update(**base, status="preparing", trial=i, phase="idle", probs=None, events=[], can_confirm=False,
+                   waiting_next=False)
+        if episode.start():
+            feed = source.feed(trial)
+            view = LiveView(hub, episode, trial, meter, opts.view_fps, {**base, "trial": i,
+                            "can_confirm": not source.has_reach_end}, time.perf_counter)
+            episode.on_estimate = view.estimate
+            try:
+                run_paced(episode, feed, meter, on_tick=lambda now, lag: _on_tick(now, lag, episode, feed, view,
+                                                                                  hub, shown))
+            finally:
+                feed.close()
+        ep = episode.finish()
+    finally:
+        episode.close()
+    ep["th_target"] = cfg.th_target
+    ep["live"] = {"source": opts.source, **meter.report(), "prepare_wall_s": round(episode.prepare_wall_s, 3)}
+    if shown is not None:
+        shown.hand_frames(trial)
+        shown.end(ep)
+    return ep
+
+
+def _on_tick(now: float, lag: float, episode: LiveEpisode, feed, view: LiveView, hub: LiveHub, shown) -> None:
+    command = hub.command()
+    if command is not None and command[0] == "confirm" and not episode.target_known and not episode.confirm_sent:
+        try:
+            episode.set_target(int(command[1]))
+            feed.confirm(now)
+        except PickupError as exc:
+            hub.update(message=str(exc))
+    if shown is not None and not episode.target_known:
+        shown.hand_frames(episode.trial)
+    view(now, lag)
+
+
+def save_trial_of(opts: LiveOptions, i: int, trial: dict, ep: dict, source) -> Path:
+    from sim.recording import RecordingError, save_trial
+
+    path = opts.save / f"trial_{i:05d}.npz"
+    try:
+        if source.kind == "camera":
+            trial = recording_of({**trial, "confirmation_sent_s": ep.get("confirmation_sent_s", trial["t_s"][-1])})
+        return save_trial(path, trial)
+    except (RecordingError, OSError) as exc:
+        raise PickupError(f"--save {path}: {exc}") from None
+
+
+def completed_row(ep: dict) -> dict:
+    live = ep["live"]["lag_frames"]
+    commit = f"{ep['commit_s']:.2f} s (frame {ep['commit_frame']})" if ep.get("commit_s") is not None else "-"
+    return {"trial": ep["trial"], "mode": ep["mode"], "completion_s": ep["completion_s"], "commit": commit,
+            "lag": f"{live['median']:.2f} / {live['max']:.2f}", "result": "ok" if ep["success"] else ep["reason"][:60]}
+
+
+# ----------------------------------------------------------------------------- the session
+def wait_for_next(hub: LiveHub) -> None:
+    """A camera's next trial starts with the page's button (Ctrl-C ends the session)."""
+    hub.update(status="waiting for next trial", waiting_next=True)
+    while True:
+        command = hub.command()
+        if command is not None and command[0] == "next":
+            return
+        time.sleep(0.05)
+
+
+def run_session(cfg: PickupConfig, opts: LiveOptions, source, models, hub: LiveHub, rerun) -> list[dict]:
+    n = source.n_trials(opts.trials)
+    mode = cfg.modes()[0]
+    base = {"source": opts.source, "mode": mode, "th_target": cfg.th_target}
+    completed, episodes = [], []
+    i = 0
+    while n is None or i < n:
+        if source.kind == "camera":
+            wait_for_next(hub)
+        trial = source.trial(i)
+        ep = run_trial(i, trial, source, cfg, opts, models, hub, rerun, base)
+        episodes.append(ep)
+        if opts.save is not None:
+            save_trial_of(opts, i, trial, ep, source)
+        completed.append(completed_row(ep))
+        live = ep["live"]
+        print(f"{episode_line(ep)}  lag median {live['lag_frames']['median']:.2f} max {live['lag_frames']['max']:.2f} "
+              f"frames, frame-to-command median {live['frame_to_command_ms']['median']} ms", flush=True)
+        hub.update(status="trial done", completed=completed, waiting_next=False)
+        i += 1
+    hub.update(status="session over", completed=completed, waiting_next=False)
+    return episodes
+
+
+def run(cfg: PickupConfig, opts: LiveOptions, ready=None) -> dict:
+    """The live session; ``ready(url)`` is called once the page serves (None: no page)."""
+    cfg.validate()
+    check_outputs(cfg, opts)
+    if not opts.no_server:
+        require_web()
+    source = parse_source(opts.source, cfg.seed)
+    server = rerun = None
+    ok = False
+    try:
+        sock = None if opts.no_server else bind(opts.host, opts.port)
+        rerun = open_rerun(cfg)
+        models = load_models(cfg)
+        check_modality(models, cfg, source)
+        hub = LiveHub()
+        if sock is not None:
+            server = LiveServer(hub, sock)
+            print(f"live page: {server.url}", flush=True)
+        if ready is not None:
+            ready(server.url if server is not None else None)
+        episodes = run_session(cfg, opts, source, models, hub, rerun)
+        ok = True
+    finally:
+        if rerun is not None:
+            rerun.close(ok=ok)
+        if server is not None:
+            server.stop()
+        source.close()
+    models.finish()
+    summary = summary_of(episodes)
+    result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
+              "live": dataclasses.asdict(opts) | {"save": str(opts.save) if opts.save else None},
+              "modes": summary, "episodes": episodes}
+    print()
+    print(format_table(summary))
+    if cfg.json is not None:
+        cfg.json.write_text(json.dumps(result, indent=2, default=json_default))
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        cfg, opts = parse_args(argv)
+        run(cfg, opts)
+    except PickupError as exc:
+        return fail(PROG, exc)
+    except KeyboardInterrupt:
+        return fail(PROG, "stopped (Ctrl-C)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

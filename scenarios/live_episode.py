@@ -1,0 +1,181 @@
+"""One pickup episode in real time: the simulation's clock follows the wall clock.
+
+:class:`LiveEpisode` is :class:`scenarios.episode.PickupEpisode` whose user-side messages (hand
+frames, the confirmation) are not known in advance: a live source hands them over as they
+happen (:meth:`LiveEpisode.send`), each stamped with its own time since the trial started, and
+they cross the same latency channel (same seed, fed in the same order) -- so a recording played
+as the live source gives the simulated timeline ``scenarios.pickup --recordings`` gives; only
+the pacing differs. :func:`run_paced` ticks it no faster than the wall clock and measures how far
+the simulation falls behind (:class:`LagMeter`).
+
+Before the clock starts (t = 0, the user may begin to reach) the robot plans each perceived
+cup's predicted grasp from rest (the rest plans the plan-ahead worker would make during the
+reach; the same plans, ``control.goals``), so the commit does not wait for the planner.
+A re-target or a confirmation of a goal not planned ahead still plans in the loop (planning is
+not charged to simulated time, as in ``scenarios.pickup``): the simulation then falls behind for
+that long and catches up afterwards, and the report says so.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from scenarios.channel import LatencyChannel
+from scenarios.config import PickupError
+from scenarios.episode import PickupEpisode
+
+BEHIND_FRAMES = 1.0  # the page and the report say "behind" past this lag
+
+
+@dataclass
+class LagMeter:
+    """Lag (wall clock minus simulated clock) at each estimator step and each tick, and the
+    frame-to-command latency: from a frame's release by the source to the end of the control
+    tick that acted on its estimate (the channel's simulated latency included)."""
+
+    fps: float
+    frame_lag_s: list[float] = field(default_factory=list)
+    frame_to_command_s: list[float] = field(default_factory=list)
+    tick_lag_max_s: float = 0.0
+    behind: list[tuple[float, float]] = field(default_factory=list)  # (simulated s, lag frames) when it first passes 1 frame
+    _was_behind: bool = False
+
+    def tick(self, sim_t: float, lag_s: float) -> None:
+        self.tick_lag_max_s = max(self.tick_lag_max_s, lag_s)
+        now_behind = lag_s * self.fps > BEHIND_FRAMES
+        if now_behind and not self._was_behind:
+            self.behind.append((round(sim_t, 3), round(lag_s * self.fps, 2)))
+        self._was_behind = now_behind
+
+    def frame(self, lag_s: float, to_command_s: float) -> None:
+        self.frame_lag_s.append(lag_s)
+        self.frame_to_command_s.append(to_command_s)
+
+    def lag_frames_now(self, lag_s: float) -> float:
+        return lag_s * self.fps
+
+    def report(self) -> dict:
+        lag = np.asarray(self.frame_lag_s) * self.fps
+        f2c = np.asarray(self.frame_to_command_s) * 1000.0
+        med = float(np.median(lag)) if len(lag) else 0.0
+        mx = float(np.max(lag)) if len(lag) else 0.0
+        return {"fps": self.fps, "frames": int(len(lag)),
+                "lag_frames": {"median": round(med, 3), "p95": round(float(np.percentile(lag, 95)), 3) if len(lag) else 0.0,
+                               "max": round(mx, 3)},
+                "tick_lag_max_frames": round(self.tick_lag_max_s * self.fps, 3),
+                "frame_to_command_ms": {"median": round(float(np.median(f2c)), 1) if len(f2c) else None,
+                                        "max": round(float(np.max(f2c)), 1) if len(f2c) else None},
+                "frames_behind": int(np.sum(lag > BEHIND_FRAMES)),
+                "fell_behind_at": self.behind[:20],
+                "kept_pace": bool(med <= 1.0 and mx <= 3.0)}
+
+
+class LiveEpisode(PickupEpisode):
+    """A pickup episode fed by a live source. ``target_known``: the trial says which cup the user
+    wants (a recording); else the user confirms a cup on the page (:meth:`set_target`)."""
+
+    def __init__(self, trial: dict, trial_index: int, mode: str, cfg, models, target_known: bool = True,
+                 log=None, frame_callback=None):
+        super().__init__(trial, trial_index, mode, cfg, models, log=log, frame_callback=frame_callback)
+        self.target_known = target_known
+        self.commits: list[tuple[int, str]] = []  # every commit and re-target before the confirmation
+        self.confirm_sent = False
+        self.sent_frames = 0
+        self.release_s: dict[int, float] = {}  # frame -> its time stamp (its release since t = 0)
+        self.prepare_wall_s = 0.0
+        self.on_estimate = None  # callable(k, arrival_s, probs), e.g. the page and the Rerun log
+
+    def start(self) -> bool:
+        frames = self.trial["t_s"]
+        if not self.target_known:  # (a camera trial has no frame yet: start()'s reach end reads one stand-in)
+            self.trial["t_s"] = [0.0]
+        try:
+            if not super().start():
+                return False
+        finally:
+            self.trial["t_s"] = frames
+        cfg = self.cfg
+        # the channel of scenarios.episode, empty: messages are sent as the source releases them
+        self.channel = LatencyChannel(cfg.latency_ms, cfg.jitter_ms, seed=hash((cfg.seed, self.trial_index)) % 2**32)
+        t0 = time.perf_counter()
+        for cup in self.seen:  # the rest plans, before t = 0 (the plan-ahead worker's job, done first)
+            self.session.rest_plan(cup, self.percept.grasp_affordance[cup])
+        self.ahead_goals = []  # (no worker: the plans are there)
+        self.prepare_wall_s = time.perf_counter() - t0
+        return True
+
+    # ------------------------------------------------------------------ what the source sends
+    def send(self, t_sent: float, message: tuple) -> None:
+        """A user-side message at its time stamp (s since t = 0), in the order they happen:
+        ``("frame", k)`` (hand frame k of the trial, already stored there) or ``("confirm",)``."""
+        if message[0] == "frame":
+            k = message[1]
+            if self.estimator is None or k >= self.cfg.ien_frames:
+                return  # (the estimator reads the first ien_frames frames; reactive reads none)
+            self.release_s[k] = t_sent
+            self.sent_frames += 1
+            self.channel.send(t_sent, ("frame", k))
+        elif message[0] == "confirm" and not self.confirm_sent:
+            self.confirm_sent = True
+            self.ep["confirmation_sent_s"] = float(t_sent)
+            self.channel.send(t_sent, ("confirm", self.confirmed_cup, self.confirmed_grasp))
+
+    def set_target(self, perceived_cup: int) -> None:
+        """The user confirmed perceived cup ``perceived_cup`` on the page (no target known in
+        advance): the ground truth of the report is the true cup there, with the user's grasp
+        rule (``sim.user.grasp_type_for``); the commits made so far are scored against it."""
+        from sim.user import grasp_type_for
+
+        if not 0 <= perceived_cup < len(self.percept.estimates) or self.percept.estimates[perceived_cup] is None:
+            raise PickupError(f"confirm cup {perceived_cup}: the robot perceived no such cup")
+        est = np.asarray(self.percept.estimates[perceived_cup].position_m, float)
+        true = int(np.argmin([np.linalg.norm(c.position_m[:2] - est[:2]) for c in self.scene.cups]))
+        obs = self.trial
+        grasp = grasp_type_for(self.scene.cups[true], obs["robot_world_T_camera"], obs["affordance"], obs["cup_instance"])
+        self.trial["target_index"], self.trial["grasp_type"] = true, grasp
+        self.confirmed_cup, self.confirmed_grasp = int(perceived_cup), grasp
+        self.ep.update(target=true, grasp_type=grasp, target_perceived=int(perceived_cup))
+        self.ep["wrong_commits"] = sum(1 for c in self.commits if c != (self.confirmed_cup, grasp))
+
+    # ------------------------------------------------------------------ hooks on the episode's own steps
+    def commit(self, cup: int, frame: int | None) -> None:
+        if self.committed != cup:
+            self.commits.append((cup, self.percept.grasp_affordance[cup]))
+        super().commit(cup, frame)
+
+    def on_frame(self, k: int, arrival_s: float) -> None:
+        super().on_frame(k, arrival_s)
+        if self.on_estimate is not None:
+            self.on_estimate(k, arrival_s, self.probs)
+
+
+def run_paced(episode: LiveEpisode, feed, meter: LagMeter, on_tick=None, clock=time.perf_counter,
+              stop=None) -> float:
+    """Ticks ``episode`` (started) to its end no faster than the wall clock from now (t = 0),
+    handing it what ``feed`` releases (``feed.poll(now_s)`` -> [(t_sent_s, message)]); ``on_tick(now_s,
+    lag_s)`` after each tick; ``stop()`` True ends it early. Returns the wall time t = 0 was."""
+    t0 = clock()
+    feed.start(t0)
+    while True:
+        now = clock() - t0
+        for t_sent, message in feed.poll(now):
+            episode.send(t_sent, message)
+        ahead = float(episode.scene.t_s) - now
+        if ahead > 0:  # the simulation is ahead of the wall clock: wait for it
+            time.sleep(min(ahead, 0.002))
+            continue
+        read = episode.frames_read
+        sim_t = float(episode.scene.t_s)
+        done = episode.tick()
+        after = clock() - t0
+        lag = after - sim_t
+        meter.tick(sim_t, lag)
+        if episode.frames_read > read:
+            meter.frame(lag, after - episode.release_s.get(episode.frames_read - 1, sim_t))
+        if on_tick is not None:
+            on_tick(after, lag)
+        if done or (stop is not None and stop()):
+            return t0

@@ -1,0 +1,105 @@
+"""What the live page shows, made in the simulation's thread: the state and the images.
+
+:class:`LiveView` is called after each control tick (``scenarios.live_episode.run_paced``'s
+``on_tick``). It keeps the episode's events (``scenarios.live_events``), publishes the state to
+the :class:`scenarios.live_server.LiveHub` about 10 times a second of wall time, and -- only while a
+page watches -- renders the images ``view_fps`` times a second: the HMD's stereo pair side by side
+(what the operator looks at), a third-person view of the robot (``scenarios.media``'s camera, at
+320 x 240) and the user's hand view. Rendering costs the simulation's thread time (TinyRenderer:
+tens of ms a view), so it is paced by wall time, not by ticks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenarios.live_events import EventTracker
+from scenarios.media import (
+    HAND_FAR_MM,
+    HAND_NEAR_MM,
+    THIRD_PERSON_EYE_M,
+    THIRD_PERSON_FOV_V_DEG,
+    THIRD_PERSON_LOOK_M,
+    look_at,
+)
+
+STATE_EVERY_S = 0.1
+THIRD_PERSON_VIEW = (320, 240)
+
+
+def hand_view(depth_mm: np.ndarray | None, rgb: np.ndarray | None, size=(240, 180)) -> np.ndarray:
+    """The hand frame as the page shows it (RGB): depth as a colour ramp over the hand's range,
+    else the colour frame."""
+    import cv2
+
+    if depth_mm is not None and np.any(depth_mm):
+        mm = np.asarray(depth_mm, np.float32)
+        near = np.clip((HAND_FAR_MM - mm) / (HAND_FAR_MM - HAND_NEAR_MM), 0, 1)
+        img = cv2.applyColorMap((near * 255).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1].copy()
+        img[mm <= 0] = 0
+    elif rgb is not None:
+        img = np.asarray(rgb, np.uint8)
+    else:
+        img = np.zeros((60, 80, 3), np.uint8)
+    return cv2.resize(img, size, interpolation=cv2.INTER_NEAREST)
+
+
+class LiveView:
+    """The page's view of one episode (``hub``: where it publishes)."""
+
+    def __init__(self, hub, episode, trial: dict, meter, view_fps: float, base_state: dict, clock):
+        from sim.camera import PinholeCamera
+
+        self.hub, self.episode, self.trial, self.meter = hub, episode, trial, meter
+        self.view_every_s = 1.0 / view_fps if view_fps > 0 else float("inf")
+        self.base, self.clock = base_state, clock
+        self.events = EventTracker()
+        self.probs: list[float] | None = None
+        self.frame_k = 0
+        self.lag_frames = 0.0
+        self.next_state = self.next_view = 0.0
+        self.camera = PinholeCamera(*THIRD_PERSON_VIEW, THIRD_PERSON_FOV_V_DEG)
+        self.world_T_camera = look_at(THIRD_PERSON_EYE_M, THIRD_PERSON_LOOK_M)
+
+    def estimate(self, k: int, arrival_s: float, probs) -> None:
+        self.probs = [round(float(p), 4) for p in probs]
+        self.frame_k = k + 1
+
+    def __call__(self, now_s: float, lag_s: float) -> None:
+        ep = self.episode
+        session = ep.session
+        if session is not None:
+            self.events.update(float(ep.scene.t_s), session)
+        self.lag_frames = self.meter.lag_frames_now(lag_s)
+        wall = self.clock()
+        if wall >= self.next_state:
+            self.next_state = wall + STATE_EVERY_S
+            self.hub.publish(self.state(now_s))
+        if self.hub.watching() and wall >= self.next_view:
+            self.next_view = wall + self.view_every_s
+            self.hub.publish_images(self.images(now_s))
+            self.next_view = max(self.next_view, self.clock() + 0.5 * self.view_every_s)  # (rendering took its time)
+
+    def state(self, now_s: float) -> dict:
+        ep = self.episode
+        session = ep.session
+        t = float(ep.scene.t_s)
+        return {**self.base, "status": "running", "t_s": round(t, 3), "wall_s": round(now_s, 3),
+                "phase": session.phase if session is not None else "idle",
+                "probs": self.probs, "frame": self.frame_k,
+                "lag_frames": round(self.lag_frames, 2), "behind": self.lag_frames > 1.0,
+                "frame_to_command_ms": round(1000 * self.meter.frame_to_command_s[-1], 1)
+                if self.meter.frame_to_command_s else None,
+                "events": [[round(te, 2), kind, text] for te, kind, text in self.events.events[-12:]],
+                "n_perceived": len(ep.percept.cup_bboxes_px) if getattr(ep, "percept", None) is not None else 0}
+
+    def images(self, now_s: float) -> dict[str, np.ndarray]:
+        from sim.camera import render
+
+        scene = self.episode.scene
+        hmd = scene.hmd_stereo()
+        third = render(scene.client, self.camera, self.world_T_camera, scene.lighting, segmentation=False)["rgb"]
+        t = self.trial["t_s"]
+        k = int(np.searchsorted(np.asarray(t, float), now_s, side="right")) - 1 if len(t) else -1
+        hand = hand_view(self.trial["hand_depth_mm"][k], self.trial["hand_rgb"][k]) if k >= 0 else hand_view(None, None)
+        return {"hmd": np.concatenate([hmd["left"], hmd["right"]], axis=1), "third": third, "hand": hand}

@@ -1,0 +1,181 @@
+"""Episodes as one Rerun recording (``--rerun FILE.rrd`` of ``scenarios.pickup`` and ``scenarios.live``).
+
+One recording per run; one timeline per episode (named ``trial_<i>_<mode>``: simulated seconds
+since the reach started) and, under the same name, that episode's entities:
+
+| entity | what |
+| --- | --- |
+| ``<ep>/world/robot/links`` | the robot's link origins (Points3D, labelled) |
+| ``<ep>/world/robot/skeleton`` | each link joined to its parent (LineStrips3D) |
+| ``<ep>/world/cups`` | the cups as cylinders at their true poses |
+| ``<ep>/robot_camera`` | the robot's head camera image (at reset, then every ``camera_every_ticks``) |
+| ``<ep>/hand/depth``, ``<ep>/hand/rgb`` | the user's hand frames at their own time stamps |
+| ``<ep>/probability/cup_<k>``, ``<ep>/probability/th_target`` | each perceived cup's probability at its estimate's arrival, and the threshold |
+| ``<ep>/events`` | commit, re-target, confirmation, grasp, lift (TextLog) |
+
+The 3-D state is logged every ``every_ticks`` control ticks (8: 30 Hz of simulated time). The file
+is written to ``.NAME.partial`` beside FILE and renamed into place when the run ends well, so a
+failed run leaves nothing half-written. Open it with ``rerun FILE.rrd`` (``pip install -e ".[viz]"``).
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from scenarios.config import PickupError
+from scenarios.live_events import EventTracker
+
+EXTRA_HINT = 'pip install -e ".[viz]"'
+
+
+def require_rerun():
+    """The ``rerun`` module; PickupError naming the extra when it is missing."""
+    try:
+        import rerun
+    except ImportError:
+        raise PickupError(f"--rerun needs rerun-sdk, which is not installed: {EXTRA_HINT}") from None
+    return rerun
+
+
+def episode_name(trial_index: int, mode: str) -> str:
+    return f"trial_{trial_index:03d}_{mode}"
+
+
+class RerunLog:
+    """The run's recording: :meth:`episode` per episode, :meth:`close` at the end (``ok=False``: dropped)."""
+
+    def __init__(self, path: Path, application_id: str = "teleop-intent"):
+        from sim.cli import check_output_file
+
+        self.rr = require_rerun()
+        try:
+            self.path = check_output_file(path, "--rerun", (".rrd",))
+        except ValueError as exc:
+            raise PickupError(str(exc)) from None
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.partial")
+        self.rec = self.rr.RecordingStream(application_id, recording_id=str(uuid.uuid4()))
+        self.rec.set_log_time_enabled(False)  # (only the episodes' simulated timelines)
+        self.rec.save(str(self.tmp))
+        self.closed = False
+
+    def episode(self, trial: dict, trial_index: int, mode: str, th_target: float, log=None,
+                every_ticks: int = 8, camera_every_ticks: int = 60) -> EpisodeRerun:
+        return EpisodeRerun(self, episode_name(trial_index, mode), trial, th_target, log, every_ticks,
+                            camera_every_ticks)
+
+    def close(self, ok: bool = True) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.rec.flush()
+        self.rec.disconnect()
+        if ok:
+            os.replace(self.tmp, self.path)
+        elif self.tmp.exists():
+            self.tmp.unlink()
+
+
+class EpisodeRerun:
+    """One episode's logger: a ``frame_callback`` of ``scenarios.episode`` (called each control
+    tick with the scene and the session); the estimates come from ``log`` (an
+    ``EpisodeLog`` the episode appends to) or from :meth:`estimate`."""
+
+    def __init__(self, run: RerunLog, name: str, trial: dict, th_target: float, log, every_ticks: int,
+                 camera_every_ticks: int):
+        self.rr, self.rec, self.name = run.rr, run.rec, name
+        self.th_target, self.log = th_target, log
+        self.every, self.camera_every = every_ticks, camera_every_ticks
+        self.events = EventTracker()
+        self.n = self.n_logged = 0
+        self.t_last = 0.0
+        self.skeleton = None
+        self.hand_frames_logged = 0
+        self.hand_frames(trial)
+
+    def _at(self, t_s: float) -> None:
+        self.rec.set_time(self.name, duration=float(t_s))
+
+    def hand_frames(self, trial: dict) -> None:
+        """The user's hand frames (depth, colour) at their own time stamps, those not logged yet
+        (a live trial's frames are added as they come)."""
+        rr, n = self.rr, len(trial["t_s"])
+        for k in range(self.hand_frames_logged, n):
+            self._at(trial["t_s"][k])
+            self.rec.log(f"{self.name}/hand/depth", rr.DepthImage(np.asarray(trial["hand_depth_mm"][k]), meter=1000.0))
+            self.rec.log(f"{self.name}/hand/rgb", rr.Image(np.asarray(trial["hand_rgb"][k])))
+        self.hand_frames_logged = max(self.hand_frames_logged, n)
+
+    def estimate(self, arrival_s: float, probs) -> None:
+        self._at(arrival_s)
+        for k, p in enumerate(probs):
+            self.rec.log(f"{self.name}/probability/cup_{k}", self.rr.Scalars(float(p)))
+        self.rec.log(f"{self.name}/probability/th_target", self.rr.Scalars(float(self.th_target)))
+
+    def __call__(self, scene, session, heat=None) -> None:
+        t = self.t_last = float(scene.t_s)
+        if self.log is not None:
+            while self.n_logged < len(self.log.probs):
+                self.estimate(self.log.t_s[self.n_logged], self.log.probs[self.n_logged])
+                self.n_logged += 1
+        for te, kind, text in self.events.update(t, session):
+            self._at(te)
+            self.rec.log(f"{self.name}/events", self.rr.TextLog(text, level="WARN" if kind == "failed" else "INFO"))
+        if self.n % self.camera_every == 0:
+            self._at(t)
+            self.rec.log(f"{self.name}/robot_camera", self.rr.Image(scene.observe()["rgb"]))
+        if self.n % self.every == 0:
+            self._log_world(scene, t)
+        self.n += 1
+
+    def end(self, ep: dict) -> None:
+        """The episode's outcome as its last event (at its last tick)."""
+        done = f"completion {ep['completion_s']:.2f} s" if ep.get("completion_s") is not None else "not completed"
+        self._at(self.t_last)
+        self.rec.log(f"{self.name}/events", self.rr.TextLog(f"end: {done} ({ep.get('reason', '')})"))
+
+    # ------------------------------------------------------------------ the 3-D state
+    def _log_world(self, scene, t: float) -> None:
+        import pybullet as p
+
+        rr, cid, body = self.rr, scene.client, scene.robot.body_id
+        if self.skeleton is None:
+            n = p.getNumJoints(body, physicsClientId=cid)
+            infos = [p.getJointInfo(body, j, physicsClientId=cid) for j in range(n)]
+            self.skeleton = ([info[12].decode() for info in infos], [info[16] for info in infos])
+        names, parents = self.skeleton
+        base = np.asarray(p.getBasePositionAndOrientation(body, physicsClientId=cid)[0])
+        states = p.getLinkStates(body, list(range(len(names))), computeForwardKinematics=True, physicsClientId=cid)
+        pos = np.array([s[4] for s in states]) if states else np.zeros((0, 3))
+        strips = [[(base if par < 0 else pos[par]).tolist(), pos[j].tolist()] for j, par in enumerate(parents)]
+        self._at(t)
+        self.rec.log(f"{self.name}/world/robot/links", rr.Points3D(pos, radii=0.01, labels=names, show_labels=False))
+        self.rec.log(f"{self.name}/world/robot/skeleton", rr.LineStrips3D(strips, radii=0.008))
+        centers, quats, radii, lengths = [], [], [], []
+        for cup, pose in zip(scene.cups, scene.cup_poses()):
+            rot = np.asarray(p.getMatrixFromQuaternion(pose["orientation_xyzw"])).reshape(3, 3)
+            centers.append(pose["position_m"] + rot @ [0.0, 0.0, cup.height_m / 2])
+            quats.append(pose["orientation_xyzw"])
+            radii.append(cup.radius_m)
+            lengths.append(cup.height_m)
+        self.rec.log(f"{self.name}/world/cups", rr.Cylinders3D(lengths=lengths, radii=radii, centers=centers,
+                                                                quaternions=[rr.Quaternion(xyzw=q) for q in quats],
+                                                                labels=[f"cup {c.index}" for c in scene.cups]))
+
+
+def chain(*callbacks):
+    """One ``frame_callback`` calling each given one (None when there is none)."""
+    live = [c for c in callbacks if c is not None]
+    if not live:
+        return None
+    if len(live) == 1:
+        return live[0]
+
+    def call(scene, session, heat):
+        for c in live:
+            c(scene, session, heat)
+    return call
