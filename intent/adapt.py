@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from intent.ien import IEN, WEIGHTS_NAME, cup_probabilities, gaussian_target, hand_inputs, kl_loss, scene_inputs
+from sim.checkpoint import CheckpointError, CheckpointFolder
 
 STATE_CONFIG = "adapter.json"
 STATE_TENSORS = "adapter.safetensors"
@@ -251,9 +251,9 @@ class OperatorAdapter:
             raise AdaptationError(f"{d / STATE_CONFIG}: bad adapt_config ({exc})") from None
         adapter = cls(IEN.from_pretrained(checkpoint), base_id, config, meta.get("operator"))
         try:
-            tensors = load_file(str(d / STATE_TENSORS))
-        except (SafetensorError, OSError, ValueError) as exc:
-            raise AdaptationError(f"{d / STATE_TENSORS} is not a readable safetensors file ({exc})") from None
+            tensors = _state_folder(d).read_tensors()
+        except CheckpointError as exc:
+            raise AdaptationError(str(exc)) from None
         adapter._restore(tensors, meta, d)
         return adapter
 
@@ -316,21 +316,23 @@ def check_state_folder(directory: str | Path) -> None:
         raise AdaptationError(f"{d} holds a model checkpoint: save an operator's state in its own folder")
 
 
+def _state_folder(d: Path) -> CheckpointFolder:
+    """An operator's state folder, read by the project's one checkpoint reader (its errors
+    re-raised as AdaptationError: the state's, not the checkpoint's)."""
+    return CheckpointFolder("adaptation state", d, STATE_CONFIG, STATE_TENSORS, hint=" (not an adaptation state)")
+
+
 def _read_meta(d: Path) -> dict:
-    path = d / STATE_CONFIG
-    if not path.is_file():
-        raise AdaptationError(f"{d} is not an adaptation state (no {STATE_CONFIG})")
+    folder = _state_folder(d)
     try:
-        meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise AdaptationError(f"{path} is not valid JSON ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("state_type") != STATE_TYPE:
-        raise AdaptationError(f"{path} is not an IEN adaptation state (state_type != {STATE_TYPE})")
+        meta = folder.read_config("state_type", STATE_TYPE, "an IEN adaptation state")
+    except CheckpointError as exc:
+        raise AdaptationError(str(exc)) from None
     if meta.get("format_version") != STATE_VERSION:
-        raise AdaptationError(f"{path}: unknown format_version {meta.get('format_version')!r}")
+        raise AdaptationError(str(folder.fail(f"{STATE_CONFIG}: unknown format_version {meta.get('format_version')!r}")))
     for key in ("checkpoint_sha256", "adapt_config", "n_reaches"):
         if key not in meta:
-            raise AdaptationError(f"{path} is missing {key!r}")
+            raise AdaptationError(str(folder.fail(f"{STATE_CONFIG} is missing {key!r}")))
     return meta
 
 

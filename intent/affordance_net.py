@@ -42,13 +42,11 @@ import torch.nn as nn
 import torch.nn.functional as F
 from safetensors.torch import save_file
 
+from sim.checkpoint import CONFIG_NAME, WEIGHTS_NAME, CheckpointFolder, CheckpointNotFound
 from sim.labels import AFFORDANCE_NAMES
-from sim.weights import load_checked_weights
 
 MODEL_TYPE = "teleop-intent/affordance-net"
 N_CLASSES = len(AFFORDANCE_NAMES)  # background, contain, wrap-grasp, handle-grasp
-CONFIG_NAME = "config.json"
-WEIGHTS_NAME = "model.safetensors"
 # The shipped, trained network (run-time default): <repo>/checkpoints/affordance
 DEFAULT_CHECKPOINT = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "affordance"
 
@@ -229,23 +227,16 @@ class AffordanceNet(nn.Module):
 
     @classmethod
     def from_pretrained(cls, directory: str | pathlib.Path) -> AffordanceNet:
-        directory = pathlib.Path(directory)
-        config_path, weights_path = directory / CONFIG_NAME, directory / WEIGHTS_NAME
-        if not directory.is_dir():
-            raise FileNotFoundError(f"affordance checkpoint directory not found: {directory}")
-        for p in (config_path, weights_path):
-            if not p.is_file():
-                raise FileNotFoundError(f"affordance checkpoint is missing {p.name}: {p}")
-        try:
-            data = json.loads(config_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{config_path} is not valid JSON: {exc}") from exc
+        """The network in ``directory``; CheckpointError (sim.checkpoint) for anything wrong with it."""
+        folder = CheckpointFolder("affordance checkpoint", pathlib.Path(directory))
+        folder.check_files()
+        data = folder.read_config()
         try:
             config = AffordanceNetConfig.from_dict(data)
-        except TypeError as exc:
-            raise ValueError(f"{config_path}: bad affordance config: {exc}") from exc
+        except (TypeError, ValueError) as exc:
+            raise folder.fail(f"bad affordance config in {CONFIG_NAME}: {exc}") from None
         model = cls(config)
-        load_checked_weights(model, weights_path, ValueError, config_path)
+        folder.load_weights(model)
         model.eval()
         return model
 
@@ -253,8 +244,8 @@ class AffordanceNet(nn.Module):
 def load_default() -> AffordanceNet:
     """The shipped checkpoint (``checkpoints/affordance``), with a clear error if absent."""
     if not (DEFAULT_CHECKPOINT / WEIGHTS_NAME).is_file():
-        raise FileNotFoundError(
-            f"no trained affordance network at {DEFAULT_CHECKPOINT}; train one with "
+        raise CheckpointNotFound(
+            f"affordance checkpoint {DEFAULT_CHECKPOINT}: no trained affordance network there; train one with "
             "`python -m intent.train_affordance --scenes 2000 --seed 0 --out checkpoints/affordance`"
         )
     return AffordanceNet.from_pretrained(DEFAULT_CHECKPOINT)

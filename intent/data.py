@@ -110,11 +110,11 @@ def dataset_info(data_dir: str | Path) -> dict:
 
 def _extractor():
     try:
-        from sim.hand_extraction import extract_hand
+        from sim.hand_extraction import HandExtractor
     except ImportError as e:
         raise DataError("modality rgb-hand needs sim.hand_extraction.extract_hand, which "
                         f"cannot be imported: {e}") from e
-    return extract_hand
+    return HandExtractor()  # (its segmenter loaded once for all the frames)
 
 
 def validate_trial(trial: dict, config: IENConfig, name: str) -> None:

@@ -31,18 +31,12 @@ import torch.nn.functional as F
 from safetensors.torch import save_file
 from torch import nn
 
-from sim.weights import load_checked_weights
+from sim.checkpoint import CONFIG_NAME, WEIGHTS_NAME, CheckpointError, CheckpointFolder
 
 MODALITIES = ("depth", "rgb", "rgb-hand")
 SCENES = ("ao", "o")
 N_AFFORDANCE_CLASSES = 4  # 0 background, 1 contain, 2 wrap-grasp, 3 handle-grasp
-CONFIG_NAME = "config.json"
-WEIGHTS_NAME = "model.safetensors"
 MODEL_TYPE = "teleop-intent/ien"
-
-
-class CheckpointError(ValueError):
-    """A model folder is missing, corrupted, or not an IEN checkpoint."""
 
 
 @dataclass
@@ -435,26 +429,17 @@ class IEN(nn.Module):
 
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> IEN:
-        d = Path(directory)
-        if not d.is_dir():
-            raise CheckpointError(f"IEN checkpoint folder {d} does not exist")
-        cfg_path, w_path = d / CONFIG_NAME, d / WEIGHTS_NAME
-        for p in (cfg_path, w_path):
-            if not p.is_file():
-                raise CheckpointError(f"IEN checkpoint {d} is missing {p.name}")
-        try:
-            raw = json.loads(cfg_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise CheckpointError(f"{cfg_path} is not valid JSON: {e}") from e
-        if not isinstance(raw, dict) or raw.get("model_type") != MODEL_TYPE:
-            raise CheckpointError(f"{cfg_path} is not an IEN config (model_type != {MODEL_TYPE})")
+        """The IEN in ``directory``; CheckpointError (sim.checkpoint) for anything wrong with it."""
+        folder = CheckpointFolder("IEN checkpoint", Path(directory))
+        folder.check_files()
+        raw = folder.read_config("model_type", MODEL_TYPE, "an IEN config")
         raw = {k: v for k, v in raw.items() if k != "model_type"}
         try:
             config = IENConfig.from_dict(raw)
         except (TypeError, ValueError) as e:
-            raise CheckpointError(f"{cfg_path} has an invalid IEN config: {e}") from e
+            raise folder.fail(f"{CONFIG_NAME} has an invalid IEN config: {e}") from None
         model = cls(config)
-        load_checked_weights(model, w_path, CheckpointError, cfg_path)
+        folder.load_weights(model)
         return model.eval()
 
     def n_parameters(self) -> int:

@@ -86,8 +86,8 @@ class StreamingEstimator:
             raise ValueError(f"step takes one frame, got shape {frame.shape}")
         if self.config.modality == "rgb-hand" and hand_mask is None:
             if self._extract is None:
-                from sim.hand_extraction import extract_hand
-                self._extract = extract_hand
+                from sim.hand_extraction import HandExtractor
+                self._extract = HandExtractor()
             hand_mask = np.asarray(self._extract(frame), dtype=bool)
         x = hand_inputs(frame, self.config, hand_mask)
         H = self.horizon_frames

@@ -31,6 +31,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sim.checkpoint import CONFIG_NAME, WEIGHTS_NAME, CheckpointError, CheckpointFolder
+
 
 def grey_world(rgb: np.ndarray) -> np.ndarray:
     x = rgb.astype(np.float32)
@@ -88,7 +90,6 @@ def keep_hand_components(m: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- learned segmenter
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "hand_segmenter"
-CONFIG_NAME, WEIGHTS_NAME = "config.json", "model.safetensors"
 
 
 @dataclass
@@ -148,54 +149,65 @@ def build_segmenter(config: HandSegmenterConfig):
 
 
 def load_segmenter(directory: str | Path = DEFAULT_CHECKPOINT):
-    """``HandSegmenter`` from ``directory`` (config.json + model.safetensors), eval mode."""
-    from sim.weights import load_checked_weights
-
-    directory = Path(directory)
-    cfg_path, w_path = directory / CONFIG_NAME, directory / WEIGHTS_NAME
-    for path in (cfg_path, w_path):
-        if not path.is_file():
-            raise FileNotFoundError(f"hand segmenter checkpoint is missing {path} "
-                                    "(train one with scripts/train_hand_segmenter.py)")
+    """``HandSegmenter`` from ``directory`` (config.json + model.safetensors), eval mode;
+    ``sim.checkpoint.CheckpointError`` (``CheckpointNotFound`` when it is not there) otherwise."""
+    folder = CheckpointFolder("hand segmenter checkpoint", Path(directory),
+                              hint=" (train one with scripts/train_hand_segmenter.py)")
+    folder.check_files()
     try:
-        cfg = HandSegmenterConfig.from_dict(json.loads(cfg_path.read_text()))
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{cfg_path}: bad hand segmenter config ({exc})") from None
+        cfg = HandSegmenterConfig.from_dict(folder.read_config())
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, CheckpointError):
+            raise
+        raise folder.fail(f"bad hand segmenter config in {CONFIG_NAME} ({exc})") from None
     model = build_segmenter(cfg)
-    load_checked_weights(model, w_path, ValueError, cfg_path)
+    folder.load_weights(model)
     return model.eval()
 
 
-_MODELS: dict[str, object] = {}
+class HandExtractor:
+    """The learned extractor with its segmenter loaded once: ``extractor(rgb) -> mask`` for one
+    (H, W, 3) uint8 image, ``extractor.frames(rgb_frames) -> masks`` for a (T, H, W, 3) sequence,
+    batched. Make one where many images are extracted (loading takes a few ms)."""
+
+    def __init__(self, checkpoint: str | Path = DEFAULT_CHECKPOINT):
+        self.model = load_segmenter(checkpoint)
+
+    def probability(self, rgb_frames: np.ndarray) -> np.ndarray:
+        """Per-pixel hand probability for (T, H, W, 3) or (H, W, 3) uint8 frames."""
+        torch = _torch()
+        x = np.asarray(rgb_frames)
+        single = x.ndim == 3
+        if single:
+            x = x[None]
+        with torch.no_grad():
+            t = torch.from_numpy(np.ascontiguousarray(x)).permute(0, 3, 1, 2).float() / 255.0
+            prob = torch.sigmoid(self.model(t)).numpy()
+        return prob[0] if single else prob
+
+    def __call__(self, rgb: np.ndarray) -> np.ndarray:
+        _check_rgb(rgb)
+        return keep_hand_components(self.probability(rgb) > 0.5)
+
+    def frames(self, rgb_frames: np.ndarray) -> np.ndarray:
+        return np.stack([keep_hand_components(p > 0.5) for p in self.probability(rgb_frames)])
 
 
 def hand_probability(rgb_frames: np.ndarray, checkpoint: str | Path = DEFAULT_CHECKPOINT) -> np.ndarray:
     """Learned per-pixel hand probability for (T, H, W, 3) or (H, W, 3) uint8 frames."""
-    torch = _torch()
-    key = str(Path(checkpoint).resolve())
-    if key not in _MODELS:
-        _MODELS[key] = load_segmenter(checkpoint)
-    model = _MODELS[key]
-    x = np.asarray(rgb_frames)
-    single = x.ndim == 3
-    if single:
-        x = x[None]
-    with torch.no_grad():
-        t = torch.from_numpy(np.ascontiguousarray(x)).permute(0, 3, 1, 2).float() / 255.0
-        prob = torch.sigmoid(model(t)).numpy()
-    return prob[0] if single else prob
+    return HandExtractor(checkpoint).probability(rgb_frames)
 
 
 def extract_hand(rgb: np.ndarray, checkpoint: str | Path = DEFAULT_CHECKPOINT) -> np.ndarray:
-    """Boolean hand mask (H, W) from an RGB uint8 image (H, W, 3), learned segmenter."""
+    """Boolean hand mask (H, W) from an RGB uint8 image (H, W, 3), learned segmenter (loaded for
+    this call: for many images, make one :class:`HandExtractor`)."""
     _check_rgb(rgb)
-    return keep_hand_components(hand_probability(rgb, checkpoint) > 0.5)
+    return HandExtractor(checkpoint)(rgb)
 
 
 def extract_hands(rgb_frames: np.ndarray, checkpoint: str | Path = DEFAULT_CHECKPOINT) -> np.ndarray:
     """``extract_hand`` for a (T, H, W, 3) sequence, batched."""
-    prob = hand_probability(rgb_frames, checkpoint)
-    return np.stack([keep_hand_components(p > 0.5) for p in prob])
+    return HandExtractor(checkpoint).frames(rgb_frames)
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:

@@ -27,7 +27,7 @@ import numpy as np
 
 from sim.cli import OneLineArgumentParser, check_output_file, fail, non_negative_int, positive_float
 from sim.hand_camera import HandCameraConfig, resize_depth_mm
-from sim.hand_extraction import extract_hand
+from sim.hand_extraction import HandExtractor
 from sim.recording import save_trial
 from sim.user import UserStyle, grasp_type_for, room_T_hand_camera
 
@@ -177,7 +177,8 @@ def import_capture(cfg: ImportConfig) -> dict:
         grasp = grasp_type_for(cup, obs["world_T_camera"], obs["affordance"], obs["cup_instance"])
         T = len(cap["hand_depth_mm"])
         if cap["has_rgb"]:
-            mask = np.stack([extract_hand(f) for f in cap["hand_rgb"]])
+            extract = HandExtractor()
+            mask = np.stack([extract(f) for f in cap["hand_rgb"]])
             mask_source = "extracted"
         else:
             mask = np.zeros((T, h, w), bool)

@@ -20,6 +20,7 @@ from intent.affordance_net import (
     frames_to_tensor,
     instance_targets,
 )
+from sim.checkpoint import CheckpointNotFound
 from tests.intent.affordance_synth import H, W, synthetic_depth, synthetic_labels, synthetic_rgb
 
 torch.set_num_threads(1)
@@ -189,7 +190,7 @@ def test_save_load_round_trip_is_exact(model, tmp_path):
 
 
 def test_wrong_checkpoints_are_refused(model, tmp_path):
-    with pytest.raises(FileNotFoundError, match="not found"):
+    with pytest.raises(CheckpointNotFound, match="does not exist"):  # (a FileNotFoundError too)
         AffordanceNet.from_pretrained(tmp_path / "nope")
     model.save_pretrained(tmp_path / "ok")
 
@@ -204,7 +205,7 @@ def test_wrong_checkpoints_are_refused(model, tmp_path):
     # missing weights file
     (tmp_path / "noweights").mkdir()
     (tmp_path / "noweights" / "config.json").write_text((tmp_path / "ok" / "config.json").read_text())
-    with pytest.raises(FileNotFoundError, match="missing model.safetensors"):
+    with pytest.raises(FileNotFoundError, match="affordance checkpoint .*noweights: missing model.safetensors"):
         AffordanceNet.from_pretrained(tmp_path / "noweights")
 
     # garbage weights and garbage JSON
