@@ -35,6 +35,9 @@ from tqdm import tqdm
 from intent.data import WindowDataset, attach_learned_scenes, dataset_info, load_trials, split_trials
 from intent.evaluate import TRAINING_NAME, SceneOnlyBaseline, evaluate_model
 from intent.ien import IEN, CheckpointError, IENConfig, kl_loss
+from sim.cli import OneLineArgumentParser, fail
+
+PROG = "python -m intent.train"
 
 
 @dataclass
@@ -107,8 +110,12 @@ class TrainConfig:
     threads: int = field(default=1, metadata={"help": "torch threads per process"})
 
 
+class TrainError(ValueError):
+    """Bad input found once training has started (a flag against the data, a checkpoint): one line."""
+
+
 def parse_args(argv=None) -> TrainConfig:
-    p = argparse.ArgumentParser(prog="python -m intent.train", description=__doc__,
+    p = OneLineArgumentParser(prog=PROG, description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     for f in dataclasses.fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
@@ -167,9 +174,20 @@ def latest_checkpoint(out: Path) -> Path | None:
 # --------------------------------------------------------------------- main recipe
 
 def main(argv=None) -> dict:
+    """The CLI: :func:`run` on the flags, with this process's torch settings (the thread count of
+    ``--threads``, deterministic algorithms); bad input is one line on stderr (``python -m
+    intent.train: error: ...``) and exit status 2."""
     cfg = parse_args(argv)
     torch.set_num_threads(cfg.threads)
     torch.use_deterministic_algorithms(True)
+    try:
+        return run(cfg)
+    except TrainError as exc:
+        raise SystemExit(fail(PROG, exc)) from None
+
+
+def run(cfg: TrainConfig) -> dict:
+    """Train (or resume) as ``cfg`` says; TrainError for bad input found on the way."""
 
     # -- processes: torchrun sets WORLD_SIZE / RANK; gloo works on CPU
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -178,7 +196,7 @@ def main(argv=None) -> dict:
         dist.init_process_group("gloo")
     master = rank == 0
     if cfg.batch_size % world:
-        raise SystemExit(f"--batch-size {cfg.batch_size} must divide by {world} processes")
+        raise TrainError(f"--batch-size {cfg.batch_size} must divide by {world} processes")
 
     def log(msg: str) -> None:
         if master:
@@ -188,7 +206,7 @@ def main(argv=None) -> dict:
 
     out = Path(cfg.out)
     if not cfg.resume and latest_checkpoint(out) is not None:
-        raise SystemExit(f"{out} already holds checkpoints; pass --resume or a new --out")
+        raise TrainError(f"{out} already holds checkpoints; pass --resume or a new --out")
     if master:
         out.mkdir(parents=True, exist_ok=True)
 
@@ -201,7 +219,7 @@ def main(argv=None) -> dict:
                              hand_mask_source=cfg.hand_mask_source,
                              keep_robot_images=use_learned)
     except ValueError as e:
-        raise SystemExit(f"error: {e}") from e
+        raise TrainError(str(e)) from None
     train_trials, val_trials = split_trials(trials, cfg.val_fraction, cfg.seed)
     data_info = dataset_info(cfg.data)
     n_learned = 0
@@ -211,7 +229,7 @@ def main(argv=None) -> dict:
             aff_net = AffordanceNet.from_pretrained(cfg.affordance_checkpoint)
             n_learned = attach_learned_scenes(train_trials, aff_net, model_config)
         except ValueError as e:
-            raise SystemExit(f"error: {e}") from e
+            raise TrainError(str(e)) from None
         for tr in val_trials:  # validation (model selection) stays on the ground truth
             tr.robot_rgb = tr.robot_depth_mm = None
         data_info["learned_scenes"] = {"affordance_checkpoint": cfg.affordance_checkpoint,
@@ -232,9 +250,9 @@ def main(argv=None) -> dict:
         try:
             init = IEN.from_pretrained(cfg.init_from)
         except CheckpointError as e:
-            raise SystemExit(f"error: --init-from: {e}") from e
+            raise TrainError(f"--init-from: {e}") from None
         if init.config.to_dict() != model_config.to_dict():
-            raise SystemExit(f"error: --init-from {cfg.init_from} is a {init.config.case} model "
+            raise TrainError(f"--init-from {cfg.init_from} is a {init.config.case} model "
                              f"with another config than this {model_config.case} run")
         model.load_state_dict(init.state_dict())
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)

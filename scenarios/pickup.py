@@ -42,7 +42,7 @@ from scenarios.jsonable import json_default
 from scenarios.media import EpisodeLog, VideoWriter, plot_episode
 from scenarios.report import format_blocks, format_table, summary_of
 from scenarios.rerun_log import chain
-from sim.cli import OneLineArgumentParser
+from sim.cli import OneLineArgumentParser, check_output_file
 
 
 # ----------------------------------------------------------------------------- trials and models
@@ -193,16 +193,15 @@ def parse_args(argv: list[str] | None = None) -> PickupConfig:
 
 
 def _check_writable(path: Path | None, flag: str) -> None:
+    """sim.cli's output check (PickupError, one line); then the file's folder is made, as its
+    writers (the JSON, the plot, the video) expect it."""
     if path is None:
         return
-    parent = path.parent if str(path.parent) else Path(".")
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        probe = parent / f".{path.name}.probe"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise PickupError(f"{flag} {path}: cannot write there ({exc.strerror or exc})") from None
+        check_output_file(path, flag)
+    except ValueError as exc:
+        raise PickupError(str(exc)) from None
+    path.parent.mkdir(parents=True, exist_ok=True)
 
 
 def _check_state_folder(path: Path | None) -> None:

@@ -3,8 +3,9 @@
 Bad input to a command is reported in one line on stderr (``prog: error: what is wrong``) and
 exit code 2, with no traceback: :class:`OneLineArgumentParser` for flags, :func:`fail` for what
 is found later, the ``argparse`` types below for numbers that have a range, and
-:func:`check_output_file` / :func:`check_output_dir` so that an output path that cannot be
-written is refused before any work is done.
+:func:`check_output_file` / :func:`check_output_dir`, the project's one "can I write here"
+check, so that an output path that cannot be written is refused before any work is done (it
+creates nothing; the writer makes the missing folders).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import argparse
 import math
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 
@@ -76,15 +78,30 @@ def non_negative_float(text: str) -> float:
     return value
 
 
+def _can_create_in(folder: Path) -> bool:
+    """A file can be made in ``folder`` (tried: permissions alone do not tell, e.g. for root, on a
+    read-only file system or in /proc); the probe is removed at once."""
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return False
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=folder)
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(probe)
+    return True
+
+
 def _check_writable_below(folder: Path, flag: str, shown: Path) -> None:
     """The nearest existing folder at or above ``folder`` is one this process can write in (so
-    ``folder`` and the missing folders on the way can be created); ``shown`` is the path named."""
+    ``folder`` and the missing folders on the way can be created); ``shown`` is the path named.
+    Nothing is left behind: the caller makes the folders when it writes."""
     existing = folder
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
         raise ValueError(f"{flag} {shown}: cannot write there, {existing} is a file, not a folder")
-    if not os.access(existing, os.W_OK | os.X_OK):
+    if not _can_create_in(existing):
         raise ValueError(f"{flag} {shown}: cannot write there, folder {existing} is not writable")
 
 

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -43,7 +42,7 @@ import pybullet as p
 
 from sim import labels
 from sim.camera import Lighting, PinholeCamera, depth_to_mm, render, split_segmentation
-from sim.cli import OneLineArgumentParser
+from sim.cli import OneLineArgumentParser, check_output_dir, fail
 from sim.cups import CUP_LINK_AFFORDANCE, CupSpec, build_cup, sample_cup_geometry
 from sim.robot import HOME_POSTURE, Tiago
 from sim.textures import TEXTURE_FAMILIES, make_texture, random_color, texture_file
@@ -342,6 +341,9 @@ def write_rgb(path: Path, rgb: np.ndarray) -> None:
 
 
 # ---------------------------------------------------------------- CLI
+PROG = "python -m sim.scene"
+
+
 @dataclass
 class SceneCommand:
     seed: int
@@ -359,7 +361,7 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 
 def parse_args(argv: list[str] | None = None) -> SceneCommand:
-    ap = OneLineArgumentParser(prog="python -m sim.scene", description="Render one cup-table scene from a seed.")
+    ap = OneLineArgumentParser(prog=PROG, description="Render one cup-table scene from a seed.")
     ap.add_argument("--seed", type=int, required=True)
     ap.add_argument("--cups", type=int, required=True, help="2 or 3")
     ap.add_argument("--out", type=Path, required=True)
@@ -373,19 +375,12 @@ def parse_args(argv: list[str] | None = None) -> SceneCommand:
 def main(argv: list[str] | None = None) -> int:
     cmd = parse_args(argv)
     try:
-        cmd.out.mkdir(parents=True, exist_ok=True)
-        probe = cmd.out / ".write_test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        sys.stderr.write(f"python -m sim.scene: error: cannot write to {cmd.out}: {exc.strerror or exc}\n")
-        return 2
-    try:
+        check_output_dir(cmd.out, "--out")
         cfg = SceneConfig(n_cups=cmd.cups, image_width=cmd.size[0], image_height=cmd.size[1])
         cfg.validate()
     except ValueError as exc:
-        sys.stderr.write(f"python -m sim.scene: error: {exc}\n")
-        return 2
+        return fail(PROG, exc)
+    cmd.out.mkdir(parents=True, exist_ok=True)
     with TableScene(cfg) as scene:
         obs = scene.reset(cmd.seed)
         hmd = scene.hmd_stereo()

@@ -56,8 +56,7 @@ def test_training_writes_checkpoints_and_logs(trial_dir, tmp_path, capsys):
     log = (out / "train_log.txt").read_text()
     assert "step 2/" in log and "loss" in log and "val f(th 0.6)" in log
     # same --out without --resume is refused
-    with pytest.raises(SystemExit, match="resume"):
-        train.main(_args(trial_dir, out, "--epochs", "1"))
+    assert "pass --resume" in refused(capsys, _args(trial_dir, out, "--epochs", "1"))
 
 
 def test_same_seed_same_weights_and_seed_matters(trial_dir, tmp_path):
@@ -109,15 +108,26 @@ def test_torchrun_two_processes_gloo_matches_one_process(trial_dir, tmp_path):
     assert dist(a, b) < 0.05 * dist(b, earlier), (dist(a, b), dist(b, earlier))
 
 
-def test_bad_flags_and_data(tmp_path, trial_dir):
+def refused(capsys, argv) -> str:
+    """The one line ``python -m intent.train`` refuses ``argv`` with (exit status 2, no traceback)."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        train.main(argv)
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert exc.value.code == 2 and len(lines) == 1 and "Traceback" not in err, (exc.value.code, err)
+    assert lines[0].startswith("python -m intent.train: error: "), lines[0]
+    return lines[0]
+
+
+def test_bad_flags_and_data(tmp_path, trial_dir, capsys):
     with pytest.raises(SystemExit) as exc:
         train.main(["--modality", "thermal", "--scene", "ao", "--data", str(trial_dir),
                     "--out", str(tmp_path / "x")])
     assert exc.value.code == 2  # argparse's refusal, not a crash on the way
     assert not (tmp_path / "x").exists()
     (tmp_path / "empty").mkdir()
-    with pytest.raises(SystemExit, match="no trial files"):
-        train.main(_args(tmp_path / "empty", tmp_path / "y"))
+    assert "no trial files" in refused(capsys, _args(tmp_path / "empty", tmp_path / "y"))
 
 
 def test_learned_scene_windows(trial_dir, tmp_path, monkeypatch):
@@ -157,7 +167,7 @@ def test_learned_scene_windows(trial_dir, tmp_path, monkeypatch):
     assert "learned scenes for 5 trials" in (out / "train_log.txt").read_text()
 
 
-def test_init_from_starts_at_the_given_weights(trial_dir, tmp_path):
+def test_init_from_starts_at_the_given_weights(trial_dir, tmp_path, capsys):
     first = tmp_path / "first"
     train.main(_args(trial_dir, first, "--max-steps", "4"))
     # zero learning rate: the fine-tuned run keeps the weights it started from
@@ -167,9 +177,8 @@ def test_init_from_starts_at_the_given_weights(trial_dir, tmp_path):
     assert _same(_weights(out / "best"), _weights(first / "best"))
     assert json.loads((out / "best" / "training.json").read_text())[
         "train_config"]["init_from"] == str(first / "best")
-    with pytest.raises(SystemExit, match="init-from"):
-        train.main(_args(trial_dir, tmp_path / "x", "--max-steps", "2", "--init-from",
-                         str(tmp_path / "missing")))
-    with pytest.raises(SystemExit, match="another config"):
-        train.main(["--modality", "depth", "--scene", "o", "--data", str(trial_dir), "--out",
-                    str(tmp_path / "y"), "--max-steps", "2", "--init-from", str(first / "best")])
+    assert "--init-from: IEN checkpoint" in refused(capsys, _args(trial_dir, tmp_path / "x", "--max-steps", "2",
+                                                                  "--init-from", str(tmp_path / "missing")))
+    assert "another config" in refused(capsys, ["--modality", "depth", "--scene", "o", "--data", str(trial_dir),
+                                                "--out", str(tmp_path / "y"), "--max-steps", "2", "--init-from",
+                                                str(first / "best")])

@@ -156,6 +156,13 @@ def test_out_file_message(tmp_path, capfd):
     assert f"--out {tmp_path / 'file'} exists and is not a folder" in line, line
 
 
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc, a folder no one can create files in")
+def test_out_folder_that_cannot_be_created_is_one_line(capfd):
+    """(As a new user tried it: a traceback before; even root cannot make folders in /proc.)"""
+    line = one_line_error(capfd, ["--out", "/proc/no-such/sweep"])
+    assert "--out /proc/no-such/sweep: cannot write there, folder /proc is not writable" in line, line
+
+
 def test_two_workers_give_the_records_of_one(tmp_path):
     argv = ["--latency-ms", "100", "400", "--estimator", "uniform", "nearest", "--trials", "3"]
     assert main(["--out", str(tmp_path / "one"), *argv], FAKE) == 0
