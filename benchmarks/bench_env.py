@@ -17,6 +17,7 @@ import gymnasium
 import numpy as np
 
 import scenarios  # noqa: F401 (registers TeleopPickup-v0)
+from sim.cli import one_thread_per_process
 
 ACTION_EVERY = 10  # steps between the random policy's new actions
 
@@ -43,6 +44,7 @@ def main() -> None:
     ap.add_argument("--profile", default=None)
     ap.add_argument("--serial-planning", action="store_true")
     ns = ap.parse_args()
+    one_thread_per_process()  # as the episodes' CLIs run
     env = gymnasium.make("scenarios:TeleopPickup-v0", serial_planning=ns.serial_planning)
     try:
         if ns.profile:

@@ -73,4 +73,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    from sim.cli import one_thread_per_process
+
+    one_thread_per_process()  # (this process's; the episodes' CLIs set the same)
     main()

@@ -34,7 +34,9 @@ of ``user`` (trial k of ``python -m scenarios.pickup --seed <seed>``, k drawn) o
 runs trial i itself (recording i modulo their number with ``recordings=``), whatever the
 generator. Keyword arguments: any :class:`scenarios.config.PickupConfig` field (``estimator``,
 ``latency_ms``, ``affordance``, ``serial_planning``, ...), ``recordings`` also as a list of trial
-dicts, ``max_cups``, ``failure_penalty``.
+dicts, ``max_cups``, ``failure_penalty``. A script that steps it is faster with one torch and
+one BLAS thread, as the scenario's CLIs run (``sim.cli.one_thread_per_process()`` in its main;
+the environment, a library, leaves the process's thread counts alone).
 """
 
 from __future__ import annotations

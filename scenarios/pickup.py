@@ -42,7 +42,7 @@ from scenarios.jsonable import json_default
 from scenarios.media import EpisodeLog, VideoWriter, plot_episode
 from scenarios.report import format_blocks, format_table, summary_of
 from scenarios.rerun_log import chain
-from sim.cli import OneLineArgumentParser, check_output_file
+from sim.cli import OneLineArgumentParser, check_output_file, one_thread_per_process
 
 
 # ----------------------------------------------------------------------------- trials and models
@@ -77,22 +77,11 @@ def load_trials(cfg: PickupConfig) -> list[dict]:
 
 # ----------------------------------------------------------------------------- models
 def load_models(cfg: PickupConfig) -> Models:
-    import threadpoolctl
-    import torch
-
+    """The estimators of the modes that read one, and the learned affordance network; PickupError
+    (one line) for a bad estimator, state or checkpoint. (The thread counts are the CLI's:
+    ``sim.cli.one_thread_per_process`` in ``main``.)"""
     from intent.adapt import AdaptationError
     from intent.estimators import EstimatorError, make_estimator
-
-    # The IEN runs at batch 1, one frame at a time, beside the physics in this process: one
-    # intra-op thread is as fast as two on a quiet machine (~5 ms per step) and stays so when
-    # the cores are busy, where two threads spin against each other (measured 5 ms vs 176 ms
-    # per step with other jobs running on this 2-core machine).
-    torch.set_num_threads(1)
-    # NumPy's OpenBLAS likewise: the planner's small matrix products gain nothing from a second
-    # thread, and with the plan-ahead worker (control.plan_ahead) on the other core two threads
-    # per process spin against each other (one-off timing, rest plans of seed 500 trial 7: 3.3-3.5 s serial
-    # with one thread, 3.7-4.4 s with two; in parallel the first plan 2.0-2.2 s vs 2.3-2.9 s)
-    threadpoolctl.threadpool_limits(1, user_api="blas")
 
     def build():  # one per mode that reads an estimate (Models.estimator_for)
         try:
@@ -330,6 +319,7 @@ def episode_line(ep: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     try:
         cfg = parse_args(argv)
+        one_thread_per_process()
         run(cfg)
     except PickupError as exc:
         sys.stderr.write(f"python -m scenarios.pickup: error: {exc}\n")

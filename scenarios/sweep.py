@@ -19,7 +19,7 @@ Files in DIR (docs/episode-format.md): ``sweep.json`` (the grid; a folder made w
 is refused), ``episodes.jsonl`` (one record per episode, appended as each ends: a re-run runs
 only the missing ones), ``summary.json`` (``scenarios.report.aggregate`` per cell) and
 ``saving_vs_latency_<mode>.png``. ``--workers K`` runs the episodes in K local processes,
-``--ray ADDRESS`` as Ray tasks (``pip install -e ".[cluster]"``); both call :func:`run_job`, the
+``--ray ADDRESS`` in Ray actors (``pip install -e ".[cluster]"``); all call :func:`run_job`, the
 one per-episode function, so the records do not depend on where an episode ran.
 """
 
@@ -32,8 +32,8 @@ import itertools
 import json
 import multiprocessing as mp
 import sys
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,7 +51,14 @@ from scenarios.sweep_files import (
     flag,
     record_key,
 )
-from sim.cli import OneLineArgumentParser, check_output_dir, fail, non_negative_float, positive_int
+from sim.cli import (
+    OneLineArgumentParser,
+    check_output_dir,
+    fail,
+    non_negative_float,
+    one_thread_per_process,
+    positive_int,
+)
 
 PROG = "python -m scenarios.sweep"
 # what fixes a sweep's episodes (sweep.json); --out, --workers and --ray only say where they run
@@ -190,20 +197,15 @@ class EpisodeFunctions:
     run_episode: Callable[..., dict] = episode.run_episode
 
 
-_WORKER: dict = {}  # a local worker process's trials, sweep and functions (_init_worker)
-_MODELS: dict = {}  # a worker process's models, per (loader, estimator, checkpoint): each loaded once
-
-
-def run_job(job: Job, trial: dict, sweep: SweepConfig, fns: EpisodeFunctions, models: dict | None = None) -> dict:
+def run_job(job: Job, trial: dict, sweep: SweepConfig, fns: EpisodeFunctions, models: dict) -> dict:
     """One episode of the sweep, as its record in episodes.jsonl: the same function here, in a
-    local worker and in a Ray task. ``models``: the cache of loaded models (default: this process's)."""
+    local worker and in a Ray actor. ``models``: the caller's cache of loaded models, filled here."""
     cfg = sweep.pickup_config(job.cell)
-    cache = _MODELS if models is None else models
     loader = fns.load_models  # by name: a function shipped to a Ray worker arrives as a new object per task
     key = (f"{loader.__module__}.{loader.__qualname__}", cfg.estimator, str(cfg.checkpoint))
-    if key not in cache:
-        cache[key] = fns.load_models(cfg)
-    ep = fns.run_episode(trial, job.trial, job.mode, cfg, cache[key])
+    if key not in models:
+        models[key] = fns.load_models(cfg)
+    ep = fns.run_episode(trial, job.trial, job.mode, cfg, models[key])
     ep["th_target"] = cfg.th_target  # as scenarios.pickup.run records it
     record = {"cell": dataclasses.asdict(job.cell), "trial": job.trial, "mode": job.mode, "episode": ep}
     # what a record reads back as from episodes.jsonl (numpy scalars to numbers), wherever it ran
@@ -231,28 +233,42 @@ def is_session(unit: list[Job]) -> bool:
     return unit[0].cell.estimator == ADAPTIVE
 
 
-def run_session(unit: list[Job], sweep: SweepConfig, fns: EpisodeFunctions, *trials: dict) -> list[dict]:
-    """A unit's records, its episodes run in order (``trials``: each job's trial); an adaptive
-    session gets models of its own, made for it and dropped after (no other cell's learning in
-    them), a lone job this process's (``_MODELS``)."""
-    models = {} if is_session(unit) else None
-    return [run_job(job, trial, sweep, fns, models) for job, trial in zip(unit, trials)]
+class EpisodeRunner:
+    """Runs units of the sweep in one process (this one, a local worker process or a Ray actor),
+    keeping its models between the lone jobs it runs; an adaptive session gets models of its own,
+    made for it and dropped after (no other cell's learning in them)."""
+
+    def __init__(self, sweep: SweepConfig, fns: EpisodeFunctions):
+        self.sweep, self.fns = sweep, fns
+        self.models: dict = {}
+
+    def records(self, unit: list[Job], trials: list[dict]) -> Iterator[dict]:
+        """A unit's records as its episodes end, run in order (``trials``: each job's trial)."""
+        models = {} if is_session(unit) else self.models
+        for job, trial in zip(unit, trials):
+            yield run_job(job, trial, self.sweep, self.fns, models)
+
+    def run_unit(self, unit: list[Job], *trials: dict) -> list[dict]:
+        return list(self.records(unit, list(trials)))
 
 
 def run_here(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> Iterator[dict]:
-    shared: dict = {}
+    runner = EpisodeRunner(sweep, fns)
     for unit in sessions(jobs):
-        models = {} if is_session(unit) else shared
-        for job in unit:
-            yield run_job(job, trials[job.trial], sweep, fns, models)
+        yield from runner.records(unit, [trials[job.trial] for job in unit])
 
 
-def _init_worker(trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> None:
-    _WORKER.update(trials=trials, sweep=sweep, fns=fns)
-
-
-def _worker_session(unit: list[Job]) -> list[dict]:
-    return run_session(unit, _WORKER["sweep"], _WORKER["fns"], *[_WORKER["trials"][job.trial] for job in unit])
+def _worker(trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions, units, results) -> None:
+    """One local worker process: an EpisodeRunner for every unit it takes from ``units`` (until a
+    None); each unit's records (or its error) put on ``results``."""
+    one_thread_per_process()  # (this process's main)
+    runner = EpisodeRunner(sweep, fns)
+    for unit in iter(units.get, None):
+        try:
+            results.put(("ok", runner.run_unit(unit, *[trials[job.trial] for job in unit])))
+        except BaseException as exc:  # back to the parent, which stops the sweep with it
+            results.put(("error", exc))
+            return
 
 
 def run_in_processes(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions,
@@ -261,45 +277,68 @@ def run_in_processes(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fn
     all at its end). Forked where the platform allows (the trials are then inherited, not pickled),
     else spawned."""
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(trials, sweep, fns))
+    units = sessions(jobs)
+    queue, results = ctx.Queue(), ctx.Queue()
+    n = min(workers, len(units))
+    for unit in [*units, *[None] * n]:
+        queue.put(unit)
+    procs = [ctx.Process(target=_worker, args=(trials, sweep, fns, queue, results), daemon=True) for _ in range(n)]
+    for proc in procs:
+        proc.start()
     try:
-        pending = {pool.submit(_worker_session, unit) for unit in sessions(jobs)}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for future in done:
-                yield from future.result()
-    finally:  # a failed episode (or a stopped run) cancels the jobs not yet started
-        pool.shutdown(wait=True, cancel_futures=True)
+        for _ in units:
+            kind, value = results.get()
+            if kind == "error":
+                raise value
+            yield from value
+    finally:  # a failed episode (or a stopped run) stops the workers: the jobs not yet started are not run
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join()
 
 
 def run_on_ray(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions,
                address: str) -> Iterator[dict]:
-    """The jobs as Ray tasks of :func:`run_job` ("local": a Ray started here; "auto": the running
-    cluster), an adaptive session as one task of :func:`run_session`. Each Ray worker process keeps
-    its models between tasks (``_MODELS``; not a session's). On a cluster, every node needs this
-    project installed and the checkpoints at the same paths."""
+    """The units on Ray ("local": a Ray started here; "auto": the running cluster), run by one
+    :class:`EpisodeRunner` actor per CPU of the cluster, each keeping its models between lone jobs
+    (not a session's); a unit goes to the next actor free. (Ray sets OMP_NUM_THREADS=1 in its
+    workers, so torch and BLAS run one thread each there, as sim.cli.one_thread_per_process sets
+    here.) On a cluster, every node needs this project installed and the checkpoints at the same
+    paths."""
     try:
         import ray
     except ImportError:
         raise SweepError(RAY_MISSING) from None
     ray.init(address=address)
     try:
-        units = sessions(jobs)
-        task = ray.remote(run_job)
-        session_task = ray.remote(run_session) if any(map(is_session, units)) else None
+        todo = deque(sessions(jobs))
+        runner = ray.remote(EpisodeRunner)
+        actors = [runner.remote(sweep, fns) for _ in range(max(1, min(int(ray.cluster_resources().get("CPU", 1)),
+                                                                       len(todo))))]
         trial_refs = [ray.put(t) for t in trials]  # each trial shipped once, not once per episode
-        # (a session's trials as top-level arguments: Ray resolves those references, not ones inside a list)
-        pending = [session_task.remote(u, sweep, fns, *[trial_refs[j.trial] for j in u]) if is_session(u)
-                   else task.remote(u[0], trial_refs[u[0].trial], sweep, fns) for u in units]
+        pending: dict = {}
+
+        def submit(actor) -> None:
+            # (a unit's trials as top-level arguments: Ray resolves those references, not ones inside a list)
+            unit = todo.popleft()
+            pending[actor.run_unit.remote(unit, *[trial_refs[j.trial] for j in unit])] = actor
+
+        for actor in actors:
+            if todo:
+                submit(actor)
         while pending:
-            done, pending = ray.wait(pending, num_returns=1)
+            done, _ = ray.wait(list(pending), num_returns=1)
+            actor = pending.pop(done[0])
             try:
-                records = ray.get(done[0])  # one episode's (run_job), or a session's (run_session)
-                yield from (records if isinstance(records, list) else [records])
+                records = ray.get(done[0])
             except ray.exceptions.RayTaskError as exc:  # a bad input found in the task: its own one line
                 if isinstance(exc.cause, PickupError):
                     raise exc.cause from None
                 raise
+            if todo:
+                submit(actor)
+            yield from records
     finally:
         ray.shutdown()
 
@@ -481,7 +520,9 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
 
 def main(argv: list[str] | None = None, fns: EpisodeFunctions | None = None) -> int:
     try:
-        run(parse_args(argv), fns)
+        sweep = parse_args(argv)
+        one_thread_per_process()
+        run(sweep, fns)
     except PickupError as exc:  # SweepError, and the pickup run's own (trials, models, estimator output)
         return fail(PROG, exc)
     return 0

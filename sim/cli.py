@@ -18,6 +18,23 @@ import tempfile
 from pathlib import Path
 
 
+def one_thread_per_process() -> None:
+    """This process's PyTorch intra-op threads and NumPy's BLAS threads set to one: what the
+    episodes' CLIs (``scenarios.pickup``, ``scenarios.sweep``, their workers) call in ``main``,
+    never a library loader (the counts are the process's, not a module's).
+
+    The IEN runs at batch 1, one frame at a time, beside the physics: one thread is as fast as two
+    on a quiet machine (~5 ms per step) and stays so when the cores are busy, where two threads
+    spin against each other (5 ms vs 176 ms per step with other jobs on a 2-core machine); the
+    planner's small matrix products gain nothing from a second BLAS thread, and with the plan-ahead
+    worker on the other core two threads per process spin likewise (docs/CHANGELOG.md)."""
+    import threadpoolctl
+    import torch
+
+    torch.set_num_threads(1)
+    threadpoolctl.threadpool_limits(1, user_api="blas")
+
+
 def one_line(message: object) -> str:
     """``message`` as one line (runs of whitespace, newlines included, become one space)."""
     return " ".join(str(message).split())

@@ -46,6 +46,7 @@ import multiprocessing as mp
 import os
 import time
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -329,9 +330,6 @@ def index_entry(path: Path, trial: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- workers
-_MAKER: TrialMaker | None = None
-
-
 def _quiet_native_output() -> None:
     """PyBullet's C++ URDF importer prints warnings on fd 1/2 at every reset; silence them in
     worker processes (Python exceptions still travel back to the parent)."""
@@ -340,31 +338,66 @@ def _quiet_native_output() -> None:
     os.dup2(devnull, 2)
 
 
-def _init_worker(cfg: RecordConfig, quiet: bool) -> None:
-    global _MAKER
-    if quiet:
-        _quiet_native_output()
-    _MAKER = TrialMaker(cfg)
-
-
-def _close_worker() -> None:
-    global _MAKER
-    if _MAKER is not None:
-        _MAKER.close()
-        _MAKER = None
-
-
-def _record_one(args: tuple[int, int, str, dict | None]) -> dict:
-    seed, index, out, kin = args
+def _record_one(maker: TrialMaker, task: tuple[int, int, str, dict | None]) -> dict:
+    seed, index, out, kin = task
     path = trial_path(Path(out), index)
     try:
-        trial = _MAKER.make(seed, index, kinematics=kin)
+        trial = maker.make(seed, index, kinematics=kin)
     except ValueError as exc:
         if kin is None:
             raise
         raise ValueError(f"{kin['file']}: {exc}") from None
     save_trial(path, trial)
     return index_entry(path, trial)
+
+
+def _record_here(cfg: RecordConfig, todo: list[tuple]) -> Iterator[dict]:
+    maker = TrialMaker(cfg)
+    try:
+        for task in todo:
+            yield _record_one(maker, task)
+    finally:
+        maker.close()
+
+
+def _worker(cfg: RecordConfig, quiet: bool, tasks, results) -> None:
+    """One worker process: its own TrialMaker for every task it takes from ``tasks`` (until a
+    None), each index entry (or the first error) put on ``results``."""
+    if quiet:
+        _quiet_native_output()
+    maker = TrialMaker(cfg)
+    try:
+        for task in iter(tasks.get, None):
+            try:
+                results.put(("ok", _record_one(maker, task)))
+            except Exception as exc:  # back to the parent, which stops the run with it
+                results.put(("error", exc))
+                return
+    finally:
+        maker.close()
+
+
+def _record_in_processes(cfg: RecordConfig, todo: list[tuple], quiet: bool) -> Iterator[dict]:
+    """The tasks in ``cfg.workers`` spawned processes; the index entries as trials end."""
+    ctx = mp.get_context("spawn")
+    tasks, results = ctx.Queue(), ctx.Queue()
+    n_workers = min(cfg.workers, len(todo))
+    for task in [*todo, *[None] * n_workers]:
+        tasks.put(task)
+    procs = [ctx.Process(target=_worker, args=(cfg, quiet, tasks, results), daemon=True) for _ in range(n_workers)]
+    for proc in procs:
+        proc.start()
+    try:
+        for _ in todo:
+            kind, value = results.get()
+            if kind == "error":
+                raise value
+            yield value
+    finally:  # (after an error, the trials not yet made are not waited for)
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join()
 
 
 def _existing_entries(cfg: RecordConfig, n: int, source: str) -> tuple[dict[int, dict], list[int]]:
@@ -403,23 +436,13 @@ def record_dataset(cfg: RecordConfig, progress: bool = True, quiet_workers: bool
     t0 = time.perf_counter()
     bar = tqdm(total=n, initial=len(entries), unit="trial", disable=not progress, desc="recording")
     if todo:
-        if cfg.workers == 1:
-            _init_worker(cfg, quiet=False)
-            results = map(_record_one, todo)
-            pool = None
-        else:
-            pool = mp.get_context("spawn").Pool(cfg.workers, initializer=_init_worker, initargs=(cfg, quiet_workers))
-            results = pool.imap_unordered(_record_one, todo)
+        results = _record_here(cfg, todo) if cfg.workers == 1 else _record_in_processes(cfg, todo, quiet_workers)
         try:
             for e in results:
                 entries[e["trial_index"]] = e
                 bar.update(1)
         finally:
-            if pool is not None:
-                pool.close()
-                pool.join()
-            else:
-                _close_worker()
+            results.close()
     bar.close()
     elapsed = time.perf_counter() - t0
     n_frames = len(todo) * cfg.frames

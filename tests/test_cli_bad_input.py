@@ -18,26 +18,9 @@ import numpy as np
 import pytest
 
 from sim.recording import save_trial
-from tests.intent.conftest import make_trial
+from tests.helpers import make_trial, refused
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _refused(main, argv, capfd, prog: str, *needles: str) -> str:
-    """main(argv) exits 2 with one stderr line ``prog: error: ...`` holding every needle."""
-    capfd.readouterr()
-    try:
-        rc = main([str(a) for a in argv])
-    except SystemExit as exc:  # argparse's way out
-        rc = exc.code
-    err = capfd.readouterr().err
-    lines = err.splitlines()
-    assert rc == 2, (rc, err)
-    assert len(lines) == 1, err
-    assert lines[0].startswith(f"python -m {prog}: error: "), err
-    for needle in needles:
-        assert needle.lower() in lines[0].lower(), (needle, err)
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +97,7 @@ def test_replay_bad_input(case, files, capfd):
     from sim.replay import main
 
     argv, needles = REPLAY_CASES[case]
-    _refused(main, [_path(files, a) for a in argv], capfd, "sim.replay", *needles)
+    refused(main, [_path(files, a) for a in argv], capfd, "sim.replay", *needles)
     assert not (files["dir"] / "v.mp4").exists()
 
 
@@ -185,7 +168,7 @@ def test_record_bad_input(case, files, capfd, monkeypatch):
     monkeypatch.setattr(record, "TrialMaker", no_recording)  # nothing is rendered for bad input
     monkeypatch.setattr(record, "record_dataset", no_recording)
     argv, needles = RECORD_CASES[case]
-    _refused(record.main, [_path(files, a) for a in argv], capfd, "sim.record", *needles)
+    refused(record.main, [_path(files, a) for a in argv], capfd, "sim.record", *needles)
     assert not (files["dir"] / "dataset").exists() and not (files["dir"] / "k.npz").exists()
 
 
@@ -245,7 +228,7 @@ def test_import_frames_bad_input(case, files, capfd):
     from sim.import_frames import main
 
     argv, needles = IMPORT_CASES[case]
-    _refused(main, [_path(files, a) for a in argv], capfd, "sim.import_frames", *needles)
+    refused(main, [_path(files, a) for a in argv], capfd, "sim.import_frames", *needles)
     assert not (files["dir"] / "imported.npz").exists()
 
 
@@ -256,7 +239,7 @@ def test_import_frames_refuses_a_scene_json_that_is_not_one(variant, files, capf
     scene = _scene_variant(files, variant.replace(" ", "_"), SCENE_VARIANTS[variant])
     argv = [_path(files, a) for a in IMPORT_OK]
     argv[2] = scene
-    _refused(main, argv, capfd, "sim.import_frames", "scene")
+    refused(main, argv, capfd, "sim.import_frames", "scene")
     assert not (files["dir"] / "imported.npz").exists()
 
 
@@ -280,7 +263,7 @@ def test_import_frames_refuses_bad_capture_frames(frames, files, capfd, tmp_path
         needles = ["3 depth frames but 1 colour"]
     argv = [_path(files, a) for a in IMPORT_OK]
     argv[0] = str(cap)
-    _refused(main, argv, capfd, "sim.import_frames", *needles)
+    refused(main, argv, capfd, "sim.import_frames", *needles)
 
 
 # ----------------------------------------------------------------------------- the real entry points
@@ -362,7 +345,7 @@ def no_pick(monkeypatch):
 def test_demo_bad_input(argv, needles, files, capfd, no_pick):
     from control import demo
 
-    _refused(demo.main, [_path(files, a) for a in argv], capfd, "control.demo", *needles)
+    refused(demo.main, [_path(files, a) for a in argv], capfd, "control.demo", *needles)
 
 
 # ----------------------------------------------------------------------------- control.experience
@@ -395,5 +378,5 @@ def test_experience_bad_input(argv, needles, files, capfd, monkeypatch):
     if "--out" not in argv:  # never the shipped file
         argv = [*argv, "--out", "{dir}/experience.json"]
     before = files["plain_file"].read_text()
-    _refused(experience.main, [_path(files, a) for a in argv], capfd, "control.experience", *needles)
+    refused(experience.main, [_path(files, a) for a in argv], capfd, "control.experience", *needles)
     assert files["plain_file"].read_text() == before and not (files["dir"] / "experience.json").exists()

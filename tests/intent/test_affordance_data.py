@@ -18,7 +18,7 @@ from intent.affordance_data import (
     scene_config,
     scene_seed,
 )
-from tests.intent.affordance_synth import synthetic_depth, synthetic_labels, synthetic_rgb
+from tests.helpers import synthetic_depth, synthetic_labels, synthetic_rgb
 
 
 @settings(max_examples=200, deadline=None)

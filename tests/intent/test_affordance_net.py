@@ -21,7 +21,7 @@ from intent.affordance_net import (
     instance_targets,
 )
 from sim.checkpoint import CheckpointNotFound
-from tests.intent.affordance_synth import H, W, synthetic_depth, synthetic_labels, synthetic_rgb
+from tests.helpers import H, W, synthetic_depth, synthetic_labels, synthetic_rgb
 
 torch.set_num_threads(1)
 

@@ -17,6 +17,7 @@ from scenarios import pickup, report, sweep
 from scenarios.config import PickupConfig
 from scenarios.report import BLOCK_TRIALS, block_summary, format_blocks, summary_of
 from scenarios.sweep import EpisodeFunctions
+from tests.helpers import fake_ray_module
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -81,7 +82,7 @@ def test_a_state_for_another_checkpoint_is_one_line(capsys, tmp_path):
 @pytest.mark.parametrize("argv,needle", [
     (["--proactive", "--adapt-state", "x"], "--adapt-state: only with --estimator ien-adaptive"),
     (["--save-adapt-state", "x", "--estimator", "random"], "--save-adapt-state: only with --estimator ien-adaptive"),
-    (["--estimator", "ien-adaptive", "--adapt-state", "no/such/state"], "no/such/state is not an adaptation state"),
+    (["--estimator", "ien-adaptive", "--adapt-state", "no/such/state"], "adaptation state no/such/state: the folder does not exist"),
     (["--estimator", "ien-adaptive", "--hedge", "--save-adapt-state", "x"], "saves the proactive mode's"),
     (["--estimator", "ien-adaptive", "--save-adapt-state", "checkpoints/depth-ao"], "holds a model checkpoint"),
 ])
@@ -159,9 +160,6 @@ def test_pickup_and_report_print_the_block_table(monkeypatch, capsys, tmp_path):
 
 
 # ----------------------------------------------------------------------------- sweeps
-SEEN: list[tuple] = []  # (cell's latency, trial, mode, models id, position in its models' session)
-
-
 def fake_trials(cfg):
     return [{"index": i} for i in range(cfg.trials)]
 
@@ -172,7 +170,6 @@ def fake_models(cfg):
 
 def fake_episode(trial, trial_index, mode, cfg, models):
     models["episodes"] += 1
-    SEEN.append((cfg.latency_ms, trial_index, mode, id(models), models["episodes"]))
     t = 10.0 - (mode != "reactive") * (1.0 + 0.1 * trial_index)
     return {"mode": mode, "trial": trial_index, "success": True, "completion_s": t, "commit_s": None,
             "commit_frame": None, "wrong_commits": 0, "retargets": 0, "wrong_cup_grasp": False, "reason": "picked",
@@ -188,9 +185,6 @@ def records(out: Path) -> list[dict]:
 
 @pytest.mark.parametrize("where", [["--workers", "1"], ["--workers", "2"], ["--ray", "local"]])
 def test_an_adaptive_cell_is_one_session_in_order(tmp_path, monkeypatch, where):
-    from tests.scenarios.test_sweep import fake_ray_module
-
-    monkeypatch.setattr(sweep, "_MODELS", {})
     monkeypatch.setitem(__import__("sys").modules, "ray", fake_ray_module({}))
     monkeypatch.setattr(sweep, "ray_available", lambda: True)
     out = tmp_path / "sweep"
@@ -211,8 +205,7 @@ def test_an_adaptive_cell_is_one_session_in_order(tmp_path, monkeypatch, where):
     assert all("blocks" not in c["modes"]["proactive"] for c in summary["cells"] if c["cell"]["estimator"] == "ien")
 
 
-def test_a_rerun_runs_a_partly_run_adaptive_cell_again(tmp_path, monkeypatch, capfd):
-    monkeypatch.setattr(sweep, "_MODELS", {})
+def test_a_rerun_runs_a_partly_run_adaptive_cell_again(tmp_path, capfd):
     out = tmp_path / "sweep"
     argv = ["--out", str(out), "--estimator", "ien", "ien-adaptive", "--trials", "3"]
     assert sweep.main(argv, FAKE) == 0
@@ -220,11 +213,13 @@ def test_a_rerun_runs_a_partly_run_adaptive_cell_again(tmp_path, monkeypatch, ca
     keep = [ln for ln in lines if '"ien-adaptive"' not in ln or json.loads(ln)["trial"] == 0]  # stopped after trial 0
     (out / "episodes.jsonl").write_text("".join(keep))
     capfd.readouterr()
-    SEEN.clear()
     assert sweep.main(argv, FAKE) == 0
     note = "an adaptive session cannot resume in the middle: its 2 finished episodes of 6 are dropped"
     assert note in capfd.readouterr().err
-    assert [(s[1], s[2]) for s in SEEN] == [(i, m) for i in range(3) for m in ("reactive", "proactive")]  # from trial 0
     recs = records(out)
+    again = sorted((r for r in recs if r["cell"]["estimator"] == "ien-adaptive"),
+                   key=lambda r: r["episode"]["session_position"])  # one new session, from trial 0
+    assert [(r["trial"], r["mode"], r["episode"]["session_position"]) for r in again] == \
+        [(i, m, 2 * i + k + 1) for i in range(3) for k, m in enumerate(("reactive", "proactive"))]
     assert len(recs) == len({sweep.record_key(r) for r in recs}) == 2 * 3 * 2  # no record twice
     assert [r for r in recs if r["cell"]["estimator"] == "ien"] == [json.loads(ln) for ln in lines if '"ien"' in ln]

@@ -7,7 +7,8 @@ no episode runs; the last runs one real tiny sweep end to end.
 from __future__ import annotations
 
 import json
-import types
+import os
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -15,19 +16,18 @@ import pytest
 
 from scenarios import pickup, sweep
 from scenarios.sweep import Cell, EpisodeFunctions, SweepConfig, main
-
-LOADS: dict[str, int] = {}  # per process: fake models loaded, per estimator
-TRIAL_LOADS: list[int] = []
+from tests.helpers import fake_ray_module
 
 
 def fake_trials(cfg):
-    TRIAL_LOADS.append(cfg.trials)
-    return [{"index": i, "seed": cfg.seed} for i in range(cfg.trials)]
+    """Each call makes new trials (``made``: which call), so a test can tell how often they were made."""
+    made = uuid.uuid4().hex
+    return [{"index": i, "seed": cfg.seed, "made": made} for i in range(cfg.trials)]
 
 
 def fake_models(cfg):
-    LOADS[cfg.estimator] = LOADS.get(cfg.estimator, 0) + 1
-    return {"estimator": cfg.estimator, "load": LOADS[cfg.estimator]}
+    """Each load is a new set of models (``load``: which load; ``pid``: in which process)."""
+    return {"estimator": cfg.estimator, "load": uuid.uuid4().hex, "pid": os.getpid()}
 
 
 def fake_episode(trial, trial_index, mode, cfg, models):
@@ -36,8 +36,29 @@ def fake_episode(trial, trial_index, mode, cfg, models):
     t = 10.0 + trial_index - (0.0 if mode == "reactive" else (1 - cfg.latency_ms / 1000) * cfg.th_target * 2)
     return {"mode": mode, "trial": trial_index, "success": True, "completion_s": np.float64(t), "commit_s": None,
             "commit_frame": None, "wrong_commits": 0, "retargets": 0, "wrong_cup_grasp": False, "reason": "picked",
-            "wall_s": 0.0, "estimator": cfg.estimator, "model_load": models["load"], "latency_ms": cfg.latency_ms,
-            "jitter_ms": cfg.jitter_ms, "seed": cfg.seed}
+            "wall_s": 0.0, "estimator": cfg.estimator, "model_load": models["load"], "pid": models["pid"],
+            "trials_made": trial["made"], "latency_ms": cfg.latency_ms, "jitter_ms": cfg.jitter_ms, "seed": cfg.seed}
+
+
+WHERE_KEYS = ("model_load", "pid", "trials_made")  # where and when an episode ran, not what it gave
+
+
+def loads_per_process(recs: list[dict]) -> dict[tuple, int]:
+    """How many times each process loaded each estimator's models."""
+    loads: dict[tuple, set] = {}
+    for r in recs:
+        loads.setdefault((r["episode"]["pid"], r["episode"]["estimator"]), set()).add(r["episode"]["model_load"])
+    return {k: len(v) for k, v in loads.items()}
+
+
+def what_they_gave(recs: list[dict]) -> dict:
+    """The records by key, without where and when they ran."""
+    return {k: {**r, "episode": {e: v for e, v in r["episode"].items() if e not in WHERE_KEYS}}
+            for k, r in by_key(recs).items()}
+
+
+def no_trials(cfg):
+    raise AssertionError("trials made")
 
 
 def no_episode(trial, trial_index, mode, cfg, models):
@@ -46,13 +67,6 @@ def no_episode(trial, trial_index, mode, cfg, models):
 
 FAKE = EpisodeFunctions(fake_trials, fake_models, fake_episode)
 NONE_RUN = EpisodeFunctions(fake_trials, fake_models, no_episode)
-
-
-@pytest.fixture(autouse=True)
-def fresh_counts(monkeypatch):
-    LOADS.clear()
-    TRIAL_LOADS.clear()
-    monkeypatch.setattr(sweep, "_MODELS", {})
 
 
 def records(out: Path) -> list[dict]:
@@ -82,8 +96,8 @@ def test_every_cell_every_trial_once_and_summary(tmp_path, capsys):
                 FAKE) == 0
     recs = records(out)
     assert len(recs) == len(by_key(recs)) == 2 * 2 * 3 * 2  # cells x trials x modes (default reactive proactive)
-    assert TRIAL_LOADS == [3]  # the trials made once, for every cell
-    assert all(r["episode"]["model_load"] == 1 for r in recs)  # the models loaded once
+    assert len({r["episode"]["trials_made"] for r in recs}) == 1  # the trials made once, for every cell
+    assert list(loads_per_process(recs).values()) == [1]  # the models loaded once
     assert {r["cell"]["estimator"] for r in recs} == {"ien"}
     assert all(r["episode"]["completion_s"] == pytest.approx(10 + r["trial"] - (r["mode"] != "reactive") * (
         1 - r["cell"]["latency_ms"] / 1000) * r["cell"]["th_target"] * 2) for r in recs)
@@ -108,13 +122,12 @@ def test_rerun_skips_finished_episodes_and_a_torn_last_line(tmp_path):
     argv = ["--out", str(out), "--trials", "2", "--modes", "reactive", "oracle"]
     assert main(argv, FAKE) == 0
     first = (out / "episodes.jsonl").read_text()
-    assert main(argv, NONE_RUN) == 0  # nothing left to run
-    assert (out / "episodes.jsonl").read_text() == first and TRIAL_LOADS == [2]  # no trials made either
+    assert main(argv, EpisodeFunctions(no_trials, fake_models, no_episode)) == 0  # nothing to run, no trials made
+    assert (out / "episodes.jsonl").read_text() == first
     lines = first.splitlines(keepends=True)
     (out / "episodes.jsonl").write_text("".join(lines[:-1]) + lines[-1][:20])  # killed while writing the last one
-    LOADS.clear()
     assert main(argv, FAKE) == 0
-    assert by_key(records(out)) == by_key([json.loads(line) for line in lines])
+    assert what_they_gave(records(out)) == what_they_gave([json.loads(line) for line in lines])
     assert len(records(out)) == len(lines)
 
 
@@ -166,33 +179,13 @@ def test_out_folder_that_cannot_be_created_is_one_line(capfd):
 def test_two_workers_give_the_records_of_one(tmp_path):
     argv = ["--latency-ms", "100", "400", "--estimator", "uniform", "nearest", "--trials", "3"]
     assert main(["--out", str(tmp_path / "one"), *argv], FAKE) == 0
-    LOADS.clear()
     assert main(["--out", str(tmp_path / "two"), *argv, "--workers", "2"], FAKE) == 0
     one, two = records(tmp_path / "one"), records(tmp_path / "two")
-    assert len(one) == 2 * 2 * 3 * 2 and by_key(one) == by_key(two)
-    assert all(r["episode"]["model_load"] == 1 for r in two)  # each worker loads each estimator's models once
+    assert len(one) == 2 * 2 * 3 * 2 and what_they_gave(one) == what_they_gave(two)
+    assert set(loads_per_process(two).values()) == {1}  # each worker loads each estimator's models once
+    assert os.getpid() not in {r["episode"]["pid"] for r in two}  # (run in the workers)
     s1, s2 = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("one", "two"))
     assert s1 == s2
-
-
-def fake_ray_module(calls: dict) -> types.ModuleType:
-    """The part of Ray the sweep uses; a task runs at once, its ObjectRef arguments resolved, as Ray's are."""
-    ray = types.ModuleType("ray")
-
-    class Ref:
-        def __init__(self, value):
-            self.value = value
-
-    def remote(fn):
-        calls["remote"] = fn
-        return types.SimpleNamespace(remote=lambda *a: Ref(fn(*[x.value if isinstance(x, Ref) else x for x in a])))
-
-    ray.init = lambda address=None: calls.setdefault("init", []).append(address)
-    ray.shutdown = lambda: calls.setdefault("shutdown", []).append(True)
-    ray.put, ray.remote, ray.get = Ref, remote, lambda ref: ref.value
-    ray.wait = lambda refs, num_returns=1: (refs[:num_returns], refs[num_returns:])
-    ray.exceptions = types.SimpleNamespace(RayTaskError=type("RayTaskError", (Exception,), {}))
-    return ray
 
 
 def test_ray_runs_the_same_per_episode_function(tmp_path, monkeypatch):
@@ -201,10 +194,10 @@ def test_ray_runs_the_same_per_episode_function(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep, "ray_available", lambda: True)
     argv = ["--th-target", "0.5", "0.7", "--trials", "2"]
     assert main(["--out", str(tmp_path / "ray"), *argv, "--ray", "local"], FAKE) == 0
-    assert calls["remote"] is sweep.run_job and calls["init"] == ["local"] and calls["shutdown"] == [True]
-    LOADS.clear()
+    assert calls["remote"] == [sweep.EpisodeRunner] and calls["init"] == ["local"] and calls["shutdown"] == [True]
     assert main(["--out", str(tmp_path / "here"), *argv], FAKE) == 0
-    assert by_key(records(tmp_path / "ray")) == by_key(records(tmp_path / "here"))
+    assert what_they_gave(records(tmp_path / "ray")) == what_they_gave(records(tmp_path / "here"))
+    assert list(loads_per_process(records(tmp_path / "ray")).values()) == [1]  # the actor keeps its models
 
 
 def test_ray_not_installed_says_how_to_install(tmp_path, capfd, monkeypatch):

@@ -11,7 +11,7 @@ from sim import human_reach
 from sim import record as record_cli
 from sim.record import RecordConfig, TrialMaker, parse_args, read_kinematics_csv, record_dataset
 from sim.recording import load_trial
-from tests.test_cli_bad_input import _refused  # one stderr line 'python -m PROG: error: ...', exit 2
+from tests.helpers import refused  # one stderr line 'python -m PROG: error: ...', exit 2
 
 UNMEASURABLE = [0, 8, 20, 22, 24]  # mocap trials whose movement end falls in a gap (docs/user-model.md)
 
@@ -104,25 +104,25 @@ def test_folder_mode_resumes(session):
 def test_folder_mode_bad_input_is_one_line(session, tmp_path, capfd):
     out = tmp_path / "ds"
     folder = ["--kinematics", session["csv"], "--seed", "3", "--out", out]
-    _refused(record_cli.main, [*folder, "--target", "1"], capfd, "sim.record", "--target", "folder")
-    _refused(record_cli.main, [*folder, "--trials", "3"], capfd, "sim.record", "--trials 3", "2 CSV files")
+    refused(record_cli.main, [*folder, "--target", "1"], capfd, "sim.record", "--target", "folder")
+    refused(record_cli.main, [*folder, "--trials", "3"], capfd, "sim.record", "--trials 3", "2 CSV files")
     (tmp_path / "empty").mkdir()
-    _refused(record_cli.main, ["--kinematics", tmp_path / "empty", "--seed", "3", "--out", out], capfd,
+    refused(record_cli.main, ["--kinematics", tmp_path / "empty", "--seed", "3", "--out", out], capfd,
              "sim.record", "no .csv files")
     assert not out.exists()
 
 
 def test_export_bad_input_is_one_line(tmp_path, capfd):
     out = tmp_path / "csv"
-    _refused(human_reach.main, ["--out", out, "--tsv", tmp_path / "missing.tsv"], capfd, "sim.human_reach",
+    refused(human_reach.main, ["--out", out, "--tsv", tmp_path / "missing.tsv"], capfd, "sim.human_reach",
              "missing.tsv", "no such file")
     (tmp_path / "junk.tsv").write_text("a\tb\n1\t2\n")
-    _refused(human_reach.main, ["--out", out, "--tsv", tmp_path / "junk.tsv"], capfd, "sim.human_reach",
+    refused(human_reach.main, ["--out", out, "--tsv", tmp_path / "junk.tsv"], capfd, "sim.human_reach",
              "junk.tsv", "cannot read")
     lines = human_reach.HUMAN_TSV.read_text().splitlines()[:200]  # trial 0 alone: its end is not measurable
     (tmp_path / "trial0.tsv").write_text("\n".join(lines) + "\n")
-    _refused(human_reach.main, ["--out", out, "--tsv", tmp_path / "trial0.tsv"], capfd, "sim.human_reach",
+    refused(human_reach.main, ["--out", out, "--tsv", tmp_path / "trial0.tsv"], capfd, "sim.human_reach",
              "no usable trial")
     (tmp_path / "file").write_text("x\n")
-    _refused(human_reach.main, ["--out", tmp_path / "file"], capfd, "sim.human_reach", "--out", "not a folder")
+    refused(human_reach.main, ["--out", tmp_path / "file"], capfd, "sim.human_reach", "--out", "not a folder")
     assert not out.exists()
