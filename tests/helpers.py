@@ -180,3 +180,50 @@ def fake_ray_module(calls: dict) -> types.ModuleType:
     ray.wait = lambda refs, num_returns=1: (refs[:num_returns], refs[num_returns:])
     ray.exceptions = types.SimpleNamespace(RayTaskError=type("RayTaskError", (Exception,), {}))
     return ray
+
+
+# ----------------------------------------------------------------------------- plots, by what they show
+MPL_BLUE, MPL_ORANGE, GREY = (0x1F, 0x77, 0xB4), (0xFF, 0x7F, 0x0E), (0x80, 0x80, 0x80)  # C0, C1, "grey"
+
+
+def read_rgb(path) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert img is not None, f"{path}: not an image"
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def color_mask(img: np.ndarray, rgb: tuple[int, int, int], tol: float = 40.0) -> np.ndarray:
+    """Pixels within ``tol`` (RGB distance) of ``rgb``."""
+    return np.linalg.norm(img.astype(float) - np.asarray(rgb, float), axis=-1) < tol
+
+
+def axes_box(img: np.ndarray) -> tuple[int, int, int, int]:
+    """(left, top, right, bottom) pixel bounds of a matplotlib plot's axes frame: the longest
+    dark rows and columns (its spines)."""
+    dark = img.max(axis=-1) < 60
+    rows, cols = dark.sum(1), dark.sum(0)
+    top, bottom = (int(r) for r in np.flatnonzero(rows >= 0.8 * rows.max())[[0, -1]])
+    left, right = (int(c) for c in np.flatnonzero(cols >= 0.8 * cols.max())[[0, -1]])
+    return left, top, right, bottom
+
+
+def line_rows(img: np.ndarray, rgb: tuple[int, int, int], min_fraction: float = 0.2) -> list[int]:
+    """Rows where pixels of ``rgb`` run across at least ``min_fraction`` of the axes' width: a
+    horizontal line of that colour (dotted and dashed ones included)."""
+    left, top, right, bottom = axes_box(img)
+    inside = color_mask(img, rgb)[top + 2:bottom - 1, left + 2:right - 1]
+    return [top + 2 + int(r) for r in np.flatnonzero(inside.sum(1) >= min_fraction * (right - left))]
+
+
+def value_row(img: np.ndarray, value: float, lo: float, hi: float) -> float:
+    """The pixel row of a y value on axes whose frame spans y from ``lo`` (bottom) to ``hi`` (top)."""
+    _, top, _, bottom = axes_box(img)
+    return bottom - (value - lo) / (hi - lo) * (bottom - top)
+
+
+def curve_ends(img: np.ndarray, rgb: tuple[int, int, int], width_px: int = 6) -> tuple[float, float]:
+    """The mean pixel row of a curve of colour ``rgb`` at its leftmost and rightmost ``width_px`` columns."""
+    ys, xs = np.nonzero(color_mask(img, rgb))
+    assert len(xs), f"no pixel of {rgb}"
+    left, right = xs <= xs.min() + width_px, xs >= xs.max() - width_px
+    return float(ys[left].mean()), float(ys[right].mean())

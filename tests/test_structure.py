@@ -156,3 +156,40 @@ def test_data_flows_one_way():
             if PACKAGES.index(dep.split(".")[0]) > mine:
                 bad.append(f"{name}:{line} imports {dep}")
     assert not bad, "imports against sim -> intent -> control -> scenarios: " + "; ".join(bad)
+
+
+# ----------------------------------------------------------------------------- the tests themselves
+TESTS = {p: ast.parse(p.read_text(), str(p)) for p in sorted((ROOT / "tests").rglob("*.py"))}
+
+
+def _is_test_module(name: str) -> bool:
+    last = name.rsplit(".", 1)[-1]
+    return last.startswith("test_") or last == "conftest"
+
+
+def test_no_test_module_imports_another():
+    """What tests share lives in tests/helpers.py (or a helper module such as tests/scenarios/bad_estimators.py)."""
+    bad = []
+    for path, tree in TESTS.items():
+        for node in ast.walk(tree):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            bad += [f"{path.relative_to(ROOT)}:{node.lineno} imports {n}" for n in names
+                    if n.startswith("tests.") and _is_test_module(n)]
+    assert not bad, "; ".join(bad)
+
+
+def test_no_module_level_state_shared_between_tests():
+    """No empty list, dict or set at a test module's top level for tests to fill (one test's
+    leftovers would be another's input): state lives in fixtures, tmp_path or what a fake returns."""
+    bad = []
+    for path, tree in TESTS.items():
+        for node in tree.body:
+            value = node.value if isinstance(node, (ast.Assign, ast.AnnAssign)) else None
+            empty = (isinstance(value, (ast.List, ast.Set)) and not value.elts) or \
+                (isinstance(value, ast.Dict) and not value.keys) or \
+                (isinstance(value, ast.Call) and isinstance(value.func, ast.Name)
+                 and value.func.id in ("list", "dict", "set") and not value.args)
+            if empty:
+                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not bad, "module-level containers to fill: " + "; ".join(bad)

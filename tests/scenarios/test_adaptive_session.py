@@ -42,6 +42,7 @@ def recordings(tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow  # full pickup episodes
 def test_a_session_per_mode_saved_and_continued(recordings, tmp_path, monkeypatch, capsys):
     built = []
     real_load = pickup.load_models

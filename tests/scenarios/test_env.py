@@ -88,6 +88,7 @@ def _without_wall(ep: dict) -> dict:
     return out
 
 
+@pytest.mark.slow  # full pickup episodes
 def test_the_rule_as_a_policy_gives_the_scenarios_episode(trial):
     """reset(options={"trial": 0}) is trial 0 of ``python -m scenarios.pickup --seed 0``; the proactive rule
     over the environment gives that trial's proactive episode, completion time and all."""

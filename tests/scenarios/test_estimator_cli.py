@@ -49,6 +49,7 @@ def test_bad_estimator_output(capsys, recording, cls, needle):
     assert f"--estimator {BAD}:{cls}, hand frame 1: step returned" in line and needle in line, line
 
 
+@pytest.mark.slow  # full pickup episodes
 def test_uniform_makes_proactive_act_as_reactive(capsys, recording, tmp_path):
     out = tmp_path / "uniform.json"
     assert main(["--proactive", "--trials", "1", "--recordings", str(recording), "--estimator", "uniform",

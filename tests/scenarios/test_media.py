@@ -74,3 +74,22 @@ def test_look_at_projects_the_target_to_the_image_centre():
     u, v = project_px(cam.intrinsics, world_T_camera, (0.45, 0.0, 0.72))
     assert abs(u - 319.5) <= 1 and abs(v - 239.5) <= 1
     assert project_px(cam.intrinsics, world_T_camera, (0.45, -3.0, 1.65)) is None  # behind the camera
+
+
+def test_the_episode_plot_shows_the_threshold_and_each_cups_curve(tmp_path):
+    """--plot, read back as pixels: the threshold's grey line and each cup's curve at their heights."""
+    from scenarios.media import plot_episode
+    from tests.helpers import GREY, MPL_BLUE, MPL_ORANGE, line_rows, read_rgb, value_row
+
+    t = list(np.arange(40) / 30.0)
+    log = EpisodeLog(t_s=t, probs=[[0.85, 0.15]] * 40, frames=list(range(1, 41)),
+                     phases=[(0.0, "idle"), (0.5, "reach")])
+    ep = {"mode": "proactive", "trial": 0, "th_target": 0.4, "commit_s": None, "confirmation_arrived_s": None,
+          "completion_s": None, "target_perceived": 0}
+    path = tmp_path / "episode.png"
+    plot_episode(log, ep, path)
+    img = read_rgb(path)
+    for color, value in ((GREY, 0.4), (MPL_BLUE, 0.85), (MPL_ORANGE, 0.15)):
+        rows = line_rows(img, color)
+        assert rows, f"no line of {color} across the axes"
+        assert abs(np.mean(rows) - value_row(img, value, 0.0, 1.02)) <= 3, (color, value, rows)

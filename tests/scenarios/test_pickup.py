@@ -23,6 +23,7 @@ def compared(tmp_path_factory):
     return json.loads(out.read_text()), out
 
 
+@pytest.mark.slow  # full pickup episodes
 def test_json_has_documented_keys(compared):
     result, out = compared
     assert set(result["modes"]) == {"reactive", "oracle", "proactive"}
@@ -37,6 +38,7 @@ def test_json_has_documented_keys(compared):
     assert out.with_suffix(".png").stat().st_size > 0
 
 
+@pytest.mark.slow  # full pickup episodes
 def test_robot_picks_the_confirmed_cup(compared):
     result, _ = compared
     for ep in result["episodes"]:
@@ -45,6 +47,7 @@ def test_robot_picks_the_confirmed_cup(compared):
         assert ep["control"]["limit_violation_ticks"] == 0
 
 
+@pytest.mark.slow  # full pickup episodes
 def test_proactive_and_oracle_never_slower_than_reactive(compared):
     """In simulated time (deterministic), on these episodes with the shipped checkpoint.
     At least one proactive episode made a wrong early commit, so the check covers the cost
@@ -62,6 +65,7 @@ def test_proactive_and_oracle_never_slower_than_reactive(compared):
         assert reactive["confirmation_arrived_s"] >= reactive["confirmation_sent_s"] + 0.13
 
 
+@pytest.mark.slow  # full pickup episodes
 def test_confirmation_crosses_in_the_same_time_in_every_mode(compared):
     """The hand frames streamed after the reach ends must not hold the confirmation back
     (default 150 +- 20 ms: the frame sent just before it can delay it to at most 170 ms)."""

@@ -8,6 +8,8 @@ import pytest
 from scenarios.episode import run_episode
 from scenarios.pickup import PickupConfig, load_models, load_trials, run
 
+pytestmark = pytest.mark.slow  # every test here runs full pickup episodes
+
 WALL_KEYS = {"wall_s"}
 CONTROL_WALL_KEYS = {"plan_wall_s", "plan_ahead_wall_s", "plans_ahead"}
 

@@ -16,7 +16,7 @@ import pytest
 
 from scenarios import pickup, sweep
 from scenarios.sweep import Cell, EpisodeFunctions, SweepConfig, main
-from tests.helpers import fake_ray_module
+from tests.helpers import GREY, MPL_BLUE, MPL_ORANGE, curve_ends, fake_ray_module, line_rows, read_rgb
 
 
 def fake_trials(cfg):
@@ -111,7 +111,17 @@ def test_every_cell_every_trial_once_and_summary(tmp_path, capsys):
         assert p["time_saved_vs_reactive_s"] == pytest.approx(saved)
         assert p["time_saved_vs_reactive_ci95_s"] == pytest.approx([saved, saved])  # the same saving every trial
         assert c["n_episodes"] == 6 and c["modes"]["reactive"]["completion_s"]["mean"] == pytest.approx(11.0)
-    assert (out / "saving_vs_latency_proactive.png").stat().st_size > 0
+    # the plot, read back as pixels: each threshold's saving falls from latency 0 to 500 ms as the fake's
+    # (1 - latency / 1 s) x th_target x 2 s does, the higher threshold's line above, both above the grey zero
+    img = read_rgb(out / "saving_vs_latency_proactive.png")
+    assert line_rows(img, GREY), "no zero line"
+    zero = float(np.mean(line_rows(img, GREY)))
+    (blue_0, blue_500), (orange_0, orange_500) = curve_ends(img, MPL_BLUE), curve_ends(img, MPL_ORANGE)
+    height = {name: zero - row for name, row in (("0.6 at 0", blue_0), ("0.6 at 500", blue_500),
+                                                  ("0.8 at 0", orange_0), ("0.8 at 500", orange_500))}
+    assert height["0.6 at 0"] / height["0.6 at 500"] == pytest.approx(1.2 / 0.6, rel=0.05), height
+    assert height["0.8 at 0"] / height["0.8 at 500"] == pytest.approx(1.6 / 0.8, rel=0.05), height
+    assert height["0.8 at 0"] / height["0.6 at 0"] == pytest.approx(1.6 / 1.2, rel=0.05), height
     printed = capsys.readouterr().out
     assert "latency 500 ms, jitter 20 ms, th_target 0.8, ien (depth-ao) (6 episodes)" in printed
     assert printed.count("proactive ") >= 4
@@ -226,6 +236,7 @@ def test_checkpoint_is_an_axis_of_the_ien_only(tmp_path):
     assert Cell(150.0, 20.0, 0.6, "uniform", None).label() == "latency 150 ms, jitter 20 ms, th_target 0.6, uniform"
 
 
+@pytest.mark.slow  # full pickup episodes
 def test_one_real_tiny_sweep(tmp_path):
     """End to end with the real trials, models and episode: one fresh reach, reactive."""
     out = tmp_path / "sweep"
