@@ -335,6 +335,23 @@ class ClearanceChecker:
         centre = self._centre_h[self._hand_elements] @ joint.homogeneous[:3].T  # (hand elements, 3)
         return self._nearest(key, centre, "hand", query_m, with_target, joint)
 
+    def hand_obstacle(self, hand_pose: pin.SE3, query_m: float = 0.1, with_target: bool = True) -> str | None:
+        """The role (``table``, ``cupK``, ``floor``) of the obstacle nearest the hand's elements with
+        the hand frame at ``hand_pose``, None beyond ``query_m``: a failure's diagnosis (exhaustive,
+        neither counted nor remembered, so no plan changes with it)."""
+        joint, (slack, _) = hand_pose * self._joint_in_hand, self._slack(with_target)
+        best, role = query_m, None
+        for g in (int(i) for i in self._hand_elements):
+            self.gdata.oMg[g] = joint * self._element_placement[g]
+            for k in np.flatnonzero(self._has_pair[g] & np.isfinite(slack)):
+                pair = int(self._pair[g, k])
+                request = self._requests[pair]
+                request.cached_support_func_guess, request.cached_gjk_guess = self._support_guess0, self._gjk_guess0
+                d = pin.computeDistance(self.gmodel, self.gdata, pair).min_distance - self._margin[g] + slack[k]
+                if d < best:
+                    best, role = d, self.roles[k]
+        return role
+
     def forearm_blocked(self, hand_pose: pin.SE3, clearance_m: float, query_m: float = 0.1,
                         with_target: bool = True, max_evaluations: int = 4000) -> bool:
         """True only if no wrist posture clears the forearm: with the hand frame at ``hand_pose``,

@@ -30,6 +30,11 @@ class ExecutorConfig:
     clearance_query_m: float = 0.10  # getClosestPoints search radius
     clearance_every: int = 1  # ticks between clearance queries (1 = every tick)
     max_phase_s: float = 30.0
+    # Ruckig plans the torso and arm at these fractions of their hardware velocity / acceleration
+    # limits (control.motion.MotionLimits.from_kinematics): at the limit itself the PD motors'
+    # overshoot took arm_5's measured speed past 1.05 x its URDF limit (issue 26)
+    velocity_margin: float = 0.9
+    acceleration_margin: float = 0.9
     joint_limit_tol_rad: float = 1e-3  # measured joints may overshoot a limit by this much
     min_plan_clearance_m: float = 0.015  # approach / lift segments vs known obstacles (target cup ignored)
     min_reach_clearance_m: float = 0.025  # reach path (start -> pre-grasp): long, fast, tracking error ~5 mm
@@ -61,6 +66,15 @@ class ExecutorConfig:
     # closed on the body, where a less turned hook from a farther placement picks the cup)
     handle_late_yaw_offset_rad: float = 1.0
     preferred_grid_bases: int = 6  # base grid size for the preferred grasps before the others are tried
+    # where a cup's rest plan fails by its grasp and by the substitute from the grid above: the same
+    # search once more (issue 26), over a wider grid along the table's edge (farther to the sides,
+    # more turned toward the cup), every placement for handles too, torso kept then free, with
+    # its own planning budget; then the substitute the same way. User-seed 16's trials 13 and 20
+    # (every mode failed) found their grasps from placements 0.3-0.6 m to the side of the cup
+    wide_search: bool = True
+    wide_lateral_offsets_m: tuple[float, ...] = (0.0, 0.15, -0.15, 0.3, -0.3, 0.45, -0.45, 0.6, -0.6)
+    wide_yaw_offsets_rad: tuple[float, ...] = (0.0, -0.5, 0.5, -1.0, 1.0)
+    wide_plan_work_s: float = 30.0
     keep_torso: bool = True  # try torso-fixed reaches first (the torso lifts at only 0.07 m/s)
     max_reach_m: float = 1.04  # base centre -> grasp point, horizontal (sampled FK maximum)
     via_raise_m: tuple[float, ...] = (0.10, 0.18)  # raised pre-grasps tried as the one via configuration

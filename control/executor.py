@@ -47,7 +47,7 @@ class PickExecutor:
         self.cfg = config or ExecutorConfig()
         self.grasp_cfg = grasp_config or GraspConfig()
         self.base_cfg = base_config or BasePlacementConfig(table_front_x_m=scene.config.table_front_x_m)
-        self.limits = MotionLimits.from_kinematics(self.kin)
+        self.limits = MotionLimits.from_kinematics(self.kin, self.cfg.velocity_margin, self.cfg.acceleration_margin)
         self.hooks = hooks or PlanningHooks()
         if hooks is not None:
             self.kin.solve_observers = hooks.ik_solves

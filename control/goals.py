@@ -41,6 +41,7 @@ class GoalPlanner:
         self._ahead: PlanAhead | None = None
         self.fallbacks = 0  # handle goals planned as wraps
         self.wrap_to_handle_fallbacks = 0  # wrap goals planned as handle hooks
+        self.wide_plans = 0  # rest plans found only by the wider search (ExecutorConfig.wide_search)
         self.n_plans = 0
         self.plan_wall_s = 0.0
         self.joined_plans = 0  # goals served by joining a rest plan's path
@@ -91,9 +92,28 @@ class GoalPlanner:
                 plan = hook
             else:
                 self._handle_unplannable[cup] = hook.message
+        if not plan.success and from_rest and est is not None and self.ex.cfg.wide_search:
+            plan = self._wide(est, cup, affordance, start, plan)
         self.n_plans += 1
         self.plan_wall_s += time.perf_counter() - t0
         return plan
+
+    def _wide(self, est: CupEstimate, cup: int, affordance: str, start: np.ndarray, failed: PickPlan) -> PickPlan:
+        """A rest plan whose grasp and substitute both failed: both once more over the wider grid of
+        base placements (the asked grasp first); a failure says why each search failed."""
+        asked = [affordance] + [a for a in ("handle", "wrap") if a != affordance and (a == "wrap" or est.has_handle)]
+        wide = None
+        for a in asked:
+            plan = self.ex.plan_pick(est, a, start, cup, self.estimates, wide=True)
+            if plan.success:
+                self.wide_plans += 1
+                if a != affordance:
+                    self.fallbacks += affordance == "handle"
+                    self.wrap_to_handle_fallbacks += affordance == "wrap"
+                return plan
+            wide = wide or plan
+        return PickPlan(False, f"{failed.message}; from the wider grid of base placements: {wide.message}", cup,
+                        affordance, search="wide", cause=wide.cause or failed.cause)
 
     # ------------------------------------------------------------------ rest plans
     def rest_plan(self, cup: int, affordance: str) -> PickPlan:
@@ -109,6 +129,7 @@ class GoalPlanner:
                 self._handle_unplannable.setdefault(c, why)
             self.fallbacks += effects["fallbacks"]
             self.wrap_to_handle_fallbacks += effects["wrap_to_handle_fallbacks"]
+            self.wide_plans += effects["wide_plans"]
             self.n_plans += effects["plans"]
             self.plan_wall_s += time.perf_counter() - t0  # (here: waiting for the worker's answer)
             if ahead:
@@ -122,7 +143,7 @@ class GoalPlanner:
         depend on nothing asked before) -- so the worker and this process make the same plan.
         Returns it with what it changed in the session (applied by :meth:`rest_plan`)."""
         live_experience, live_handles = self.ex.experience(), self._handle_unplannable
-        counts = (self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s)
+        counts = (self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s, self.wide_plans)
         self.ex.restore_experience(self._rest_experience)
         self._handle_unplannable = {}
         t0 = time.perf_counter()
@@ -130,11 +151,12 @@ class GoalPlanner:
             plan = self.plan(*key, from_rest=True)
             effects = {"handle_unplannable": self._handle_unplannable, "fallbacks": self.fallbacks - counts[0],
                        "wrap_to_handle_fallbacks": self.wrap_to_handle_fallbacks - counts[1],
-                       "plans": self.n_plans - counts[2], "wall_s": time.perf_counter() - t0}
+                       "plans": self.n_plans - counts[2], "wall_s": time.perf_counter() - t0,
+                       "wide_plans": self.wide_plans - counts[4]}
         finally:
             self.ex.restore_experience(live_experience)
             self._handle_unplannable = live_handles
-            self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s = counts
+            self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s, self.wide_plans = counts
         return plan, effects
 
     def plan_ahead(self, goals: list[tuple[int, str]], order: list[int] = ()) -> None:

@@ -10,7 +10,10 @@ order's details and the reasons for each pruning rule).
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import time
+import types
 
 import numpy as np
 
@@ -29,6 +32,22 @@ from control.perception import CupEstimate
 from control.pick_plan import PickPlan
 from control.reach import ReachPlanner
 
+# A failed search's physical cause: the deepest stage any (grasp, base placement) reached, deepest
+# first, with what the failure message says about it
+CAUSES = types.MappingProxyType({
+    "no_path": "the grasp poses are reachable, but no collision-free way to a pre-grasp was found",
+    "arm_blocked": "the hand fits, but every arm posture reaching it would touch a known obstacle",
+    "joint_limits": "reachable only at the arm's joint limits",
+    "ik_failed": "unreachable: out of the arm's reach from every base placement tried",
+    "hand_blocked": "no gap for the hand: every grasp's hand or forearm would touch a known obstacle",
+    "wrist_beyond_cup": "every grasp would need the wrist beyond the cup (forearm pointing away from the base)",
+    "beyond_reach": "unreachable: the cup is out of reach of every base placement",
+})
+
+
+def _among(base: np.ndarray, bases: list[np.ndarray]) -> bool:
+    return any(np.allclose(base, b) for b in bases)
+
 
 class GraspSearch:
     """Plans picks for one robot; remembers the last grasp posture as the next search's first IK seed."""
@@ -44,15 +63,18 @@ class GraspSearch:
                   start_velocity: np.ndarray | None = None, start_acceleration: np.ndarray | None = None,
                   exclude_approach: list[np.ndarray] | None = None, skip_handle_in_the_way: bool = False,
                   exclude_hooks: tuple[str, ...] = (), max_work_s: float | None = None,
-                  polish_reach: bool = True, only_grasp: GraspPlan | None = None) -> PickPlan:
+                  polish_reach: bool = True, only_grasp: GraspPlan | None = None, wide: bool = False) -> PickPlan:
         """Grasp, base placement, IK and a collision-checked joint path for one cup, within
         ``max_work_s`` of planning work (default and upper bound ``ExecutorConfig.max_plan_work_s``).
         ``checker``: the collision model set up for reaching this cup. ``polish_reach=False``: the
         vias are returned as found, without :meth:`ReachPlanner.polish` (which the caller may apply
         later: the same plan). ``only_grasp``: that grasp pose only (another plan's), from new bases
-        and arm postures."""
+        and arm postures. ``wide``: only the placements of the wider grid the standard search does
+        not try (``ExecutorConfig.wide_search``), within ``wide_plan_work_s``."""
         t_plan0 = time.perf_counter()
         work_limit_s = self.cfg.max_plan_work_s if max_work_s is None else min(max_work_s, self.cfg.max_plan_work_s)
+        if wide:
+            work_limit_s = self.cfg.wide_plan_work_s if max_work_s is None else min(max_work_s, self.cfg.wide_plan_work_s)
         if affordance not in AFFORDANCES:
             return PickPlan(False, f"affordance must be one of {AFFORDANCES}", cup_index, affordance)
         if est is None:
@@ -67,7 +89,8 @@ class GraspSearch:
         except GraspError as exc:
             return PickPlan(False, str(exc), cup_index, affordance)
         search = _Search(self, checker, est, affordance, cup_index, start, work_limit_s, t_plan0)
-        plan = search.run(self._stages(est, affordance, cands, start))
+        plan = search.run(self._stages(est, affordance, cands, start, wide))
+        plan.search = "wide" if wide else "standard"
         if plan.success:
             self.seed_cache = [plan.dofs_grasp[3:].copy()]
             if polish_reach:
@@ -84,27 +107,35 @@ class GraspSearch:
             cands = [g for g in cands if not handle_in_the_way(est, g, start[:2])]
         return [g for g in cands if g.hook not in exclude_hooks]  # hook forms that already failed
 
-    def _tiers(self, est, affordance, start) -> list[tuple[list[np.ndarray], bool]]:
-        """(base poses, torso kept?) in the order they are tried."""
+    def _tiers(self, est, affordance, start, wide: bool = False) -> list[tuple[list[np.ndarray], bool]]:
+        """(base poses, torso kept?) in the order they are tried; ``wide``: the wider grid's
+        placements the standard tiers leave out, torso kept, then free."""
         bc, cfg = self.base_cfg, self.cfg
         x_max = bc.table_front_x_m - bc.base_radius_m - bc.table_margin_m
         grid = [b for b in base_candidates(est.position_m[:2], start[:3], bc) if not np.allclose(b, start[:3])]
         if affordance == "handle":  # a handle the arm cannot come to from nearby is left (fall back to wrap)
             grid = grid[:cfg.handle_grid_bases]
+        free = grid[:cfg.handle_torso_free_bases] if affordance == "handle" else grid
+        if wide:
+            wide_bc = dataclasses.replace(bc, lateral_offsets_m=cfg.wide_lateral_offsets_m,
+                                          yaw_offsets_rad=cfg.wide_yaw_offsets_rad)
+            every = [b for b in base_candidates(est.position_m[:2], start[:3], wide_bc) if not np.allclose(b, start[:3])]
+            kept = [b for b in every if not _among(b, grid)]
+            return [(kept, cfg.keep_torso)] + ([([b for b in every if not _among(b, free)], False)]
+                                               if cfg.keep_torso else [])
         tiers = []
         if start[0] <= x_max + 1e-9:
             tiers.append(([start[:3].copy()], cfg.keep_torso))
         tiers.append((grid, cfg.keep_torso))
         if cfg.keep_torso:
-            free = grid[:cfg.handle_torso_free_bases] if affordance == "handle" else grid
             tiers.append(([start[:3].copy()] + free if start[0] <= x_max + 1e-9 else free, False))
         return tiers
 
-    def _stages(self, est, affordance, cands, start) -> list[tuple[list[GraspPlan], list]]:
+    def _stages(self, est, affordance, cands, start, wide: bool = False) -> list[tuple[list[GraspPlan], list]]:
         """(grasp candidates, tiers) in the order they are tried: wraps whose approach has a seen
         handle in the way only after the others had the near bases; handle hooks turned far
         about the vertical only after the others failed everywhere."""
-        tiers = self._tiers(est, affordance, start)
+        tiers = self._tiers(est, affordance, start, wide)
         clean = [g for g in cands if not handle_in_the_way(est, g, start[:2])] if affordance == "wrap" else cands
         rest = [g for g in cands if g not in clean]
         stages = [(clean, tiers)]
@@ -134,6 +165,8 @@ class _Search:
         self.slow: tuple[float, PickPlan] | None = None  # a wrap whose reach is slow, kept while others are tried
         self.n_slow = 0
         self._hand_blocked: dict[int, bool] = {}
+        self.causes: collections.Counter = collections.Counter()  # (grasp, base) attempts per CAUSES key
+        self.blocked: list[GraspPlan] = []  # grasps whose hand or forearm touches an obstacle wherever the base is
         m = owner.cfg.min_plan_clearance_m
         self.m = m
 
@@ -169,12 +202,14 @@ class _Search:
         """``g`` cannot be reached from ``base`` (too far, or the wrist beyond the cup)."""
         cfg = self.o.cfg
         if np.linalg.norm(g.grasp_pose.translation[:2] - base[:2]) > cfg.max_reach_m:
+            self.causes["beyond_reach"] += 1
             self.msg = self.msg or (f"target at {np.round(g.grasp_pose.translation, 3).tolist()} unreachable: "
                                     f"out of reach (> {cfg.max_reach_m} m from the base placements)")
             return True
         to_base = base[:2] - g.grasp_pose.translation[:2]
         min_cos = cfg.handle_min_forearm_cos if g.affordance == "handle" else cfg.wrap_min_forearm_cos
         if -g.grasp_pose.rotation[:2, 0] @ to_base < min_cos * np.linalg.norm(to_base):
+            self.causes["wrist_beyond_cup"] += 1
             self.msg = self.msg or (f"every {g.affordance} grasp would need the wrist beyond the cup "
                                     "(forearm pointing away from the base)")
             return True
@@ -190,8 +225,11 @@ class _Search:
                         if self.out_of_limits():
                             return self.slow[1] if self.slow is not None else self._failure(
                                 f"no {self.affordance} grasp for cup {self.cup} found within the "
-                                f"{self.work_limit_s:.0f} s planning limit" + (f" ({self.msg})" if self.msg else ""))
+                                f"{self.work_limit_s:.0f} s planning limit", limit=True)
                         if self.hand_in_contact(g):
+                            self.causes["hand_blocked"] += 1
+                            if g not in self.blocked:
+                                self.blocked.append(g)
                             self.msg = self.msg or f"every {g.affordance} grasp's hand or forearm would touch a known obstacle"
                             continue
                         plan = self.try_grasp(g, base, keep_torso, single_base=len(bases) == 1)
@@ -199,10 +237,21 @@ class _Search:
                             return plan
         if self.slow is not None:
             return self.slow[1]
-        return self._failure(f"no reachable, collision-free {self.affordance} grasp for cup {self.cup}: {self.msg}")
+        return self._failure(f"no reachable, collision-free {self.affordance} grasp for cup {self.cup}")
 
-    def _failure(self, message: str) -> PickPlan:
-        return PickPlan(False, message, self.cup, self.affordance)
+    def _failure(self, message: str, limit: bool = False) -> PickPlan:
+        """The failed plan, its message naming the physical cause (the deepest stage reached, the
+        obstacles that block the hand, the attempts per stage) and the first detail met."""
+        cause = next((c for c in CAUSES if self.causes[c]), "")
+        text = CAUSES.get(cause, "no grasp candidate was tried")
+        if cause == "hand_blocked" or (self.blocked and cause in ("beyond_reach", "wrist_beyond_cup")):
+            roles = sorted({self.checker.hand_obstacle(g.grasp_pose, self.m + 0.01, with_target=False)
+                            for g in self.blocked} - {None})
+            text = text.replace("a known obstacle", " or ".join(r.replace("cup", "cup ") for r in roles) or "a known obstacle")
+        tried = ", ".join(f"{k} {n}" for k, n in self.causes.most_common())
+        detail = f"; first: {self.msg}" if self.msg and self.msg not in text else ""
+        message = f"{message}{' (' + text + ')' if limit else ': ' + text} [attempts: {tried or 'none'}{detail}]"
+        return PickPlan(False, message, self.cup, self.affordance, cause="planning_limit" if limit else cause)
 
     def try_grasp(self, g: GraspPlan, base: np.ndarray, keep_torso: bool, single_base: bool) -> PickPlan | None:
         """The plan of ``g`` from ``base`` if it is the search's answer; None to go on."""
@@ -214,6 +263,8 @@ class _Search:
                         seeds=seeds if single_base else seeds[:o.cfg.grid_seeds])
         o.ik_calls += rp.ik_calls
         if not rp.success:
+            self.causes["arm_blocked" if "rejected" in rp.message else
+                        "joint_limits" if "joint limit" in rp.message else "ik_failed"] += 1
             msg = self.msg
             if "out of reach" in msg or not msg or ("unreachable" in msg and "unreachable" not in rp.message):
                 self.msg = rp.message
@@ -223,6 +274,7 @@ class _Search:
             d[2] = start[2] + np.arctan2(np.sin(d[2] - start[2]), np.cos(d[2] - start[2]))
         via = o.reach.via_path(self.checker, g, start, d_pre, o.cfg.min_reach_clearance_m)
         if via is None:
+            self.causes["no_path"] += 1
             self.msg = "no collision-free joint path to the pre-grasp found (direct, raised via, RRT-Connect)"
             return None
         plan = PickPlan(True, "planned", self.cup, self.affordance, g, rp.base_xyyaw, d_pre, d_grasp, d_lift,

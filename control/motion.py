@@ -29,6 +29,7 @@ from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ru
 from control.kinematics import DOF_NAMES, TiagoKinematics
 
 CONTROL_DT_S = 1.0 / 240.0
+MOTOR_DOFS = slice(3, None)  # torso and arm: the dofs after the planar base (x, y, yaw)
 
 
 @dataclasses.dataclass
@@ -43,9 +44,18 @@ class MotionLimits:
     _bounds_cache: tuple | None = dataclasses.field(default=None, init=False, repr=False, compare=False)  # (see _bounds)
 
     @classmethod
-    def from_kinematics(cls, kin: TiagoKinematics) -> MotionLimits:
-        return cls(kin.lower.copy(), kin.upper.copy(), kin.max_velocity.copy(),
-                   kin.max_acceleration.copy(), kin.max_jerk.copy())
+    def from_kinematics(cls, kin: TiagoKinematics, velocity_margin: float = 1.0,
+                        acceleration_margin: float = 1.0) -> MotionLimits:
+        """The robot's limits; the torso and arm dofs (the URDF's joints, driven by motors) at
+        ``velocity_margin`` / ``acceleration_margin`` of their hardware velocity / acceleration
+        limits (the base, set kinematically, keeps the PMB2 controller's)."""
+        for name, m in (("velocity_margin", velocity_margin), ("acceleration_margin", acceleration_margin)):
+            if not 0.0 < m <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1], got {m}")
+        vel, acc = kin.max_velocity.copy(), kin.max_acceleration.copy()
+        vel[MOTOR_DOFS] *= velocity_margin
+        acc[MOTOR_DOFS] *= acceleration_margin
+        return cls(kin.lower.copy(), kin.upper.copy(), vel, acc, kin.max_jerk.copy())
 
     @property
     def n_dof(self) -> int:

@@ -26,6 +26,8 @@ class PickPlan:
     dofs_via: list[np.ndarray] = dataclasses.field(default_factory=list)  # before the pre-grasp
     # per via: its target is switched to the next one this far (max-abs, rad/m) before reaching it
     blend_rad: tuple[float, ...] = ()
+    search: str = "standard"  # "standard" (the base grid) or "wide" (control.config.ExecutorConfig.wide_search)
+    cause: str = ""  # a failure's physical cause (control.grasp_search.CAUSES), "" on success
 
     def reach_targets(self) -> list[np.ndarray]:
         return [*self.dofs_via, self.dofs_pregrasp]

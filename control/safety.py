@@ -57,7 +57,8 @@ class SafetyMonitor:
         r = self.robot
         self._joints = [r.joint_index[n] for n in ARM_JOINT_NAMES]
         self._lower, self._upper = kin.lower[3:].copy(), kin.upper[3:].copy()
-        self._max_speed = np.array([r.joint_limits[n][3] for n in ARM_JOINT_NAMES]) * (1 + self.cfg.velocity_tol)
+        self._urdf_speed = np.array([r.joint_limits[n][3] for n in ARM_JOINT_NAMES])
+        self._max_speed = self._urdf_speed * (1 + self.cfg.velocity_tol)
         legs = list(getattr(scene, "table_leg_ids", []))
         self._table_bodies = [scene.table_id, *legs]
         self._table_boxes = {b: p.getAABB(b, physicsClientId=scene.client) for b in self._table_bodies}  # (static)
@@ -72,7 +73,7 @@ class SafetyMonitor:
         self._self_b = len(arm) + np.tile(np.arange(len(body)), len(arm))
         self.grasped_body: int | None = None
         self.n_ticks = self.limit_violations = self.collisions = 0
-        self.max_tracking_error = self.max_torso_tracking_error_m = 0.0
+        self.max_tracking_error = self.max_torso_tracking_error_m = self.max_velocity_ratio = 0.0
         self.min_table_clearance_m = self.min_other_cup_clearance_m = self.cfg.query_m
         self.violation_kinds: set[str] = set()
         self.touched: set[str] = set()
@@ -108,6 +109,7 @@ class SafetyMonitor:
         kinds += [f"{ARM_JOINT_NAMES[i]}:measured_position"
                   for i in np.flatnonzero((q < self._lower - tol) | (q > self._upper + tol))]
         kinds += [f"{ARM_JOINT_NAMES[i]}:measured_velocity" for i in np.flatnonzero(np.abs(qd) > self._max_speed)]
+        self.max_velocity_ratio = max(self.max_velocity_ratio, float(np.max(np.abs(qd) / self._urdf_speed)))
         err = np.abs(q - np.asarray(sample.position)[3:])
         self.max_torso_tracking_error_m = max(self.max_torso_tracking_error_m, float(err[0]))
         self.max_tracking_error = max(self.max_tracking_error, float(err[1:].max()))
@@ -174,6 +176,7 @@ class SafetyMonitor:
         return {"limit_violations": int(self.limit_violations), "collisions": int(self.collisions),
                 "max_tracking_error_rad": float(self.max_tracking_error),
                 "max_torso_tracking_error_m": float(self.max_torso_tracking_error_m),
+                "max_velocity_ratio": float(self.max_velocity_ratio),
                 "min_table_clearance_m": float(self.min_table_clearance_m),
                 "min_other_cup_clearance_m": float(self.min_other_cup_clearance_m),
                 "violation_kinds": sorted(self.violation_kinds), "touched": sorted(self.touched),

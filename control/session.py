@@ -60,6 +60,7 @@ class PickSession:
         self.confirmed = False
         self.confirmed_goal: tuple[int, str] | None = None
         self.message = ""
+        self.cause = ""  # the physical cause of the last goal that could not be planned (control.grasp_search.CAUSES)
         self.helper: int | None = None
         self.regrasps = 0
         self.recoveries = 0  # goals reached by braking and backing out to their rest plan
@@ -105,7 +106,7 @@ class PickSession:
             return self._retreat_to_rest_plan(cup, affordance)
         plan = self.goals.plan_for_goal(cup, affordance, beside_a_cup=False, rest_grasp_only=rest_grasp_only)
         if not plan.success:
-            self.message = plan.message
+            self.message, self.cause = plan.message, plan.cause
             return False
         return self._execute(cup, affordance, plan, plan.reach_targets(), list(plan.blend_rad))
 
@@ -131,7 +132,7 @@ class PickSession:
         the goal's rest plan can be joined at a standstill, then follow it."""
         sp = self.goals.rest_plan(cup, affordance)
         if not sp.success:
-            self.message = sp.message
+            self.message, self.cause = sp.message, sp.cause
             return False
         moving = not self.traj.finished
         stop, brake = self._braking() if moving else (self.traj.position.copy(), False)
@@ -227,32 +228,44 @@ class PickSession:
         shared by the cups' paths), the robot moves there: the collision-checked first segment
         of that path. Otherwise (a direct reach) base and torso move toward the
         probability-weighted mean of the candidates' pre-grasp placements, the arm kept as it
-        is. The target only changes when the most probable cup does."""
+        is. The target only changes when the most probable cup does.
+
+        The plans are made as the decision needs them (the most probable cup's first, the others
+        only for the mean): the same targets as with every candidate planned at once, without
+        waiting for plans the via case never reads (issue 26: hedge's wall went there)."""
         if self.goal is not None or self.phase not in ("idle", "hedge"):
             return
-        for cup in probabilities:
-            if cup not in self._hedge_plans:
-                plan = self.goals.rest_plan(cup, "wrap")  # (from the start, at rest: shared with set_goal's joins)
-                self._hedge_plans[cup] = plan if plan.success else None
-        w = {c: p_ for c, p_ in probabilities.items() if self._hedge_plans.get(c) is not None}
-        total = sum(w.values())
-        if total <= 0:
-            return
-        best = max(w, key=w.get)
+        best = self._hedge_best(probabilities)
+        if best is None or probabilities[best] <= 0:
+            return  # (no candidate has a plan, or none a probability)
         if self.phase == "hedge" and self._hedge_cup == best:
             return
         plan = self._hedge_plans[best]
         if plan.dofs_via and self.phase == "idle":  # the first segment was checked from this start
             target = plan.dofs_via[0].copy()
         else:
-            target = self.traj.position.copy() if self.traj.finished else self.traj.target.copy()
-            mean = sum(p_ * self._hedge_plans[c].dofs_pregrasp[:4] for c, p_ in w.items()) / total
             if self.phase == "hedge" and self._hedge_cup is not None and self._hedge_plans[self._hedge_cup].dofs_via:
                 return  # already on the first via of another cup's path: stay on that checked segment
-            target[:4] = mean  # base x, y, yaw and torso; the arm stays as it is
+            w = {c: p_ for c, p_ in probabilities.items() if self._hedge_plan(c) is not None}
+            target = self.traj.position.copy() if self.traj.finished else self.traj.target.copy()
+            target[:4] = sum(p_ * self._hedge_plans[c].dofs_pregrasp[:4] for c, p_ in w.items()) / sum(w.values())
+            # (base x, y, yaw and torso toward the weighted mean; the arm stays as it is)
         self._set_target(np.clip(target, self.ex.kin.lower, self.ex.kin.upper))
         self._hedge_cup = best
         self.phase = "hedge"
+
+    def _hedge_plan(self, cup: int) -> PickPlan | None:
+        """The cup's wrap rest plan (planned on first use), None where it failed."""
+        if cup not in self._hedge_plans:
+            plan = self.goals.rest_plan(cup, "wrap")  # (from the start, at rest: shared with set_goal's joins)
+            self._hedge_plans[cup] = plan if plan.success else None
+        return self._hedge_plans[cup]
+
+    def _hedge_best(self, probabilities: dict[int, float]) -> int | None:
+        """The most probable cup whose plan succeeded (the first given among equals): cups are
+        planned in that order until one succeeds."""
+        order = sorted(probabilities, key=lambda c: -probabilities[c])  # (stable: ties keep the given order)
+        return next((c for c in order if self._hedge_plan(c) is not None), None)
 
     def confirm(self, cup: int, affordance: str) -> bool:
         """The user's confirmation: from now on the hand may close, and only on ``cup``.
@@ -417,6 +430,17 @@ class PickSession:
     def grasp_used(self) -> str | None:
         return self.plan.affordance if self.plan is not None else None
 
+    def grasp_way(self) -> dict | None:
+        """How the final plan picks its cup: grasp, hook, base placement, approach, which search found it."""
+        p = self.plan
+        if p is None or p.grasp is None:
+            return None
+        g = p.grasp
+        return {"affordance": p.affordance, "search": p.search, "hook": g.hook or None,
+                "yaw_offset_rad": float(g.yaw_offset_rad), "approach_dir": [round(float(v), 4) for v in g.approach_dir],
+                "grasp_position_m": [round(float(v), 4) for v in g.grasp_pose.translation],
+                "base_xyyaw": [round(float(v), 4) for v in p.base_xyyaw]}
+
     def summary(self) -> dict:
         g = self.goals
         return {"phase": self.phase, "message": self.message, "plans": g.n_plans,
@@ -428,4 +452,5 @@ class PickSession:
                 "plans_ahead": g.plans_ahead, "plan_ahead_wall_s": round(g.plan_ahead_wall_s, 3),
                 "reach_vias": len(self.plan.dofs_via) if self.plan is not None else None,
                 "blend_rad": list(self.plan.blend_rad) if self.plan is not None else None,
-                "goal": list(self.goal) if self.goal else None}
+                "goal": list(self.goal) if self.goal else None, "wide_plans": g.wide_plans,
+                "grasp_way": self.grasp_way(), "failure_cause": self.cause if self.phase == "failed" else None}

@@ -175,10 +175,12 @@ def estimate(estimator, frame: np.ndarray, n_cups: int, cfg: PickupConfig, k: in
 
 # ----------------------------------------------------------------------------- one episode
 def run_episode(trial: dict, trial_index: int, mode: str, cfg: PickupConfig, models: Models,
-                log: EpisodeLog | None = None, frame_callback=None, hooks=None) -> dict:
+                log: EpisodeLog | None = None, frame_callback=None, hooks=None, executor_config=None) -> dict:
     """One pickup episode in simulated time, to the end; returns its report (docs/episode-format.md).
-    ``hooks``: a :class:`control.hooks.PlanningHooks` told of the planner's work."""
-    episode = PickupEpisode(trial, trial_index, mode, cfg, models, log, frame_callback, hooks)
+    ``hooks``: a :class:`control.hooks.PlanningHooks` told of the planner's work; ``executor_config``:
+    the robot's :class:`control.config.ExecutorConfig` (default: the shipped settings)."""
+    episode = PickupEpisode(trial, trial_index, mode, cfg, models, log, frame_callback, hooks,
+                            executor_config=executor_config)
     try:
         if episode.start():
             while not episode.tick():
@@ -199,11 +201,13 @@ class PickupEpisode:
     frame's arrival, as the rule's own commit would."""
 
     def __init__(self, trial: dict, trial_index: int, mode: str, cfg: PickupConfig, models: Models,
-                 log: EpisodeLog | None = None, frame_callback=None, hooks=None, decide: bool = True):
+                 log: EpisodeLog | None = None, frame_callback=None, hooks=None, decide: bool = True,
+                 executor_config=None):
         from sim.scene import TableScene
 
         self.trial, self.mode, self.cfg, self.models = trial, mode, cfg, models
         self.log, self.frame_callback, self.hooks = log, frame_callback, hooks
+        self.executor_config = executor_config
         self.wall0 = time.perf_counter()
         self.ep = {"mode": mode, "trial": trial_index, "success": False, "completion_s": None, "commit_s": None,
                    "commit_frame": None, "wrong_commits": 0, "retargets": 0, "wrong_cup_grasp": False,
@@ -248,13 +252,16 @@ class PickupEpisode:
         self.channel = self._open_channel(ep["confirmation_sent_s"])
         if self.mode in ("proactive", "hedge"):
             self._reset_estimator()
-        self.session = PickSession(PickExecutor(self.scene, hooks=self.hooks), self.percept.estimates)
+        executor = PickExecutor(self.scene, config=self.executor_config, hooks=self.hooks)
+        self.session = PickSession(executor, self.percept.estimates)
         # with an estimator, a second process plans each perceived cup's predicted grasp from rest
         # from the first estimate on (PickSession.plan_ahead), the likely re-targets first. Not
         # for reactive / oracle runs: their one goal is planned here at once, and a worker
         # planning the other cups beside it only slows it (the two cores share caches)
         self.ahead_goals = [] if cfg.serial_planning or self.estimator is None else [
             (i, self.percept.grasp_affordance[i]) for i in self.seen]
+        if self.mode == "hedge" and self.ahead_goals:  # (hedge also reads each cup's wrap rest plan: set_hedge)
+            self.ahead_goals += [(i, "wrap") for i in self.seen if (i, "wrap") not in self.ahead_goals]
         self.cups0_m = [c["position_m"] for c in self.scene.cup_poses()]
         self.z0 = np.array([p[2] for p in self.cups0_m])
         self.above = np.zeros(len(self.percept.cup_bboxes_px), int)  # consecutive frames above th_target
@@ -309,6 +316,10 @@ class PickupEpisode:
         if self.ahead_goals:  # the worker plans the alternatives to the cup the robot heads (or is about to head) for
             heading = self.committed if self.committed is not None else best
             alternatives = [int(c) for c in np.argsort(-probs, kind="stable") if c != heading]
+            if self.mode == "hedge" and self.committed is None:
+                # hedging, this process plans the likeliest cup's wrap (set_hedge): the worker its
+                # predicted grasp first (the commit's plan), then the others'
+                alternatives = [heading, *alternatives]
             if not self.session.planning_ahead and self.session.goal is None:
                 self.session.plan_ahead(self.ahead_goals, alternatives)
             self.session.prefer(alternatives)

@@ -56,7 +56,9 @@ def test_retarget_from_a_moving_robot_joins_the_rest_plan_and_picks(scene):
 def test_without_joining_a_retarget_plans_from_the_moving_state(scene):
     session, _ = _start(scene, join=False)
     assert session.set_goal(1, "wrap")
-    for _ in range(72):
+    # 0.25 s on the way to cup 1 (with the plans at 0.9 of the limits, issue 26, the motion state
+    # at 0.3 s gives a reach whose preview from there does not stay clear: no plan from there)
+    for _ in range(60):
         session.tick()
     assert session.set_goal(0, "wrap")
     assert session.goals.joined_plans == 0 and session.goals.n_plans == 2 and not session.goals.rest_plans
@@ -177,7 +179,9 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
         assert checker.segment_clearance(a, b, n) >= m - 0.002
     t_found, _ = ex.reach.via_blends(checker, start, None, None, found.reach_targets())
     t_new, blends = ex.reach.via_blends(checker, start, None, None, path[1:])
-    assert 0 < t_new < 0.9 * t_found
+    # (< 0.9 with the plans at the limits themselves; 762 / 845 ticks = 0.90 with them at 0.9 of
+    # the limits, issue 26: the blended reach gains a little less)
+    assert 0 < t_new < 0.92 * t_found
     ex.cfg.straighten_max_queries = budget
     ex.library.restore(ViaLibrary.shipped().chains)
     plan = ex.plan_pick(est[1], "wrap", start, 1, est)
