@@ -9,7 +9,7 @@ planner starting from the shipped experience, as every episode's does) and print
 the outcome, IK calls and iterations, collision queries, and wall time; then the episode's
 completion and wall time, and how much of the planning was for the user's cup and how much for
 the others (early commits to a wrong cup and their re-targets). IK iterations and queries are deterministic (the same on any machine
-and load); wall times are not. docs/notes/issue-7.md uses it for the slow episodes' searches.
+and load); wall times are not. Issue 7's notes (`git show 929d4e7:docs/notes/issue-7.md`) used it for the slow episodes' searches.
 """
 
 from __future__ import annotations
