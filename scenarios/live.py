@@ -26,15 +26,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from scenarios.config import PickupConfig, PickupError
+from scenarios.episode import scene_config_from_trial
 from scenarios.jsonable import json_default
 from scenarios.live_episode import LagMeter, LiveEpisode, run_paced
+from scenarios.live_render import RenderWorker
 from scenarios.live_server import LiveHub, LiveServer, bind, require_web
 from scenarios.live_sources import parse_source, recording_of
 from scenarios.live_view import LiveView
 from scenarios.media import EpisodeLog
 from scenarios.pickup import add_setting_flags, config_from_args, episode_line, load_models, open_rerun
 from scenarios.report import format_table, summary_of
-from sim.cli import OneLineArgumentParser, check_output_dir, fail, non_negative_int, positive_float
+from sim.cli import OneLineArgumentParser, check_output_dir, fail, non_negative_float, non_negative_int, positive_float
 
 PROG = "python -m scenarios.live"
 LIVE_MODES = ("proactive", "hedge", "reactive")
@@ -52,6 +54,8 @@ class LiveOptions:
     no_server: bool = False
     view_fps: float = 4.0
     trials: int | None = None  # None: every recording, or until stopped (a camera)
+    wait_page: bool = False  # the first trial waits for a page to connect
+    linger_s: float = 5.0  # the page stays up this long after the session's last trial
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[PickupConfig, LiveOptions]:
@@ -67,11 +71,15 @@ def parse_args(argv: list[str] | None = None) -> tuple[PickupConfig, LiveOptions
     ap.add_argument("--no-server", action="store_true", help="no page (a recording source runs headless)")
     ap.add_argument("--view-fps", type=positive_float, default=4.0,
                     help="the page's images per second of wall time (rendering costs the simulation's thread)")
+    ap.add_argument("--wait-page", action="store_true", help="start the first trial once a page is connected")
+    ap.add_argument("--linger-s", type=non_negative_float, default=5.0,
+                    help="keep the page up this long after the last trial (default 5 s)")
     ns = ap.parse_args(argv)
     if ns.trials is not None and ns.trials < 1:
         ap.error("--trials must be >= 1")
     opts = LiveOptions(source=ns.source, mode=ns.mode, save=ns.save, port=ns.port, host=ns.host,
-                       no_server=ns.no_server, view_fps=ns.view_fps, trials=ns.trials)
+                       no_server=ns.no_server, view_fps=ns.view_fps, trials=ns.trials, wait_page=ns.wait_page,
+                       linger_s=ns.linger_s)
     ns.trials = ns.trials or 1  # (PickupConfig's count: the live run counts its own)
     cfg = config_from_args(ns)
     setattr(cfg, opts.mode, True)
@@ -108,7 +116,7 @@ def check_modality(models, cfg: PickupConfig, source) -> None:
 
 # ----------------------------------------------------------------------------- one trial
 def run_trial(i: int, trial: dict, source, cfg: PickupConfig, opts: LiveOptions, models, hub: LiveHub,
-              rerun, base: dict) -> dict:
+              rerun, base: dict, renderer=None) -> dict:
     mode = cfg.modes()[0]
     log = EpisodeLog() if rerun is not None else None
     shown = None if rerun is None else rerun.episode(trial, i, mode, cfg.th_target, log=log)
@@ -119,10 +127,12 @@ def run_trial(i: int, trial: dict, source, cfg: PickupConfig, opts: LiveOptions,
     try:
         hub.update(**base, status="preparing", trial=i, phase="idle", probs=None, events=[], can_confirm=False,
                    waiting_next=False)
+        if renderer is not None:
+            renderer.scene(scene_config_from_trial(trial), trial["scene_seed"])
         if episode.start():
             feed = source.feed(trial)
             view = LiveView(hub, episode, trial, meter, opts.view_fps, {**base, "trial": i,
-                            "can_confirm": not source.has_reach_end}, time.perf_counter)
+                            "can_confirm": not source.has_reach_end}, time.perf_counter, renderer)
             episode.on_estimate = view.estimate
             try:
                 run_paced(episode, feed, meter, on_tick=lambda now, lag: _on_tick(now, lag, episode, feed, view,
@@ -183,17 +193,21 @@ def wait_for_next(hub: LiveHub) -> None:
         time.sleep(0.05)
 
 
-def run_session(cfg: PickupConfig, opts: LiveOptions, source, models, hub: LiveHub, rerun) -> list[dict]:
+def run_session(cfg: PickupConfig, opts: LiveOptions, source, models, hub: LiveHub, rerun, renderer=None) -> list[dict]:
     n = source.n_trials(opts.trials)
     mode = cfg.modes()[0]
     base = {"source": opts.source, "mode": mode, "th_target": cfg.th_target}
     completed, episodes = [], []
     i = 0
+    if opts.wait_page and not opts.no_server:
+        hub.update(**base, status="waiting for a page")
+        while not hub.watching():
+            time.sleep(0.05)
     while n is None or i < n:
         if source.kind == "camera":
             wait_for_next(hub)
         trial = source.trial(i)
-        ep = run_trial(i, trial, source, cfg, opts, models, hub, rerun, base)
+        ep = run_trial(i, trial, source, cfg, opts, models, hub, rerun, base, renderer)
         episodes.append(ep)
         if opts.save is not None:
             save_trial_of(opts, i, trial, ep, source)
@@ -204,36 +218,43 @@ def run_session(cfg: PickupConfig, opts: LiveOptions, source, models, hub: LiveH
         hub.update(status="trial done", completed=completed, waiting_next=False)
         i += 1
     hub.update(status="session over", completed=completed, waiting_next=False)
+    if not opts.no_server:
+        time.sleep(opts.linger_s)  # (the page shows the last trial's result before the server goes)
     return episodes
 
 
-def run(cfg: PickupConfig, opts: LiveOptions, ready=None) -> dict:
-    """The live session; ``ready(url)`` is called once the page serves (None: no page)."""
+def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = None) -> dict:
+    """The live session; ``ready(url)`` is called once the page serves (None: no page); ``hub``:
+    the page's state (default a fresh one; a benchmark may mark it watched to pay for the images)."""
     cfg.validate()
     check_outputs(cfg, opts)
     if not opts.no_server:
         require_web()
     source = parse_source(opts.source, cfg.seed)
-    server = rerun = None
+    server = rerun = renderer = None
     ok = False
     try:
         sock = None if opts.no_server else bind(opts.host, opts.port)
         rerun = open_rerun(cfg)
         models = load_models(cfg)
         check_modality(models, cfg, source)
-        hub = LiveHub()
+        hub = hub or LiveHub()
         if sock is not None:
             server = LiveServer(hub, sock)
             print(f"live page: {server.url}", flush=True)
+        if server is not None or hub.watching():  # (the page's images, made in a second process)
+            renderer = RenderWorker()
         if ready is not None:
             ready(server.url if server is not None else None)
-        episodes = run_session(cfg, opts, source, models, hub, rerun)
+        episodes = run_session(cfg, opts, source, models, hub, rerun, renderer)
         ok = True
     finally:
         if rerun is not None:
             rerun.close(ok=ok)
         if server is not None:
             server.stop()
+        if renderer is not None:
+            renderer.close()
         source.close()
     models.finish()
     summary = summary_of(episodes)

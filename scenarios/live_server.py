@@ -7,7 +7,6 @@ confirms perceived cup k (sources with no reach end). The simulation thread publ
 :class:`LiveHub` and reads its commands; the server thread only reads it.
 """
 
-from __future__ import annotations
 
 import asyncio
 import base64
@@ -56,6 +55,12 @@ class LiveHub:
             ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, 80])
             if ok:
                 encoded[name] = base64.b64encode(buf.tobytes()).decode("ascii")
+        with self.lock:
+            self.images.update(encoded)
+            self.image_version += 1
+
+    def publish_jpegs(self, images: dict[str, bytes]) -> None:
+        encoded = {name: base64.b64encode(buf).decode("ascii") for name, buf in images.items()}
         with self.lock:
             self.images.update(encoded)
             self.image_version += 1

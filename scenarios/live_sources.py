@@ -193,8 +193,14 @@ class WebcamCamera:
         import cv2
 
         self.cv2, self.name = cv2, f"webcam:{index}"
-        self.cap = cv2.VideoCapture(index)
-        ok = self.cap.isOpened() and self.cap.read()[0]
+        logging = cv2.utils.logging
+        level = logging.getLogLevel()
+        logging.setLogLevel(logging.LOG_LEVEL_SILENT)  # (a camera that does not open: our one line, not OpenCV's)
+        try:
+            self.cap = cv2.VideoCapture(index)
+            ok = self.cap.isOpened() and self.cap.read()[0]
+        finally:
+            logging.setLogLevel(level)
         if not ok:
             self.cap.release()
             raise PickupError(f"--source webcam:{index}: camera {index} does not open (no such device, or it is busy)")

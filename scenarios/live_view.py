@@ -3,10 +3,11 @@
 :class:`LiveView` is called after each control tick (``scenarios.live_episode.run_paced``'s
 ``on_tick``). It keeps the episode's events (``scenarios.live_events``), publishes the state to
 the :class:`scenarios.live_server.LiveHub` about 10 times a second of wall time, and -- only while a
-page watches -- renders the images ``view_fps`` times a second: the HMD's stereo pair side by side
+page watches -- has the images made ``view_fps`` times a second: the HMD's stereo pair side by side
 (what the operator looks at), a third-person view of the robot (``scenarios.media``'s camera, at
 320 x 240) and the user's hand view. Rendering costs the simulation's thread time (TinyRenderer:
-tens of ms a view), so it is paced by wall time, not by ticks.
+about 0.1 s an update here), so it runs in a second process (``scenarios.live_render``), paced by
+wall time; without one the view renders here and the simulation waits for it.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from scenarios.live_events import EventTracker
+from scenarios.live_render import robot_state
 from scenarios.media import (
     HAND_FAR_MM,
     HAND_NEAR_MM,
@@ -47,12 +49,12 @@ def hand_view(depth_mm: np.ndarray | None, rgb: np.ndarray | None, size=(240, 18
 class LiveView:
     """The page's view of one episode (``hub``: where it publishes)."""
 
-    def __init__(self, hub, episode, trial: dict, meter, view_fps: float, base_state: dict, clock):
+    def __init__(self, hub, episode, trial: dict, meter, view_fps: float, base_state: dict, clock, renderer=None):
         from sim.camera import PinholeCamera
 
         self.hub, self.episode, self.trial, self.meter = hub, episode, trial, meter
         self.view_every_s = 1.0 / view_fps if view_fps > 0 else float("inf")
-        self.base, self.clock = base_state, clock
+        self.base, self.clock, self.renderer = base_state, clock, renderer
         self.events = EventTracker()
         self.probs: list[float] | None = None
         self.frame_k = 0
@@ -75,10 +77,17 @@ class LiveView:
         if wall >= self.next_state:
             self.next_state = wall + STATE_EVERY_S
             self.hub.publish(self.state(now_s))
+        if self.renderer is not None:
+            done = self.renderer.collect()
+            if done:
+                self.hub.publish_jpegs(done)
         if self.hub.watching() and wall >= self.next_view:
             self.next_view = wall + self.view_every_s
-            self.hub.publish_images(self.images(now_s))
-            self.next_view = max(self.next_view, self.clock() + 0.5 * self.view_every_s)  # (rendering took its time)
+            if self.renderer is None:  # (rendered here: the simulation waits for it)
+                self.hub.publish_images(self.images(now_s))
+                self.next_view = max(self.next_view, self.clock() + 0.5 * self.view_every_s)
+            else:
+                self.renderer.request(robot_state(self.episode.scene), self.hand(now_s))
 
     def state(self, now_s: float) -> dict:
         ep = self.episode
@@ -99,7 +108,10 @@ class LiveView:
         scene = self.episode.scene
         hmd = scene.hmd_stereo()
         third = render(scene.client, self.camera, self.world_T_camera, scene.lighting, segmentation=False)["rgb"]
+        return {"hmd": np.concatenate([hmd["left"], hmd["right"]], axis=1), "third": third, "hand": self.hand(now_s)}
+
+    def hand(self, now_s: float) -> np.ndarray:
+        """The hand frame the user's side shows at ``now_s``."""
         t = self.trial["t_s"]
         k = int(np.searchsorted(np.asarray(t, float), now_s, side="right")) - 1 if len(t) else -1
-        hand = hand_view(self.trial["hand_depth_mm"][k], self.trial["hand_rgb"][k]) if k >= 0 else hand_view(None, None)
-        return {"hmd": np.concatenate([hmd["left"], hmd["right"]], axis=1), "third": third, "hand": hand}
+        return hand_view(self.trial["hand_depth_mm"][k], self.trial["hand_rgb"][k]) if k >= 0 else hand_view(None, None)

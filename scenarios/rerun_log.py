@@ -95,6 +95,7 @@ class EpisodeRerun:
         self.t_last = 0.0
         self.skeleton = None
         self.hand_frames_logged = 0
+        self.rec.reset_time()  # (the stream's times are sticky: the episode before's timeline must not go on)
         self.hand_frames(trial)
 
     def _at(self, t_s: float) -> None:

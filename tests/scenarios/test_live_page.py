@@ -1,0 +1,89 @@
+"""The live page in a real browser: Debian's headless Chromium (through its chromedriver, selenium's
+API; nothing downloaded) against ``scenarios.live`` fed by a recording.
+
+Needs /usr/bin/chromium and /usr/bin/chromedriver (``.ci/run`` installs them with apt-get) and the
+extras ``[live]`` and ``[browser-test]``. The screenshot is kept as the test's artefact in
+``$TEST_ARTIFACTS`` (default ``out/test-artifacts/``, ignored by git).
+"""
+
+import os
+import shutil
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+ARTIFACTS = Path(os.environ.get("TEST_ARTIFACTS", REPO / "out" / "test-artifacts"))
+CHROMIUM, CHROMEDRIVER = shutil.which("chromium") or "/usr/bin/chromium", shutil.which("chromedriver") or "/usr/bin/chromedriver"
+FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", "--window-size=1400,900")
+
+
+def browser(user_data_dir: Path):
+    webdriver = pytest.importorskip("selenium.webdriver", reason="pip install -e '.[browser-test]'")
+    from selenium.webdriver.chrome.service import Service
+
+    if not (Path(CHROMIUM).exists() and Path(CHROMEDRIVER).exists()):
+        pytest.skip("needs Debian's chromium and chromium-driver (.ci/run installs them)")
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for flag in (*FLAGS, f"--user-data-dir={user_data_dir}"):
+        options.add_argument(flag)
+    return webdriver.Chrome(service=Service(executable_path=CHROMEDRIVER), options=options)
+
+
+@pytest.mark.slow
+def test_page_shows_the_reach_and_the_completion(tmp_path):
+    pytest.importorskip("fastapi", reason="pip install -e '.[live]'")
+    pytest.importorskip("uvicorn", reason="pip install -e '.[live]'")
+    from scenarios import live
+    from tests.scenarios.test_live import recorded_trial
+
+    recording = recorded_trial(tmp_path / "trial_00002.npz", 0, 2)  # (a reach with commits and re-targets)
+    cfg, opts = live.parse_args(["--source", str(recording), "--port", "0", "--wait-page", "--linger-s", "20",
+                                 "--view-fps", "3"])
+    url: dict = {}
+    ready = threading.Event()
+    result: dict = {}
+
+    def serve():
+        try:
+            result["run"] = live.run(cfg, opts, ready=lambda u: (url.setdefault("url", u), ready.set()))
+        except BaseException as exc:  # (reported below, in the test's thread)
+            result["error"] = exc
+            ready.set()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    assert ready.wait(300), "the live server did not come up"
+    assert "error" not in result, result.get("error")
+    driver = browser(tmp_path / "chromium-profile")
+    try:
+        driver.get(url["url"])
+        seen, completion, deadline = set(), None, time.time() + 240
+        while time.time() < deadline and completion is None:
+            values = driver.execute_script(
+                "return Array.from(document.querySelectorAll('[id^=p-]')).map(e => e.textContent)")
+            if values and "-" not in values:
+                seen.add(tuple(values))
+            cells = driver.execute_script("return Array.from(document.querySelectorAll('td.completion')).map(e => e.textContent)")
+            if cells:
+                completion = cells[0]
+            time.sleep(0.1)
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        shot = ARTIFACTS / "live_page.png"
+        driver.save_screenshot(str(shot))
+        images = driver.execute_script("return ['hmd', 'third', 'hand'].map(id => document.getElementById(id).naturalWidth)")
+        events = driver.execute_script("return document.getElementById('events').textContent")
+    finally:
+        driver.quit()
+    thread.join(60)
+    assert "error" not in result, result.get("error")
+    (ep,) = result["run"]["episodes"]
+    assert len(seen) >= 5, f"the probabilities on the page changed only {len(seen)} times during the reach"
+    assert completion == f"{ep['completion_s']:.2f} s", (completion, ep["completion_s"])
+    assert all(w > 0 for w in images), images  # the stereo pair, the robot and the hand were shown
+    assert "commit" in events and "confirmation" in events, events
+    assert shot.stat().st_size > 10_000
