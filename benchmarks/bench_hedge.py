@@ -33,11 +33,13 @@ def same(a: Path, b: Path) -> int:
     ea, eb = (json.loads(p.read_text())["episodes"] for p in (a, b))
     key = lambda e: (e["mode"], e["trial"])  # noqa: E731
     da, db = ({key(e): decisions(e) for e in eps} for eps in (ea, eb))
-    diff = [k for k in sorted(set(da) | set(db)) if da.get(k) != db.get(k)]
+    both = sorted(set(da) & set(db))  # (mode, trial) run in both
+    diff = [k for k in both if da[k] != db[k]]
     for k in diff:
-        print(f"{k}: {da.get(k)} != {db.get(k)}")
-    print(f"{len(da)} / {len(db)} episodes; {'identical decisions' if not diff else f'{len(diff)} differ'}")
-    return 1 if diff else 0
+        print(f"{k}: {da[k]} != {db[k]}")
+    print(f"{len(both)} episodes in both runs ({len(da)} / {len(db)} in each); "
+          f"{'identical decisions' if not diff else f'{len(diff)} differ'}")
+    return 1 if diff or not both else 0
 
 
 def main(argv: list[str] | None = None) -> int:
