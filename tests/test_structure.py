@@ -193,3 +193,17 @@ def test_no_module_level_state_shared_between_tests():
             if empty:
                 bad.append(f"{path.relative_to(ROOT)}:{node.lineno}")
     assert not bad, "module-level containers to fill: " + "; ".join(bad)
+
+
+def test_no_module_state_written_after_import():
+    """No ``global`` statement and no empty module-level container for functions to fill: state
+    lives in objects (caches, workers' models), and the process's thread counts are set by the
+    CLIs' ``main`` (sim.cli.one_thread_per_process)."""
+    bad = []
+    for name, tree in MODULES.items():
+        bad += [f"{name}:{n.lineno} global {', '.join(n.names)}" for n in ast.walk(tree) if isinstance(n, ast.Global)]
+        for node in tree.body:
+            value = node.value if isinstance(node, (ast.Assign, ast.AnnAssign)) else None
+            if (isinstance(value, (ast.List, ast.Set)) and not value.elts) or (isinstance(value, ast.Dict) and not value.keys):
+                bad.append(f"{name}:{node.lineno} an empty module-level container")
+    assert not bad, "; ".join(bad)
