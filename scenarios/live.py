@@ -223,14 +223,15 @@ def run_session(cfg: PickupConfig, opts: LiveOptions, source, models, hub: LiveH
     return episodes
 
 
-def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = None) -> dict:
+def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = None, source=None) -> dict:
     """The live session; ``ready(url)`` is called once the page serves (None: no page); ``hub``:
-    the page's state (default a fresh one; a benchmark may mark it watched to pay for the images)."""
+    the page's state (default a fresh one; a benchmark may mark it watched to pay for the images);
+    ``source``: one made already (default: ``--source``'s)."""
     cfg.validate()
     check_outputs(cfg, opts)
     if not opts.no_server:
         require_web()
-    source = parse_source(opts.source, cfg.seed)
+    source = source or parse_source(opts.source, cfg.seed)
     server = rerun = renderer = None
     ok = False
     try:

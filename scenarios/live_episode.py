@@ -8,6 +8,11 @@ as the live source gives the simulated timeline ``scenarios.pickup --recordings`
 the pacing differs. :func:`run_paced` ticks it no faster than the wall clock and measures how far
 the simulation falls behind (:class:`LagMeter`).
 
+The estimator steps on each frame as the source releases it, on a worker thread
+(:class:`EstimateAhead`): the robot still reads the estimate only when the frame has crossed the
+channel, so nothing changes but that the estimate is ready by then (it has the channel's latency
+to run in, beside the physics) instead of holding the simulation's thread when it arrives.
+
 Before the clock starts (t = 0, the user may begin to reach) the robot plans each perceived
 cup's predicted grasp from rest (the rest plans the plan-ahead worker would make during the
 reach; the same plans, ``control.goals``), so the commit does not wait for the planner.
@@ -19,13 +24,15 @@ that long and catches up afterwards, and the report says so.
 from __future__ import annotations
 
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from scenarios.channel import LatencyChannel
 from scenarios.config import PickupError
-from scenarios.episode import PickupEpisode
+from scenarios.episode import PickupEpisode, hand_frame
 
 BEHIND_FRAMES = 1.0  # the page and the report say "behind" past this lag
 
@@ -41,9 +48,13 @@ class LagMeter:
     frame_to_command_s: list[float] = field(default_factory=list)
     tick_lag_max_s: float = 0.0
     behind: list[tuple[float, float]] = field(default_factory=list)  # (simulated s, lag frames) when it first passes 1 frame
+    stalls: list[tuple[float, float]] = field(default_factory=list)  # (simulated s, wall ms) of ticks longer than a frame
+    loop: dict = field(default_factory=dict)  # the loop's simulated, wall and CPU seconds (run_paced)
     _was_behind: bool = False
 
-    def tick(self, sim_t: float, lag_s: float) -> None:
+    def tick(self, sim_t: float, lag_s: float, tick_wall_s: float = 0.0) -> None:
+        if tick_wall_s * self.fps > 1.0:  # one control tick took longer than a camera frame (a plan, mostly)
+            self.stalls.append((round(sim_t, 3), round(1000 * tick_wall_s, 1)))
         self.tick_lag_max_s = max(self.tick_lag_max_s, lag_s)
         now_behind = lag_s * self.fps > BEHIND_FRAMES
         if now_behind and not self._was_behind:
@@ -70,7 +81,48 @@ class LagMeter:
                                         "max": round(float(np.max(f2c)), 1) if len(f2c) else None},
                 "frames_behind": int(np.sum(lag > BEHIND_FRAMES)),
                 "fell_behind_at": self.behind[:20],
-                "kept_pace": bool(med <= 1.0 and mx <= 3.0)}
+                "stalled_ticks": self.stalls[:20],
+                "stalled_wall_s": round(sum(ms for _, ms in self.stalls) / 1000, 3),
+                "kept_pace": bool(med <= 1.0 and mx <= 3.0),
+                # CPU seconds this process spent per simulated second in the loop: below 1, a free core keeps pace
+                **self.loop}
+
+
+class EstimateAhead:
+    """The episode's estimator stepped on a worker thread as each hand frame is released, before it
+    crosses the channel (:meth:`submit`, in sending order); :meth:`step`, at the frame's arrival,
+    returns that frame's result, waiting for it if it is not done. The same estimator on the same
+    frames in the same order -- the same estimates --, computed one channel latency early and beside
+    the physics (PyTorch releases the GIL), so the simulation's thread rarely waits for it."""
+
+    def __init__(self, estimator):
+        self.inner = estimator
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="estimate-ahead")
+        self.pending: deque = deque()
+        self.last_heatmap = None
+
+    def submit(self, frame) -> None:
+        self.pending.append(self.pool.submit(self._step, frame))
+
+    def _step(self, frame):
+        probs = self.inner.step(frame)
+        return probs, getattr(self.inner, "last_heatmap", None)
+
+    def step(self, frame):
+        probs, self.last_heatmap = self.pending.popleft().result()  # (its exception, if it raised one)
+        return probs
+
+    def confirmed(self, cup: int) -> None:
+        for future in self.pending:  # (a learning estimator is told after the frames sent before)
+            future.exception()
+        if hasattr(self.inner, "confirmed"):
+            self.inner.confirmed(cup)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 class LiveEpisode(PickupEpisode):
@@ -101,10 +153,15 @@ class LiveEpisode(PickupEpisode):
         # the channel of scenarios.episode, empty: messages are sent as the source releases them
         self.channel = LatencyChannel(cfg.latency_ms, cfg.jitter_ms, seed=hash((cfg.seed, self.trial_index)) % 2**32)
         t0 = time.perf_counter()
-        for cup in self.seen:  # the rest plans, before t = 0 (the plan-ahead worker's job, done first)
-            self.session.rest_plan(cup, self.percept.grasp_affordance[cup])
+        # the rest plans, before t = 0: the plan-ahead worker's keys (hedge's wraps among them), else
+        # (reactive, --serial-planning) each perceived cup's predicted grasp
+        goals = self.ahead_goals or [(cup, self.percept.grasp_affordance[cup]) for cup in self.seen]
+        for cup, grasp in goals:
+            self.session.rest_plan(cup, grasp)
         self.ahead_goals = []  # (no worker: the plans are there)
         self.prepare_wall_s = time.perf_counter() - t0
+        if self.estimator is not None:
+            self.estimator = EstimateAhead(self.estimator)
         return True
 
     # ------------------------------------------------------------------ what the source sends
@@ -117,6 +174,7 @@ class LiveEpisode(PickupEpisode):
                 return  # (the estimator reads the first ien_frames frames; reactive reads none)
             self.release_s[k] = t_sent
             self.sent_frames += 1
+            self.estimator.submit(hand_frame(self.trial, k, self.modality))
             self.channel.send(t_sent, ("frame", k))
         elif message[0] == "confirm" and not self.confirm_sent:
             self.confirm_sent = True
@@ -151,13 +209,18 @@ class LiveEpisode(PickupEpisode):
         if self.on_estimate is not None:
             self.on_estimate(k, arrival_s, self.probs)
 
+    def close(self) -> None:
+        if isinstance(self.estimator, EstimateAhead):
+            self.estimator.close()
+        super().close()
+
 
 def run_paced(episode: LiveEpisode, feed, meter: LagMeter, on_tick=None, clock=time.perf_counter,
               stop=None) -> float:
     """Ticks ``episode`` (started) to its end no faster than the wall clock from now (t = 0),
     handing it what ``feed`` releases (``feed.poll(now_s)`` -> [(t_sent_s, message)]); ``on_tick(now_s,
     lag_s)`` after each tick; ``stop()`` True ends it early. Returns the wall time t = 0 was."""
-    t0 = clock()
+    t0, cpu0 = clock(), time.process_time()
     feed.start(t0)
     while True:
         now = clock() - t0
@@ -172,10 +235,13 @@ def run_paced(episode: LiveEpisode, feed, meter: LagMeter, on_tick=None, clock=t
         done = episode.tick()
         after = clock() - t0
         lag = after - sim_t
-        meter.tick(sim_t, lag)
+        meter.tick(sim_t, lag, after - now)
         if episode.frames_read > read:
             meter.frame(lag, after - episode.release_s.get(episode.frames_read - 1, sim_t))
         if on_tick is not None:
             on_tick(after, lag)
         if done or (stop is not None and stop()):
+            sim_s, cpu_s = float(episode.scene.t_s), time.process_time() - cpu0
+            meter.loop = {"loop_sim_s": round(sim_s, 3), "loop_wall_s": round(after, 3), "loop_cpu_s": round(cpu_s, 3),
+                          "cpu_per_sim_s": round(cpu_s / max(sim_s, 1e-9), 3)}
             return t0

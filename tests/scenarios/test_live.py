@@ -212,3 +212,68 @@ def test_saved_live_trial_is_the_trial_shown(played, recording):
             np.testing.assert_array_equal(saved[key], value, err_msg=key)
         else:
             assert saved[key] == value, key
+
+
+# ----------------------------------------------------------------------------- a camera's session
+class PlayedCamera:
+    """A camera device that shows a recording's hand frames at 30 fps (the live code around it is
+    the real one: the reading thread, the stamps, the page's confirmation, --save)."""
+
+    name = "played-camera"
+    modalities = ("depth", "rgb")
+
+    def __init__(self, trial: dict):
+        self.trial, self.k, self.next_at = trial, 0, None
+
+    def read(self):
+        import time
+
+        now = time.perf_counter()
+        self.next_at = now if self.next_at is None else self.next_at
+        time.sleep(max(self.next_at - now, 0.0))
+        self.next_at += 1 / 30
+        k = min(self.k, len(self.trial["t_s"]) - 1)
+        self.k += 1
+        return self.trial["hand_depth_mm"][k], self.trial["hand_rgb"][k]
+
+    def close(self):
+        pass
+
+
+@pytest.mark.slow
+def test_a_camera_session_saved_replays_in_pickup(recording, tmp_path):
+    """A camera's trial: started by "next trial", confirmed on the page ("confirm cup k"), saved by
+    --save as a recording; scenarios.pickup --recordings replays it with the same decisions."""
+    import threading
+    import time
+
+    from scenarios import live, pickup
+    from scenarios.live_server import LiveHub
+    from scenarios.live_sources import CameraSource
+    from sim.recording import load_trial
+
+    hub = LiveHub()
+    hub.commands.put(("next",))
+    cfg, opts = live.parse_args(["--source", "webcam", "--no-server", "--trials", "1", "--seed", "7",
+                                 "--save", str(tmp_path / "session"), "--json", str(tmp_path / "live.json")])
+
+    def confirm_when_running():
+        while hub.snapshot()[1].get("status") != "running":
+            time.sleep(0.05)
+        time.sleep(1.6)  # the user watches the robot for a while, then confirms the cup it heads for (or cup 0)
+        st = hub.snapshot()[1]
+        probs = st.get("probs") or [1.0]
+        hub.commands.put(("confirm", int(np.argmax(probs))))
+
+    threading.Thread(target=confirm_when_running, daemon=True).start()
+    result = live.run(cfg, opts, hub=hub, source=CameraSource(PlayedCamera(load_trial(recording)), 7))
+    (ep,) = result["episodes"]
+    assert ep["success"], ep["reason"]
+    saved = load_trial(tmp_path / "session" / "trial_00000.npz")
+    assert saved["source"] == "import" and saved["target_index"] == ep["target"]
+    assert saved["t_s"][-1] == pytest.approx(ep["confirmation_sent_s"])
+    replay = pickup.run(pickup.parse_args(["--proactive", "--no-baseline", "--recordings", str(tmp_path / "session"),
+                                           "--trials", "1", "--seed", "7"]))
+    (again,) = replay["episodes"]
+    for key in SAME:
+        assert again.get(key) == ep.get(key), (key, again.get(key), ep.get(key))
