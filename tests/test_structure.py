@@ -171,9 +171,15 @@ def test_no_test_module_imports_another():
     """What tests share lives in tests/helpers.py (or a helper module such as tests/scenarios/bad_estimators.py)."""
     bad = []
     for path, tree in TESTS.items():
+        here = _module_name(path)
         for node in ast.walk(tree):
-            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
-                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):  # (``from .conftest import x`` included)
+                base = _resolve(node.module or "", here, node.level)
+                names = [base] + [f"{base}.{a.name}" for a in node.names]
+            else:
+                continue
             bad += [f"{path.relative_to(ROOT)}:{node.lineno} imports {n}" for n in names
                     if n.startswith("tests.") and _is_test_module(n)]
     assert not bad, "; ".join(bad)

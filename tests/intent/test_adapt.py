@@ -17,8 +17,7 @@ from intent.estimators import AdaptiveIENEstimator, Perception, check_probabilit
 from intent.evaluate import trial_probabilities
 from intent.evaluate_adapt import curve_points, evaluate_adaptive
 from sim.recording import save_trial
-
-from .conftest import make_trial, write_trials
+from tests.helpers import make_trial, write_trials
 
 REPO = Path(__file__).resolve().parents[2]
 CKPT = REPO / "checkpoints" / "depth-ao"

@@ -13,8 +13,7 @@ from intent.estimators import (
     make_estimator,
 )
 from intent.streaming import StreamingEstimator
-
-from .conftest import make_trial
+from tests.helpers import make_trial
 
 REPO = Path(__file__).resolve().parents[2]
 FRAME = np.zeros((60, 80), np.uint16)

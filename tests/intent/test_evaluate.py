@@ -17,8 +17,7 @@ from intent.evaluate import (
     prf,
 )
 from intent.ien import IEN, IENConfig
-
-from .conftest import write_trials
+from tests.helpers import write_trials
 
 
 def test_prf_definitions():

@@ -14,8 +14,7 @@ from intent.ien import (
     kl_loss,
     scene_inputs,
 )
-
-from .conftest import make_trial
+from tests.helpers import make_trial
 
 
 def _model(modality="depth", scene="ao", seed=0):

@@ -5,8 +5,7 @@ import pytest
 
 from intent.data import DataError, WindowDataset, load_trials, split_trials, trial_files
 from intent.ien import IENConfig, scene_inputs
-
-from .conftest import make_trial, write_trials
+from tests.helpers import make_trial, write_trials
 
 
 def test_windows_follow_the_paper(trial_dir):

@@ -13,8 +13,7 @@ import torch
 
 from intent.ien import IEN
 from intent.streaming import StreamingEstimator
-
-from .conftest import make_trial
+from tests.helpers import make_trial
 
 CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"
 DEFAULT = "depth-ao"  # scenarios.pickup.DEFAULT_IEN

@@ -4,8 +4,7 @@ import torch
 
 from intent.ien import IEN, IENConfig, hand_inputs, scene_inputs
 from intent.streaming import StreamingEstimator
-
-from .conftest import make_trial
+from tests.helpers import make_trial
 
 
 @pytest.mark.parametrize("modality", ["depth", "rgb-hand"])
