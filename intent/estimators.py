@@ -28,6 +28,9 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from intent.fusion import FusionEstimator, load_fusion_config, resolve_checkpoint
+from intent.motion import MotionEstimator
+
 if TYPE_CHECKING:
     from intent.streaming import StreamingEstimator
 
@@ -48,6 +51,8 @@ class Perception:
     robot_base_xy: np.ndarray  # (2,) world, at the episode start
     seed: tuple[int, ...] = (0,)  # the episode's seed (run seed, trial index): numpy SeedSequence entropy
     target: int | None = None  # the cup the user will confirm: filled only for needs_target estimators
+    robot_depth_mm: np.ndarray | None = None  # (H, W) uint16 the robot camera's depth (the cups' rays)
+    robot_intrinsics: np.ndarray | None = None  # (3, 3) its K
 
     def __post_init__(self) -> None:
         if len(self.cup_positions_m) != len(self.cup_bboxes_px):
@@ -298,7 +303,12 @@ class LateSwitch:
         return (self._right if self.n_frames >= self.switch_frame else self._wrong).copy()
 
 
-BUILTIN = {"ien": IENEstimator, "ien-adaptive": AdaptiveIENEstimator, "random": RandomCup, "nearest": NearestCup, "uniform": UniformCups,
+SHIPPED = Path(__file__).resolve().parent.parent / "checkpoints"  # the repository's shipped checkpoints
+DEFAULT_MOTION = SHIPPED / "motion"
+DEFAULT_FUSION = SHIPPED / "fusion"
+BUILTIN = {"ien": IENEstimator, "ien-adaptive": AdaptiveIENEstimator,
+           "motion": MotionEstimator, "fusion": FusionEstimator,
+           "random": RandomCup, "nearest": NearestCup, "uniform": UniformCups,
            "wrong-until-confirm": WrongUntilConfirm, "late-switch": LateSwitch}
 
 
@@ -309,11 +319,19 @@ def describe() -> dict[str, str]:
 
 # ----------------------------------------------------------------------------- registry
 def make_estimator(name: str, *, checkpoint: str | Path | None = None, horizon_frames: int | None = None,
-                   switch_frame: int = 40, adapt_state: str | Path | None = None) -> IntentEstimator:
+                   switch_frame: int = 40, adapt_state: str | Path | None = None, adapt: bool = False,
+                   motion_checkpoint: str | Path | None = None) -> IntentEstimator:
     """A built-in by name (``checkpoint`` / ``horizon_frames``: the IEN's; ``adapt_state``: the
     operator state ien-adaptive starts from; ``switch_frame``: late-switch's) or a user's
-    ``module:Class``. The IEN's checkpoint errors pass through as they are (OSError /
-    ValueError, adaptation states' too); every other problem is an ``EstimatorError``."""
+    ``module:Class``. ``motion`` and ``fusion`` read their folder from ``motion_checkpoint``
+    (default: the shipped ``checkpoints/motion`` / ``checkpoints/fusion``; fusion's IEN is
+    ``checkpoint``) and adapt to their operator with ``adapt`` (starting from ``adapt_state``
+    when given). The checkpoints' errors pass through as they are (OSError / ValueError,
+    adaptation states' too); every other problem is an ``EstimatorError``."""
+    if name in ("motion", "fusion"):
+        return make_motion_estimator(name, checkpoint, motion_checkpoint, horizon_frames, adapt, adapt_state)
+    if adapt:
+        raise EstimatorError(f"--adapt: only motion and fusion adapt a few parameters (ien-adaptive fine-tunes the IEN), not {name}")
     if name in ("ien", "ien-adaptive"):
         if checkpoint is None:
             raise EstimatorError("the IEN needs a checkpoint folder")
@@ -327,6 +345,28 @@ def make_estimator(name: str, *, checkpoint: str | Path | None = None, horizon_f
     if ":" in name:
         return load_estimator(name)
     raise EstimatorError(f"unknown estimator {name!r}: give one of {', '.join(BUILTIN)} or module:Class")
+
+
+def make_motion_estimator(name: str, checkpoint, motion_checkpoint, horizon_frames, adapt: bool, adapt_state):
+    """``motion`` or ``fusion``, adapting to its operator when ``adapt``."""
+    from intent.motion_adapt import MotionAdapter
+
+    if adapt_state is not None and not adapt:
+        raise EstimatorError("an adaptation state goes with --adapt")
+    if name == "motion":
+        est = motion = MotionEstimator.from_pretrained(motion_checkpoint or DEFAULT_MOTION)
+    else:
+        folder = Path(motion_checkpoint or DEFAULT_FUSION)
+        cfg = load_fusion_config(folder)
+        ien = IENEstimator.from_pretrained(checkpoint or resolve_checkpoint(cfg.ien_checkpoint, folder), horizon_frames)
+        if ien.modality != "depth":
+            raise EstimatorError(f"the fusion reads hand depth: its IEN {checkpoint or cfg.ien_checkpoint} is {ien.modality}")
+        motion = MotionEstimator.from_pretrained(resolve_checkpoint(cfg.motion_checkpoint, folder))
+        est = FusionEstimator(ien, motion, cfg)
+    if adapt:
+        motion.operator = (MotionAdapter.load_state(adapt_state, motion.config) if adapt_state is not None
+                           else MotionAdapter(motion.config))
+    return est
 
 
 def _one_line(exc: BaseException) -> str:

@@ -26,6 +26,7 @@ test; the JSON adds ``adaptation`` (learning curve, update times, the online sco
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from dataclasses import dataclass, field
@@ -34,16 +35,27 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from intent.data import Trial, dataset_info, load_trials, trial_hand_inputs
-from intent.ien import IEN, CheckpointError, cup_probabilities, scene_inputs
-from sim.cli import non_negative_int
+from intent.data import Trial, dataset_info, load_trials
+from intent.ien import IEN, CheckpointError
+from intent.scoring import (  # noqa: F401  (the metrics' names, as importable from here as before)
+    N_EVAL_FRAMES,
+    TABLE_FRAMES,
+    TH_TARGETS,
+    affordance_scene,
+    box_iou,
+    curves,
+    declare,
+    evaluate_model,
+    match_boxes,
+    prf,
+    trial_probabilities,
+)
+from sim.cli import OneLineArgumentParser, check_output_dir, check_output_file, fail, non_negative_int
 
-TH_TARGETS = (0.6, 0.8)
-N_EVAL_FRAMES = 15
-TABLE_FRAMES = (2, 4, 6, 8, 10, 12)
 SCENE_BASELINE_NAME = "scene_baseline.json"
 TRAINING_NAME = "training.json"  # intent.train's record of the run (config, data, step)
 DEFAULT_AFFORDANCE_CHECKPOINT = "checkpoints/affordance"
+PROG = "python -m intent.evaluate"
 
 # Kojima & Miura, Table 1 (f-values at frames 2, 4, 6, 8, 10, 12). The paper's RGB rows use
 # hand extraction ("we include hand extraction for RGB images in the subsequent
@@ -60,61 +72,6 @@ PAPER_TABLE1 = {
 }
 PAPER_NAMES = {"depth-ao": "Depth-AO", "depth-o": "Depth-O", "rgb-hand-ao": "RGB-AO",
                "rgb-hand-o": "RGB-O"}
-
-
-# ----------------------------------------------------------------------------- metrics
-
-def prf(declared: np.ndarray, targets: np.ndarray) -> tuple[float, float, float]:
-    """declared (n_trials,) cup index or -1 (no declaration); targets (n_trials,)."""
-    n_decl = int((declared >= 0).sum())
-    correct = int(((declared >= 0) & (declared == targets)).sum())
-    precision = correct / n_decl if n_decl else 0.0
-    recall = correct / len(targets) if len(targets) else 0.0
-    f = 2 * precision * recall / (precision + recall) if correct else 0.0
-    return f, precision, recall
-
-
-def declare(probs: np.ndarray, th_target: float) -> np.ndarray:
-    """probs (..., N) -> index of the cup with probability > th_target, else -1."""
-    best = probs.argmax(-1)
-    return np.where(np.take_along_axis(probs, best[..., None], -1)[..., 0] > th_target, best, -1)
-
-
-def curves(declared: dict[str, np.ndarray], targets: np.ndarray) -> dict:
-    """declared[th] (n_trials, K) -> {th: {"f": [K], "precision": [K], "recall": [K]}}."""
-    out = {}
-    for th, d in declared.items():
-        rows = [prf(d[:, k], targets) for k in range(d.shape[1])]
-        out[th] = {"f": [r[0] for r in rows], "precision": [r[1] for r in rows],
-                   "recall": [r[2] for r in rows]}
-    return out
-
-
-def box_iou(a, b) -> float:
-    ax0, ay0, ax1, ay1 = a
-    bx0, by0, bx1, by1 = b
-    iw = min(ax1, bx1) - max(ax0, bx0) + 1
-    ih = min(ay1, by1) - max(ay0, by0) + 1
-    if iw <= 0 or ih <= 0:
-        return 0.0
-    inter = iw * ih
-    return inter / ((ax1 - ax0 + 1) * (ay1 - ay0 + 1) + (bx1 - bx0 + 1) * (by1 - by0 + 1) - inter)
-
-
-def match_boxes(pred_boxes: np.ndarray, gt_boxes: np.ndarray, min_iou: float = 0.5) -> np.ndarray:
-    """For each predicted box, the index of the ground-truth cup it is (IoU >= min_iou,
-    greedy by IoU), else -1."""
-    pairs = sorted(((box_iou(p, g), i, j) for i, p in enumerate(pred_boxes)
-                    for j, g in enumerate(gt_boxes) if g[0] >= 0 and p[0] >= 0), reverse=True)
-    out = -np.ones(len(pred_boxes), dtype=np.int64)
-    used = set()
-    for iou, i, j in pairs:
-        if iou < min_iou:
-            break
-        if out[i] < 0 and j not in used:
-            out[i] = j
-            used.add(j)
-    return out
 
 
 # ----------------------------------------------------------------------------- scene-only
@@ -228,106 +185,6 @@ def resolve_checkpoints(paths: list[str]) -> list[Path]:
     return out
 
 
-def affordance_scene(trial: Trial, affordance: str, aff_net) -> tuple[np.ndarray, np.ndarray]:
-    """(affordance labels, cup boxes) the IEN sees: ground truth, or AffordanceNet's."""
-    if affordance == "oracle":
-        return trial.affordance, trial.cup_bboxes_px
-    if trial.robot_rgb is None:
-        raise ValueError(f"trial {trial.name} has no robot_rgb for the learned affordances")
-    uses_depth = bool(getattr(getattr(aff_net, "config", None), "use_depth", False))
-    depth_m = None
-    if uses_depth:
-        if trial.robot_depth_mm is None:
-            raise ValueError(f"trial {trial.name} has no robot_depth_mm for the affordance net")
-        depth_m = trial.robot_depth_mm.astype(np.float32) / 1000.0
-    pred = aff_net.predict(trial.robot_rgb, depth_m)
-    if isinstance(pred, dict):
-        labels, boxes = pred["affordance"], pred["cup_bboxes_px"]
-    else:
-        labels, boxes = pred[0], pred[1]
-    return np.asarray(labels), np.asarray(boxes, dtype=np.int64).reshape(-1, 4)
-
-
-@torch.no_grad()
-def trial_probabilities(model: IEN, trial: Trial, affordance_labels: np.ndarray,
-                        boxes: np.ndarray, n_frames: int = N_EVAL_FRAMES) -> np.ndarray:
-    """Cup probabilities after the first k = 1..n_frames frames: (n_frames, n_boxes)."""
-    if len(boxes) == 0:
-        return np.zeros((n_frames, 0))
-    k = min(n_frames, trial.n_frames)
-    hand = trial_hand_inputs(trial, model.config, 0, k)[None]
-    scene = scene_inputs(affordance_labels, boxes, model.config)[None]
-    logits, _ = model(hand, scene)
-    probs = cup_probabilities(model.heatmap(logits[0]), boxes)
-    if k < n_frames:  # a short trial: its last estimate holds
-        probs = np.concatenate([probs, np.repeat(probs[-1:], n_frames - k, 0)])
-    return probs
-
-
-def _argmax_gt(row: dict, k: int, trial: Trial, affordance: str) -> int:
-    probs = row["probabilities"][k]
-    if not probs:
-        return -1
-    return int(row["box_to_cup"][int(np.argmax(probs))])
-
-
-def evaluate_model(model: IEN, trials: list[Trial], affordance: str = "oracle", aff_net=None,
-                   baseline: SceneOnlyBaseline | None = None,
-                   n_frames: int = N_EVAL_FRAMES) -> dict:
-    cfg = model.config
-    targets = np.array([t.target_index for t in trials])
-    declared = {f"{th}": np.full((len(trials), n_frames), -1) for th in TH_TARGETS}
-    base_declared = {f"{th}": np.full((len(trials), n_frames), -1) for th in TH_TARGETS}
-    per_trial, base_top1 = [], []
-    for i, tr in enumerate(trials):
-        labels, boxes = affordance_scene(tr, affordance, aff_net)
-        probs = trial_probabilities(model, tr, labels, boxes, n_frames)
-        to_gt = (np.arange(len(boxes)) if affordance == "oracle"
-                 else match_boxes(boxes, tr.cup_bboxes_px))
-        row = {"trial": tr.name, "target_index": tr.target_index, "n_cups": tr.n_cups,
-               "grasp_type": tr.grasp_type, "probabilities": probs.round(4).tolist(),
-               "declared": {}}
-        for th in TH_TARGETS:
-            d = np.full(n_frames, -1)
-            if len(boxes):
-                # map declared boxes to real cups; a box that is no real cup is wrong (-2)
-                raw = declare(probs, th)
-                mapped = to_gt[np.maximum(raw, 0)]
-                d = np.where(raw >= 0, np.where(mapped >= 0, mapped, -2), -1)
-            declared[f"{th}"][i] = d
-            row["declared"][f"{th}"] = d.tolist()
-        row["box_to_cup"] = to_gt.tolist()
-        if baseline is not None and len(boxes):
-            bp = baseline.probabilities(labels, boxes, cfg.robot_width, cfg.robot_height)
-            base_top1.append(int(to_gt[int(bp.argmax())]) == tr.target_index)
-            for th in TH_TARGETS:
-                d = int(declare(bp, th))
-                d = (int(to_gt[d]) if to_gt[d] >= 0 else -2) if d >= 0 else -1
-                base_declared[f"{th}"][i] = d
-        per_trial.append(row)
-    # -2 (a wrong box) is a declaration: count it as one in precision
-    result = {"case": cfg.case, "affordance": affordance, "n_trials": len(trials),
-              "frames": list(range(1, n_frames + 1)),
-              "th_target": curves({k: np.where(v == -2, 10 ** 6, v)
-                                   for k, v in declared.items()}, targets),
-              "per_trial": per_trial}
-    # top-1: the most probable cup is the target (no threshold), per frame
-    top1 = [float(np.mean([(_argmax_gt(row, k, tr, affordance) == tr.target_index)
-                           for row, tr in zip(per_trial, trials)])) for k in range(n_frames)]
-    result["top1"] = top1
-    chance = float(np.mean([1.0 / max(t.n_cups, 1) for t in trials]))
-    result["baselines"] = {"chance": {"f": chance, "precision": chance, "recall": chance,
-                                      "definition": "always names a uniformly random cup"}}
-    result["baselines"]["chance"]["top1"] = chance
-    if baseline is not None:
-        result["baselines"]["scene_only_top1"] = float(np.mean(base_top1))
-        result["baselines"]["scene_only"] = {
-            th: {k: v[0] for k, v in c.items()} for th, c in curves(
-                {k: np.where(v == -2, 10 ** 6, v) for k, v in base_declared.items()},
-                targets).items()}
-    return result
-
-
 # ----------------------------------------------------------------------------- output
 
 def format_table(results: list[dict]) -> str:
@@ -410,52 +267,55 @@ def _plot_learning_curves(ax, results: list[dict]) -> None:
     ax.legend(fontsize=7, loc="lower right")
 
 
+def _flag(help: str, default=None, **argparse_kw):
+    """A config field that is also a flag: its help and argparse settings in one place."""
+    kw = {"default": default} if not callable(default) else {"default_factory": default}
+    return field(**kw, metadata={"help": help, "argparse": argparse_kw})
+
+
 @dataclass
 class EvaluateConfig:
-    checkpoint: list = field(default_factory=list, metadata={
-        "help": "IEN model folder(s), training output folder(s), or a folder of case folders"})
-    data: str = field(default="", metadata={"help": "folder of trial files (index.json optional)"})
-    json: str = field(default="", metadata={"help": "write the metrics JSON here"})
-    table: bool = field(default=False, metadata={"help": "print our cases beside Table 1"})
-    plot: str = field(default="", metadata={"help": "draw f-value vs frame to this PNG"})
-    affordance: str = field(default="oracle", metadata={
-        "help": "scene input: oracle (ground-truth labels/boxes) or learned (AffordanceNet)"})
-    affordance_checkpoint: str = field(default=DEFAULT_AFFORDANCE_CHECKPOINT, metadata={
-        "help": "AffordanceNet folder for --affordance learned"})
-    threads: int = field(default=1, metadata={"help": "torch threads (cores are shared)"})
-    adapt_first: int | None = field(default=None, metadata={
-        "help": "one operator's trials: learn from the first K (each evaluated first), test on the rest"})
-    adapt_state: str = field(default="", metadata={
-        "help": "--adapt-first: start from this saved operator state (made for the same checkpoint)"})
-    save_adapt_state: str = field(default="", metadata={
-        "help": "--adapt-first: write the operator state after the K reaches here (one checkpoint)"})
+    data: str = _flag("folder of trial files (index.json optional)", "", required=True)
+    estimator: str = _flag("the estimator scored: ien (the --checkpoint IENs, the paper's Table 1), motion, fusion, "
+                           "another built-in of intent.estimators or module:Class", "ien")
+    checkpoint: list = _flag("IEN model folder(s), training output folder(s), or a folder of case folders "
+                             "(--estimator ien; fusion: its IEN, default the fusion folder's)", list, nargs="+")
+    motion_checkpoint: str = _flag("--estimator motion / fusion: their folder (default: the shipped "
+                                   "checkpoints/motion / checkpoints/fusion)", "", metavar="DIR")
+    json: str = _flag("write the metrics JSON here", "")
+    table: bool = _flag("print our cases beside Table 1", False, action="store_true")
+    plot: str = _flag("draw f-value vs frame to this PNG", "")
+    affordance: str = _flag("scene input: oracle (ground-truth labels/boxes) or learned (AffordanceNet)",
+                            "oracle", choices=("learned", "oracle"))
+    affordance_checkpoint: str = _flag("AffordanceNet folder for --affordance learned", DEFAULT_AFFORDANCE_CHECKPOINT)
+    threads: int = _flag("torch threads (cores are shared)", 1, type=int)
+    adapt_first: int | None = _flag("one operator's trials: learn from the first K (each evaluated first), test on "
+                                    "the rest (the IEN: intent.adapt; motion, fusion: intent.motion_adapt)", None,
+                                    type=non_negative_int, metavar="K")
+    adapt_state: str = _flag("--adapt-first: start from this saved operator state (made for the same model)", "",
+                             metavar="DIR")
+    save_adapt_state: str = _flag("--adapt-first: write the operator state after the K reaches here (one model)", "",
+                                  metavar="DIR")
 
 
 def parse_args(argv=None) -> EvaluateConfig:
-    p = argparse.ArgumentParser(prog="python -m intent.evaluate", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", nargs="+", required=True,
-                   help=EvaluateConfig.__dataclass_fields__["checkpoint"].metadata["help"])
-    p.add_argument("--data", required=True, help="folder of trial files (index.json optional)")
-    p.add_argument("--json", default="", help="write the metrics JSON here")
-    p.add_argument("--table", action="store_true", help="print our cases beside Table 1")
-    p.add_argument("--plot", default="", help="draw f-value vs frame to this PNG")
-    p.add_argument("--affordance", choices=("learned", "oracle"), default="oracle",
-                   help=EvaluateConfig.__dataclass_fields__["affordance"].metadata["help"])
-    p.add_argument("--affordance-checkpoint", dest="affordance_checkpoint",
-                   default=DEFAULT_AFFORDANCE_CHECKPOINT,
-                   help="AffordanceNet folder for --affordance learned")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (cores are shared)")
-    for flag in ("adapt_first", "adapt_state", "save_adapt_state"):
-        meta = EvaluateConfig.__dataclass_fields__[flag].metadata
-        p.add_argument("--" + flag.replace("_", "-"), dest=flag, help=meta["help"],
-                       **({"type": non_negative_int, "default": None, "metavar": "K"}
-                          if flag == "adapt_first" else {"default": "", "metavar": "DIR"}))
+    p = OneLineArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in dataclasses.fields(EvaluateConfig):
+        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, help=f.metadata["help"],
+                       default=f.default_factory() if callable(f.default_factory) else f.default,
+                       **f.metadata["argparse"])
     cfg = EvaluateConfig(**vars(p.parse_args(argv)))
     if cfg.adapt_first is None and (cfg.adapt_state or cfg.save_adapt_state):
         p.error("--adapt-state and --save-adapt-state go with --adapt-first K")
+    if cfg.estimator == "ien" and not cfg.checkpoint:
+        p.error("--estimator ien needs --checkpoint DIR [DIR ...]")
+    if cfg.estimator not in ("ien", "fusion") and cfg.checkpoint:
+        p.error(f"--checkpoint: the IEN's; --estimator {cfg.estimator} reads none (--motion-checkpoint for motion)")
     return cfg
 
+
+class EvaluateError(Exception):
+    """A problem with the inputs: one line on stderr, exit 2."""
 
 
 def _evaluate_adaptive(cfg: EvaluateConfig, d: Path, trials: list[Trial], aff_net, baseline,
@@ -464,14 +324,14 @@ def _evaluate_adaptive(cfg: EvaluateConfig, d: Path, trials: list[Trial], aff_ne
     from intent.evaluate_adapt import evaluate_adaptive
 
     if cfg.save_adapt_state and n_checkpoints > 1:
-        raise SystemExit("error: --save-adapt-state takes one --checkpoint (a state belongs to one model)")
+        raise EvaluateError("--save-adapt-state takes one --checkpoint (a state belongs to one model)")
     try:
         r, adapter = evaluate_adaptive(d, trials, cfg.adapt_first, affordance=cfg.affordance, aff_net=aff_net,
                                        baseline=baseline, state=Path(cfg.adapt_state) if cfg.adapt_state else None)
         if cfg.save_adapt_state:
             adapter.save_state(cfg.save_adapt_state)
     except AdaptationError as e:
-        raise SystemExit(f"error: {e}") from None
+        raise EvaluateError(e) from None
     a = r["adaptation"]
     print(f"{r['case']:<12s} operator {a['operator']}: f(th 0.6) at frame {8} on {a['n_test']} test trials after "
           + ", ".join(f"{p['adaptation_reaches']}: {p['f_frame8']:.3f}" for p in a["learning_curve"])
@@ -480,52 +340,103 @@ def _evaluate_adaptive(cfg: EvaluateConfig, d: Path, trials: list[Trial], aff_ne
     return r
 
 
-def main(argv=None) -> list[dict]:
-    cfg = parse_args(argv)
-    torch.set_num_threads(cfg.threads)
-    aff_net = None
-    if cfg.affordance == "learned":
-        try:
-            from intent.affordance_net import AffordanceNet
-        except ImportError as e:
-            raise SystemExit(f"--affordance learned needs intent.affordance_net: {e}") from e
-        aff_net = AffordanceNet.from_pretrained(cfg.affordance_checkpoint)
+def load_affordance_net(cfg: EvaluateConfig):
+    if cfg.affordance != "learned":
+        return None
+    from intent.affordance_net import AffordanceNet
+
+    try:
+        return AffordanceNet.from_pretrained(cfg.affordance_checkpoint)
+    except (OSError, ValueError) as e:
+        raise EvaluateError(f"--affordance-checkpoint {cfg.affordance_checkpoint}: {e}") from None
+
+
+def evaluate_ien_checkpoints(cfg: EvaluateConfig, aff_net) -> list[dict]:
+    """--estimator ien: each checkpoint on the folder's trials (the paper's Table 1)."""
     try:
         model_dirs = resolve_checkpoints(cfg.checkpoint)
     except CheckpointError as e:
-        raise SystemExit(f"error: {e}") from e
-    results = []
-    trials_cache: dict[tuple, list[Trial]] = {}
+        raise EvaluateError(e) from None
+    results, trials_cache = [], {}
     for d in model_dirs:
         try:
             model = IEN.from_pretrained(d)
             baseline = SceneOnlyBaseline.load(d)
         except CheckpointError as e:
-            raise SystemExit(f"error: {e}") from e
+            raise EvaluateError(e) from None
         key = (model.config.modality, model.config.hand_height, model.config.hand_width)
         if key not in trials_cache:
             try:
-                trials_cache[key] = load_trials(cfg.data, model.config,
-                                                keep_robot_images=cfg.affordance == "learned")
+                trials_cache[key] = load_trials(cfg.data, model.config, keep_robot_images=cfg.affordance == "learned")
             except ValueError as e:
-                raise SystemExit(f"error: {e}") from e
+                raise EvaluateError(e) from None
         if cfg.adapt_first is None:
             r = evaluate_model(model, trials_cache[key], cfg.affordance, aff_net, baseline)
         else:
             r = _evaluate_adaptive(cfg, d, trials_cache[key], aff_net, baseline, len(model_dirs))
         r["checkpoint"] = str(d)
         r["model_config"] = model.config.to_dict()
-        r["data"] = dataset_info(cfg.data)
         training = d / TRAINING_NAME  # written by intent.train beside the best model
         if training.is_file():
             try:
                 r["training"] = json.loads(training.read_text())
             except json.JSONDecodeError as e:
-                raise SystemExit(f"error: {training} is not valid JSON: {e}") from e
+                raise EvaluateError(f"{training} is not valid JSON: {e}") from None
         results.append(r)
+    return results
+
+
+def evaluate_named_estimator(cfg: EvaluateConfig, aff_net) -> dict:
+    """Any other estimator by name (``intent.evaluate_estimator``); motion and fusion adapt with --adapt-first."""
+    from intent.estimators import EstimatorError, make_estimator
+    from intent.evaluate_estimator import evaluate_adaptive_estimator, evaluate_estimator, load_recordings
+    from intent.motion_adapt import MotionAdaptationError
+    from sim.recording import RecordingError
+
+    adapts = cfg.adapt_first is not None and cfg.estimator in ("motion", "fusion")
+    try:
+        estimator = make_estimator(cfg.estimator, checkpoint=cfg.checkpoint[0] if cfg.checkpoint else None,
+                                   motion_checkpoint=cfg.motion_checkpoint or None, adapt=adapts,
+                                   adapt_state=cfg.adapt_state or None)
+        trials = load_recordings(cfg.data)
+        if getattr(estimator, "modality", "depth") == "depth" and cfg.estimator in ("motion", "fusion"):
+            missing = [t["name"] for t in trials if not np.any(t["hand_depth_mm"])]
+            if missing:
+                raise EvaluateError(f"--estimator {cfg.estimator} reads hand depth: {missing[0]} has none "
+                                    f"(all zeros){f' (and {len(missing) - 1} more)' if len(missing) > 1 else ''}")
+        if cfg.adapt_first is None:
+            return evaluate_estimator(estimator, trials, cfg.estimator, cfg.affordance, aff_net)
+        r = evaluate_adaptive_estimator(estimator, trials, cfg.estimator, cfg.adapt_first, cfg.affordance, aff_net)
+        if cfg.save_adapt_state:
+            getattr(estimator, "motion", estimator).operator.save_state(cfg.save_adapt_state)
+        return r
+    except (EstimatorError, MotionAdaptationError, RecordingError, OSError, ValueError) as e:
+        raise EvaluateError(f"--estimator {cfg.estimator}: {e}") from None
+
+
+def check_outputs(cfg: EvaluateConfig) -> None:
+    """Refuse unwritable outputs before any work (nothing half-written)."""
+    try:
+        for flag, path, suffixes in (("--json", cfg.json, (".json",)), ("--plot", cfg.plot, (".png",))):
+            if path:
+                check_output_file(path, flag, suffixes)
+        if cfg.save_adapt_state:
+            check_output_dir(cfg.save_adapt_state, "--save-adapt-state")
+    except ValueError as e:
+        raise EvaluateError(e) from None
+
+
+def run(cfg: EvaluateConfig) -> list[dict]:
+    torch.set_num_threads(cfg.threads)
+    check_outputs(cfg)
+    aff_net = load_affordance_net(cfg)
+    results = (evaluate_ien_checkpoints(cfg, aff_net) if cfg.estimator == "ien"
+               else [evaluate_named_estimator(cfg, aff_net)])
+    for r in results:
+        r["data"] = dataset_info(cfg.data)
         f6 = r["th_target"]["0.6"]["f"]
-        print(f"{r['case']:<12s} {d}: f(th 0.6) at frames 2..12: "
-              + " ".join(f"{f6[k - 1]:.3f}" for k in TABLE_FRAMES), file=sys.stderr)
+        print(f"{r['case']:<12s} {r.get('checkpoint', cfg.motion_checkpoint or cfg.estimator)}: f(th 0.6) at frames "
+              "2..12: " + " ".join(f"{f6[k - 1]:.3f}" for k in TABLE_FRAMES), file=sys.stderr)
     if cfg.json:
         payload = results[0] if len(results) == 1 else {"cases": {r["case"]: r for r in results}}
         Path(cfg.json).parent.mkdir(parents=True, exist_ok=True)
@@ -535,6 +446,14 @@ def main(argv=None) -> list[dict]:
     if cfg.plot:
         plot(results, cfg.plot)
     return results
+
+
+def main(argv=None) -> list[dict]:
+    cfg = parse_args(argv)
+    try:
+        return run(cfg)
+    except EvaluateError as e:
+        raise SystemExit(fail(PROG, e)) from None
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ import numpy as np
 
 from intent.adapt import AdaptationError, AdaptConfig, OperatorAdapter, Reach
 from intent.data import Trial
+from intent.scoring import TH_TARGETS, affordance_scene, curves, evaluate_model, match_boxes
 
 CURVE_FRAME = 8
 
@@ -56,8 +57,6 @@ def evaluate_adaptive(checkpoint: Path, trials: list[Trial], adapt_first: int, *
                       aff_net=None, baseline=None, state: Path | None = None,
                       config: AdaptConfig | None = None) -> tuple[dict, OperatorAdapter]:
     """The protocol above -> (result dict as ``evaluate_model``'s + ``adaptation``, the adapter)."""
-    from intent.evaluate import affordance_scene, evaluate_model, match_boxes
-
     if adapt_first >= len(trials):
         raise AdaptationError(f"--adapt-first {adapt_first} leaves no test trial: the folder has "
                               f"{len(trials)} trial(s)")
@@ -119,8 +118,6 @@ def _stats(values: list[float]) -> dict:
 
 def online_summary(rows: list[dict], trials: list[Trial]) -> dict:
     """f / precision / recall over the adaptation trials, each scored before it was learnt."""
-    from intent.evaluate import TH_TARGETS, curves
-
     if not rows:
         return {"n_trials": 0}
     targets = np.array([t.target_index for t in trials])

@@ -33,7 +33,9 @@ class PickupConfig:
     estimator: str = "ien"  # a built-in of intent.estimators.BUILTIN or a user's module:Class
     switch_frame: int = 40  # late-switch: the first frame (1-based) that names the target
     checkpoint: Path = DEFAULT_IEN  # IEN checkpoint (default: the shipped depth-ao)
-    adapt_state: Path | None = None  # ien-adaptive: the saved operator state it starts from (else the checkpoint)
+    adapt: bool = False  # motion, fusion: adapt a few per-operator parameters after each confirmed pick
+    motion_checkpoint: Path | None = None  # motion / fusion: their folder (else the shipped one)
+    adapt_state: Path | None = None  # ien-adaptive, motion / fusion --adapt: the saved operator state it starts from
     save_adapt_state: Path | None = None  # ien-adaptive: where the proactive mode's operator state goes after the run
     affordance_checkpoint: Path = DEFAULT_AFFORDANCE
     affordance: str = "learned"  # "learned" (the network on the robot's view) or "oracle" (ground truth)
@@ -101,7 +103,12 @@ class PickupConfig:
     def _validate_adaptation(self) -> None:
         given = [f for f, v in (("--adapt-state", self.adapt_state), ("--save-adapt-state", self.save_adapt_state))
                  if v is not None]
-        if given and self.estimator != ADAPTIVE:
+        if self.adapt and self.estimator not in ("motion", "fusion"):
+            raise PickupError(f"--adapt: only --estimator motion or fusion adapt a few per-operator parameters "
+                              f"(ien-adaptive fine-tunes the IEN), not --estimator {self.estimator}")
+        if given and self.estimator in ("motion", "fusion") and not self.adapt:
+            raise PickupError(f"{' and '.join(given)}: an operator state of --estimator {self.estimator} goes with --adapt")
+        if given and self.estimator != ADAPTIVE and not self.adapt:
             raise PickupError(f"{' and '.join(given)}: only with --estimator {ADAPTIVE} (an operator's adaptation "
                               "state), not --estimator " + self.estimator)
         if self.save_adapt_state is not None and "proactive" not in self.modes():

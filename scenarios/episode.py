@@ -66,6 +66,8 @@ class RobotPerception:
     estimates: list  # control.perception.CupEstimate | None per perceived cup
     grasp_affordance: list[str]  # predicted grasp per perceived cup ("handle" | "wrap")
     source: str
+    depth_mm: np.ndarray | None = None  # the robot camera's depth and K (the cups' rays, for intent.motion)
+    intrinsics: np.ndarray | None = None
 
 
 def perceive(obs: dict, affordance_net, source: str) -> RobotPerception:
@@ -79,7 +81,8 @@ def perceive(obs: dict, affordance_net, source: str) -> RobotPerception:
     estimates = estimate_cups({**obs, "affordance": aff, "cup_instance": inst, "cup_bboxes_px": boxes})
     cam_xy = obs["world_T_camera"][:2, 3]
     grasps = [predicted_grasp(est, cam_xy) for est in estimates]
-    return RobotPerception(aff, inst, np.asarray(boxes).reshape(-1, 4), estimates, grasps, source)
+    return RobotPerception(aff, inst, np.asarray(boxes).reshape(-1, 4), estimates, grasps, source,
+                           obs.get("depth_mm"), obs.get("intrinsics"))
 
 
 def predicted_grasp(est, camera_xy: np.ndarray) -> str:
@@ -160,7 +163,7 @@ def estimator_perception(percept: RobotPerception, base_xy: np.ndarray, seed: tu
 
     positions = tuple(None if e is None else np.asarray(e.position_m, float) for e in percept.estimates)
     return Perception(percept.affordance, percept.cup_bboxes_px, positions, np.asarray(base_xy, float),
-                      seed, target)
+                      seed, target, robot_depth_mm=percept.depth_mm, robot_intrinsics=percept.intrinsics)
 
 
 def estimate(estimator, frame: np.ndarray, n_cups: int, cfg: PickupConfig, k: int) -> np.ndarray:
@@ -260,8 +263,11 @@ class PickupEpisode:
         # planning the other cups beside it only slows it (the two cores share caches)
         self.ahead_goals = [] if cfg.serial_planning or self.estimator is None else [
             (i, self.percept.grasp_affordance[i]) for i in self.seen]
-        if self.mode == "hedge" and self.ahead_goals:  # (hedge also reads each cup's wrap rest plan: set_hedge)
-            self.ahead_goals += [(i, "wrap") for i in self.seen if (i, "wrap") not in self.ahead_goals]
+        if self.mode == "hedge" and self.ahead_goals:
+            # hedge reads each likely cup's wrap rest plan (set_hedge) before any commit: within a
+            # cup's keys the worker plans that first, then the predicted grasp (the commit's)
+            predicted = self.ahead_goals
+            self.ahead_goals = [(i, "wrap") for i in self.seen] + [g for g in predicted if g[1] != "wrap"]
         self.cups0_m = [c["position_m"] for c in self.scene.cup_poses()]
         self.z0 = np.array([p[2] for p in self.cups0_m])
         self.above = np.zeros(len(self.percept.cup_bboxes_px), int)  # consecutive frames above th_target
@@ -316,10 +322,6 @@ class PickupEpisode:
         if self.ahead_goals:  # the worker plans the alternatives to the cup the robot heads (or is about to head) for
             heading = self.committed if self.committed is not None else best
             alternatives = [int(c) for c in np.argsort(-probs, kind="stable") if c != heading]
-            if self.mode == "hedge" and self.committed is None:
-                # hedging, this process plans the likeliest cup's wrap (set_hedge): the worker its
-                # predicted grasp first (the commit's plan), then the others'
-                alternatives = [heading, *alternatives]
             if not self.session.planning_ahead and self.session.goal is None:
                 self.session.plan_ahead(self.ahead_goals, alternatives)
             self.session.prefer(alternatives)

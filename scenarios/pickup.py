@@ -82,15 +82,16 @@ def load_models(cfg: PickupConfig) -> Models:
     ``sim.cli.one_thread_per_process`` in ``main``.)"""
     from intent.adapt import AdaptationError
     from intent.estimators import EstimatorError, make_estimator
+    from intent.motion_adapt import MotionAdaptationError
 
     def build():  # one per mode that reads an estimate (Models.estimator_for)
         try:
             return make_estimator(cfg.estimator, checkpoint=cfg.checkpoint,
                                   horizon_frames=cfg.ien_horizon_frames or None, switch_frame=cfg.switch_frame,
-                                  adapt_state=cfg.adapt_state)
+                                  adapt_state=cfg.adapt_state, adapt=cfg.adapt, motion_checkpoint=cfg.motion_checkpoint)
         except EstimatorError as exc:
             raise PickupError(f"--estimator {cfg.estimator}: {exc}") from None
-        except AdaptationError as exc:  # (a ValueError: before the checkpoint's)
+        except (AdaptationError, MotionAdaptationError) as exc:  # (ValueErrors: before the checkpoint's)
             raise PickupError(f"--adapt-state: {exc}") from None
         except (OSError, ValueError) as exc:  # the IEN's checkpoint
             raise PickupError(f"--checkpoint {cfg.checkpoint}: {exc}") from None
@@ -132,12 +133,18 @@ def add_setting_flags(ap, d: PickupConfig | None = None) -> None:
                     help="late-switch: the first hand frame (1-based) that names the target")
     ap.add_argument("--checkpoint", type=Path, default=d.checkpoint,
                     help="IEN checkpoint folder (--estimator ien, ien-adaptive)")
+    ap.add_argument("--motion-checkpoint", type=Path, default=None, metavar="DIR",
+                    help="--estimator motion / fusion: their folder (default: the shipped checkpoints/motion, "
+                         "checkpoints/fusion; fusion's IEN is --checkpoint)")
+    ap.add_argument("--adapt", action="store_true",
+                    help="--estimator motion / fusion: adapt the motion model's per-operator parameters (reach gain, "
+                         "path bow) after each confirmed pick; a mode's trials are one operator's session")
     ap.add_argument("--adapt-state", type=Path, default=None, metavar="DIR",
-                    help=f"--estimator {ADAPTIVE}: start from this operator's saved adaptation state "
-                         "(else from the checkpoint alone)")
+                    help=f"--estimator {ADAPTIVE} (or motion / fusion with --adapt): start from this operator's saved "
+                         "adaptation state (else from the checkpoint alone)")
     ap.add_argument("--save-adapt-state", type=Path, default=None, metavar="DIR",
-                    help=f"--estimator {ADAPTIVE}: after the run, write the proactive mode's operator state here "
-                         "(every confirmed reach learnt; --adapt-state DIR goes on from it)")
+                    help=f"--estimator {ADAPTIVE} (or motion / fusion with --adapt): after the run, write the proactive "
+                         "mode's operator state here (every confirmed reach learnt; --adapt-state DIR goes on from it)")
     ap.add_argument("--affordance-checkpoint", type=Path, default=d.affordance_checkpoint)
     ap.add_argument("--affordance", choices=("learned", "oracle"), default=d.affordance)
     ap.add_argument("--th-target", type=float, default=d.th_target)
@@ -203,16 +210,22 @@ def _check_state_folder(path: Path | None) -> None:
         check_state_folder(path)
     except AdaptationError as exc:
         raise PickupError(f"--save-adapt-state: {exc}") from None
-    _check_writable(path / "adapter.json", "--save-adapt-state")
+    _check_writable(path / "adapter.json", "--save-adapt-state")  # (or motion_adapter.json: the same folder)
 
 
 def save_adapt_state(models: Models, cfg: PickupConfig) -> None:
     """The proactive mode's operator state, every confirmed reach of the run learnt (Models.finish first)."""
     from intent.adapt import AdaptationError
 
+    from intent.motion_adapt import MotionAdaptationError
+
+    est = models.estimator_for("proactive")
     try:
-        models.estimator_for("proactive").adapter.save_state(cfg.save_adapt_state)
-    except (AdaptationError, OSError) as exc:
+        if cfg.adapt:  # motion / fusion: the motion model's operator parameters
+            getattr(est, "motion", est).operator.save_state(cfg.save_adapt_state)
+        else:
+            est.adapter.save_state(cfg.save_adapt_state)
+    except (AdaptationError, MotionAdaptationError, OSError) as exc:
         raise PickupError(f"--save-adapt-state {cfg.save_adapt_state}: {exc}") from None
 
 

@@ -7,16 +7,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("sim", "intent", "control", "scenarios")  # in the direction data flows
-# An import circle still waiting for its fix, each named with who fixes it. The test below fails
-# once the circle is gone, so that the exemption is removed with it.
-EXEMPT_CIRCLES = {
-    frozenset({"intent.evaluate", "intent.evaluate_adapt"}):
-        "issue 25: the evaluation metrics move out of the CLI module intent/evaluate.py",
-}
 
 
 def _module_name(path: Path) -> str:
@@ -112,15 +104,8 @@ def test_the_graph_sees_imports_inside_functions():
 
 
 def test_no_import_circle_in_any_package():
-    circles = [c for c in _circles(_graph()) if frozenset(c) not in EXEMPT_CIRCLES]
+    circles = _circles(_graph())
     assert not circles, "import circles (imports inside functions count): " + "; ".join(" <-> ".join(c) for c in circles)
-
-
-@pytest.mark.parametrize("circle", sorted(EXEMPT_CIRCLES, key=sorted), ids=lambda c: "-".join(sorted(c)))
-def test_an_exempt_circle_is_still_there(circle):
-    """An exemption lives as long as its circle: once it is fixed, remove it from EXEMPT_CIRCLES."""
-    assert sorted(circle) in _circles(_graph()), \
-        f"{' <-> '.join(sorted(circle))} is no longer a circle: remove its exemption ({EXEMPT_CIRCLES[circle]})"
 
 
 def test_no_private_name_imported_across_modules():
