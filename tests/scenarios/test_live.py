@@ -197,7 +197,9 @@ def test_live_recording_gives_pickups_episode(played):
     # the live figures: every frame the estimator read was measured
     assert b["live"]["frames"] == min(60, b["live"]["frames"]) and b["live"]["frames"] > 30
     assert b["live"]["frame_to_command_ms"]["median"] >= 250 - 20  # the channel's latency is real time now
-    assert json.loads((out / "live.json").read_text())["episodes"][0]["completion_s"] == b["completion_s"]
+    written = json.loads((out / "live.json").read_text())  # scenarios.pickup's --json, with the live figures
+    assert {"config", "modes", "episodes"} <= set(written) and set(written["modes"]) == {"proactive"}
+    assert written["episodes"][0]["completion_s"] == b["completion_s"] and "lag_frames" in written["episodes"][0]["live"]
 
 
 @pytest.mark.slow

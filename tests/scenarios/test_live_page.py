@@ -39,9 +39,15 @@ def test_page_shows_the_reach_and_the_completion(tmp_path):
     pytest.importorskip("fastapi", reason="pip install -e '.[live]'")
     pytest.importorskip("uvicorn", reason="pip install -e '.[live]'")
     from scenarios import live
-    from tests.scenarios.test_live import recorded_trial
+    from sim.record import RecordConfig, TrialMaker
+    from sim.recording import save_trial
 
-    recording = recorded_trial(tmp_path / "trial_00002.npz", 0, 2)  # (a reach with commits and re-targets)
+    recording = tmp_path / "trial_00002.npz"  # trial 2 of python -m sim.record --seed 0: commits and re-targets
+    maker = TrialMaker(RecordConfig(out=tmp_path, seed=0, trials=3))
+    try:
+        save_trial(recording, maker.make(0, 2))
+    finally:
+        maker.close()
     cfg, opts = live.parse_args(["--source", str(recording), "--port", "0", "--wait-page", "--linger-s", "20",
                                  "--view-fps", "3"])
     url: dict = {}
@@ -87,3 +93,29 @@ def test_page_shows_the_reach_and_the_completion(tmp_path):
     assert all(w > 0 for w in images), images  # the stereo pair, the robot and the hand were shown
     assert "commit" in events and "confirmation" in events, events
     assert shot.stat().st_size > 10_000
+
+
+def test_server_serves_the_page_state_and_buttons():
+    """The FastAPI app under uvicorn (no episode): the page, the state, the buttons' commands, and a
+    second server on the same port refused in one line."""
+    import json
+    import urllib.request
+
+    pytest.importorskip("fastapi", reason="pip install -e '.[live]'")
+    from scenarios.config import PickupError
+    from scenarios.live_server import LiveHub, LiveServer, bind
+
+    hub = LiveHub()
+    hub.publish({"status": "running", "probs": [0.2, 0.7]})
+    server = LiveServer(hub, bind("127.0.0.1", 0))
+    try:
+        page = urllib.request.urlopen(server.url + "/", timeout=10).read().decode()
+        assert "confirm cup" in page and "/ws" in page
+        assert json.loads(urllib.request.urlopen(server.url + "/api/state", timeout=10).read())["probs"] == [0.2, 0.7]
+        for path in ("/api/confirm/1", "/api/next"):
+            urllib.request.urlopen(urllib.request.Request(server.url + path, method="POST"), timeout=10).read()
+        assert [hub.command(), hub.command(), hub.command()] == [("confirm", 1), ("next",), None]
+        with pytest.raises(PickupError, match="in use"):
+            bind("127.0.0.1", int(server.url.rsplit(":", 1)[1]))
+    finally:
+        server.stop()
