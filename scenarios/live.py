@@ -34,7 +34,14 @@ from scenarios.live_server import LiveHub, LiveServer, bind, require_web
 from scenarios.live_sources import parse_source, recording_of
 from scenarios.live_view import LiveView
 from scenarios.media import EpisodeLog
-from scenarios.pickup import add_setting_flags, config_from_args, episode_line, load_models, open_rerun
+from scenarios.pickup import (
+    add_setting_flags,
+    config_from_args,
+    episode_line,
+    load_models,
+    open_rerun,
+    save_adapt_state,
+)
 from scenarios.report import format_table, summary_of
 from sim.cli import OneLineArgumentParser, check_output_dir, fail, non_negative_float, non_negative_int, positive_float
 
@@ -257,8 +264,11 @@ def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = 
         if renderer is not None:
             renderer.close()
         source.close()
-    models.finish()
+    models.finish()  # (ien-adaptive: the last confirmed reach learnt)
+    if cfg.save_adapt_state is not None:
+        save_adapt_state(models, cfg)
     summary = summary_of(episodes)
+    cfg.trials = len(episodes)  # (the trials the session ran)
     result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
               "live": dataclasses.asdict(opts) | {"save": str(opts.save) if opts.save else None},
               "modes": summary, "episodes": episodes}

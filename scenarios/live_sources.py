@@ -170,7 +170,10 @@ class RealSenseCamera:
         self.align = rs.align(rs.stream.depth)
 
     def read(self) -> tuple[np.ndarray, np.ndarray] | None:
-        frames = self.align.process(self.pipeline.wait_for_frames(1000))
+        try:
+            frames = self.align.process(self.pipeline.wait_for_frames(1000))
+        except RuntimeError:  # (no frame within 1 s: the reading thread tries again)
+            return None
         depth, color = frames.get_depth_frame(), frames.get_color_frame()
         if not depth:
             return None
