@@ -54,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.same:
         return same(*args.same)
     from benchmarks.bench_estimators import BenchConfig, make_trials
+    from control.config import ExecutorConfig
+    from control.hooks import PlanningHooks
     from scenarios.config import PickupConfig
     from scenarios.episode import run_episode
     from scenarios.pickup import load_models
@@ -67,16 +69,25 @@ def main(argv: list[str] | None = None) -> int:
     for i in indices:
         trial = load_trial(files[i])
         for mode in args.modes:
-            ep = run_episode(trial, i, mode, cfg, models)
+            records = []
+            ep = run_episode(trial, i, mode, cfg, models, hooks=PlanningHooks(plans=[records.append]))
+            ex_cfg = ExecutorConfig()
+            # this process's planning work (seconds of the reference machine: load-independent)
+            ep["parent_plan_work_s"] = sum(r.collision_queries * ex_cfg.plan_query_cost_s + r.ik_iterations
+                                           * ex_cfg.plan_ik_iteration_cost_s for r in records)
+            ep["parent_plans"] = [f"{r.stage} {r.cup} {r.affordance}{'' if r.success else ' (failed)'}" for r in records]
             episodes.append(ep)
             d = decisions(ep)
             print(f"trial {i} {mode:9s} wall {ep['wall_s']:6.2f} s plan wall {ep['control']['plan_wall_s']:6.2f} s "
+                  f"(this process's plan work {ep['parent_plan_work_s']:5.2f} s: {ep['parent_plans']}) "
                   f"| completion {d['completion_s']} commit {d['commit_s']} wrong {d['wrong_commits']} "
                   f"re-targets {d['retargets']} path {d['path_length_m']:.3f} grasp {d['grasp_used']}",
                   file=sys.stderr, flush=True)
     wall = {m: [e["wall_s"] for e in episodes if e["mode"] == m] for m in args.modes}
     medians = {m: statistics.median(w) for m, w in wall.items() if w}
     print("median wall: " + ", ".join(f"{m} {v:.2f} s" for m, v in medians.items()))
+    work = {m: statistics.median(e["parent_plan_work_s"] for e in episodes if e["mode"] == m) for m in medians}
+    print("median planning work in this process: " + ", ".join(f"{m} {v:.2f} s" for m, v in work.items()))
     if {"hedge", "proactive"} <= set(medians):
         ratios = [h / p for h, p in zip(wall["hedge"], wall["proactive"])]
         print(f"hedge / proactive: median of walls {medians['hedge'] / medians['proactive']:.2f}, "
