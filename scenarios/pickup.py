@@ -216,7 +216,6 @@ def _check_state_folder(path: Path | None) -> None:
 def save_adapt_state(models: Models, cfg: PickupConfig) -> None:
     """The proactive mode's operator state, every confirmed reach of the run learnt (Models.finish first)."""
     from intent.adapt import AdaptationError
-
     from intent.motion_adapt import MotionAdaptationError
 
     est = models.estimator_for("proactive")

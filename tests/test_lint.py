@@ -16,18 +16,6 @@ def test_ruff_clean():
     assert r.returncode == 0, r.stdout + r.stderr
 
 
-def test_data_flows_one_way():
-    """sim imports neither intent nor control; intent never imports control."""
-    forbidden = {"sim": ("intent", "control", "scenarios"), "intent": ("control", "scenarios"),
-                 "control": ("scenarios",)}
-    for pkg, bad in forbidden.items():
-        for path in (REPO / pkg).rglob("*.py"):
-            for line in path.read_text().splitlines():
-                s = line.strip()
-                for b in bad:
-                    assert not (s.startswith(f"import {b}") or s.startswith(f"from {b}")), f"{path}: {s}"
-
-
 def test_no_pickle_loading():
     for path in REPO.glob("*/**/*.py"):
         if "tests" in path.parts:

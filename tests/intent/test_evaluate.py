@@ -127,16 +127,24 @@ def test_scene_only_baseline_detects_a_leak(tmp_path):
     assert SceneOnlyBaseline.load(tmp_path).weights == b.weights
 
 
-def test_bad_checkpoints_and_data(tmp_path, trial_dir):
-    with pytest.raises(SystemExit, match="not an IEN checkpoint"):
-        evaluate.main(["--checkpoint", str(tmp_path), "--data", str(trial_dir)])
+def refused(capsys, argv) -> str:
+    """What ``python -m intent.evaluate`` says when it refuses ``argv``: the one stderr line of
+    sim.cli's style (exit status 2), or the SystemExit message of the former style."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        evaluate.main(argv)
+    err = capsys.readouterr().err
+    return err if exc.value.code == 2 else str(exc.value)
+
+
+def test_bad_checkpoints_and_data(tmp_path, trial_dir, capsys):
+    assert "not an IEN checkpoint" in refused(capsys, ["--checkpoint", str(tmp_path), "--data", str(trial_dir)])
     IEN(IENConfig(modality="rgb", hand_height=48, hand_width=64)).save_pretrained(tmp_path / "ck")
-    with pytest.raises(SystemExit, match="hand_rgb"):
-        evaluate.main(["--checkpoint", str(tmp_path / "ck"), "--data", str(trial_dir)])
+    assert "hand_rgb" in refused(capsys, ["--checkpoint", str(tmp_path / "ck"), "--data", str(trial_dir)])
     (tmp_path / "empty").mkdir()
     IEN(IENConfig()).save_pretrained(tmp_path / "ok")
-    with pytest.raises(SystemExit, match="no trial files"):
-        evaluate.main(["--checkpoint", str(tmp_path / "ok"), "--data", str(tmp_path / "empty")])
+    assert "no trial files" in refused(capsys, ["--checkpoint", str(tmp_path / "ok"), "--data",
+                                                 str(tmp_path / "empty")])
 
 
 PAPER_TEX = "kojima-miura-early-intention-estimation.tex"
