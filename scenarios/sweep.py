@@ -513,7 +513,7 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
     ap.add_argument("--recordings", type=Path, default=None, metavar="DIR", help="a trial .npz or a folder of them (else fresh reaches)")
     ap.add_argument("--workers", type=positive_int, default=d.workers, metavar="K", help="local processes running episodes")
     ap.add_argument("--ray", default=None, metavar="ADDRESS",
-                    help='run the episodes as Ray tasks: "local" starts Ray here, "auto" joins a running cluster')
+                    help='run the episodes in Ray actors: "local" starts Ray here, "auto" joins a running cluster')
     ns = ap.parse_args(argv)
     return SweepConfig(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(SweepConfig)})
 
