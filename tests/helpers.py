@@ -207,11 +207,12 @@ def axes_box(img: np.ndarray) -> tuple[int, int, int, int]:
     return left, top, right, bottom
 
 
-def line_rows(img: np.ndarray, rgb: tuple[int, int, int], min_fraction: float = 0.2) -> list[int]:
-    """Rows where pixels of ``rgb`` run across at least ``min_fraction`` of the axes' width: a
-    horizontal line of that colour (dotted and dashed ones included)."""
+def line_rows(img: np.ndarray, rgb: tuple[int, int, int], min_fraction: float = 0.2, tol: float = 40.0) -> list[int]:
+    """Rows where pixels of ``rgb`` (within ``tol``) run across at least ``min_fraction`` of the
+    axes' width: a horizontal line of that colour (dotted and dashed ones included; a thin line is
+    drawn antialiased, lighter than its colour: give a larger ``tol``)."""
     left, top, right, bottom = axes_box(img)
-    inside = color_mask(img, rgb)[top + 2:bottom - 1, left + 2:right - 1]
+    inside = color_mask(img, rgb, tol)[top + 2:bottom - 1, left + 2:right - 1]
     return [top + 2 + int(r) for r in np.flatnonzero(inside.sum(1) >= min_fraction * (right - left))]
 
 

@@ -17,7 +17,7 @@ from intent.estimators import AdaptiveIENEstimator, Perception, check_probabilit
 from intent.evaluate import trial_probabilities
 from intent.evaluate_adapt import curve_points, evaluate_adaptive
 from sim.recording import save_trial
-from tests.helpers import make_trial, write_trials
+from tests.helpers import MPL_BLUE, color_mask, make_trial, read_rgb, write_trials
 
 REPO = Path(__file__).resolve().parents[2]
 CKPT = REPO / "checkpoints" / "depth-ao"
@@ -153,4 +153,6 @@ def test_the_cli_writes_the_adaptation_json_and_the_learning_curve_panel(trial_d
     saved = json.loads(out.read_text())
     assert saved["adaptation"]["adapt_first"] == 2 and saved["n_trials"] == 4
     assert [p["adaptation_reaches"] for p in saved["adaptation"]["learning_curve"]] == [0, 2]
-    assert png.stat().st_size > 0
+    img = read_rgb(png)  # three panels: f per threshold, then the learning curve (matplotlib's first colour)
+    assert img.shape[1] > 2.5 * img.shape[0]
+    assert color_mask(img, MPL_BLUE)[:, 2 * img.shape[1] // 3:].sum() > 20, "no learning curve in the third panel"

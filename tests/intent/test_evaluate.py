@@ -17,7 +17,7 @@ from intent.evaluate import (
     prf,
 )
 from intent.ien import IEN, IENConfig
-from tests.helpers import write_trials
+from tests.helpers import MPL_BLUE, color_mask, line_rows, read_rgb, value_row, write_trials
 
 
 def test_prf_definitions():
@@ -64,7 +64,16 @@ def test_evaluation_json_layout_table_and_plot(trial_dir, tmp_path, capsys):
     assert "training" not in r  # no training.json beside this model
     text = capsys.readouterr().out
     assert "paper Depth-AO" in text and "0.405" in text and "chance" in text
-    assert png.stat().st_size > 1000
+    # the plot, read back as pixels: per threshold a panel with the chance line (black, dashed, at f
+    # 0.5) and the model's curves in matplotlib's first colour, the paper's among them (its highest
+    # point the top of that colour in the panel)
+    img = read_rgb(png)
+    chance = line_rows(img, (0, 0, 0), tol=150)  # (1 px wide: antialiased, grey-black)
+    assert chance and abs(np.mean(chance) - value_row(img, 0.5, 0.0, 1.0)) <= 3, chance
+    blue, half = color_mask(img, MPL_BLUE), img.shape[1] // 2
+    for th, panel in (("0.6", blue[:, :half]), ("0.8", blue[:, half:])):
+        top = np.flatnonzero(panel.any(1))[0]
+        assert abs(top - value_row(img, max(evaluate.PAPER_TABLE1[th]["depth-ao"]), 0.0, 1.0)) <= 8, (th, top)
 
 
 def test_metrics_match_a_hand_count(trial_dir):
