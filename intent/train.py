@@ -186,33 +186,29 @@ def main(argv=None) -> dict:
         raise SystemExit(fail(PROG, exc)) from None
 
 
-def run(cfg: TrainConfig) -> dict:
-    """Train (or resume) as ``cfg`` says; TrainError for bad input found on the way."""
+@dataclass
+class _Data:
+    """A run's trials: the training windows, the validation trials and what the record says of them."""
 
-    # -- processes: torchrun sets WORLD_SIZE / RANK; gloo works on CPU
+    train_trials: list
+    val_trials: list
+    windows: WindowDataset
+    info: dict
+    n_learned: int
+
+
+def _processes(cfg: TrainConfig) -> tuple[int, int]:
+    """(world size, rank): torchrun sets WORLD_SIZE / RANK; gloo works on CPU."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     if world > 1:
         dist.init_process_group("gloo")
-    master = rank == 0
     if cfg.batch_size % world:
         raise TrainError(f"--batch-size {cfg.batch_size} must divide by {world} processes")
+    return world, rank
 
-    def log(msg: str) -> None:
-        if master:
-            tqdm.write(msg)
-            with open(out / "train_log.txt", "a") as fh:
-                fh.write(msg + "\n")
 
-    out = Path(cfg.out)
-    if not cfg.resume and latest_checkpoint(out) is not None:
-        raise TrainError(f"{out} already holds checkpoints; pass --resume or a new --out")
-    if master:
-        out.mkdir(parents=True, exist_ok=True)
-
-    # -- data
-    model_config = IENConfig(modality=cfg.modality, scene=cfg.scene, max_depth_mm=cfg.max_depth_mm,
-                             depth_near_mm=cfg.depth_near_mm)
+def _load_data(cfg: TrainConfig, model_config: IENConfig) -> _Data:
     use_learned = cfg.learned_scene_prob > 0
     try:
         trials = load_trials(cfg.data, model_config, target_sigma_px=cfg.target_sigma_px,
@@ -234,16 +230,14 @@ def run(cfg: TrainConfig) -> dict:
             tr.robot_rgb = tr.robot_depth_mm = None
         data_info["learned_scenes"] = {"affordance_checkpoint": cfg.affordance_checkpoint,
                                        "trials": n_learned}
-    data = WindowDataset(train_trials, model_config, cfg.window_frames, cfg.mix_prob,
-                         cfg.shift_px, cfg.time_stretch, cfg.zoom, cfg.learned_scene_prob,
-                         cfg.box_jitter_px, cfg.label_noise)
-    early = data.early_ids(cfg.early_max_start)
-    steps_per_epoch = max(len(data) // cfg.batch_size, 1)
-    total_steps = cfg.epochs * steps_per_epoch
-    if cfg.max_steps:
-        total_steps = min(total_steps, cfg.max_steps)
+    windows = WindowDataset(train_trials, model_config, cfg.window_frames, cfg.mix_prob,
+                            cfg.shift_px, cfg.time_stretch, cfg.zoom, cfg.learned_scene_prob,
+                            cfg.box_jitter_px, cfg.label_noise)
+    return _Data(train_trials, val_trials, windows, data_info, n_learned)
 
-    # -- model, optimiser
+
+def _model(cfg: TrainConfig, model_config: IENConfig, out: Path):
+    """(model, optimiser, step, best): fresh (seeded), from ``--init-from``, or resumed."""
     torch.manual_seed(cfg.seed)
     model = IEN(model_config)
     if cfg.init_from:
@@ -264,44 +258,49 @@ def run(cfg: TrainConfig) -> dict:
             model.load_state_dict(IEN.from_pretrained(ck / "model").state_dict())
             load_optimizer(opt, ck / "optimizer.safetensors", meta["optimizer"])
             step, best = int(meta["step"]), meta["best"]
-    ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    baseline = SceneOnlyBaseline.fit(train_trials, cfg.scene, model_config.robot_width,
-                                     model_config.robot_height)
-    log(f"IEN {model_config.case}: {model.n_parameters():,} parameters | "
-        f"{len(train_trials)} train trials -> {len(data)} windows | {len(val_trials)} val "
-        f"trials | {world} process(es) | {total_steps} steps ({steps_per_epoch}/epoch)"
-        + (f" | learned scenes for {n_learned} trials, p {cfg.learned_scene_prob}"
-           if use_learned else "")
-        + (f" | resumed at step {step}" if step else ""))
+    return model, opt, step, best
 
-    def validate() -> dict:
-        if not val_trials:
+
+@dataclass
+class _Checkpoints:
+    """Validation and the run's folders: ``best`` (the best validated model) and the step folders."""
+
+    cfg: TrainConfig
+    out: Path
+    model: IEN
+    opt: torch.optim.Optimizer
+    baseline: SceneOnlyBaseline
+    data: _Data
+    total_steps: int
+    world: int
+    best: dict
+
+    def validate(self) -> dict:
+        if not self.data.val_trials:
             return {"val_f06_mean": float("nan"), "val_f06": []}
-        model.eval()
-        r = evaluate_model(model, val_trials)
-        model.train()
+        self.model.eval()
+        r = evaluate_model(self.model, self.data.val_trials)
+        self.model.train()
         f06 = r["th_target"]["0.6"]["f"]
         return {"val_f06_mean": float(np.mean(f06)), "val_f06": [round(v, 4) for v in f06]}
 
-    def save(step: int, val: dict) -> None:
-        nonlocal best
-        if val["val_f06_mean"] > best["val_f06_mean"] or not val_trials:
-            best = {"val_f06_mean": val["val_f06_mean"], "step": step}
+    def save(self, step: int, val: dict) -> None:
+        cfg, out, model = self.cfg, self.out, self.model
+        run = {"train_config": dataclasses.asdict(cfg), "step": step, "total_steps": self.total_steps,
+               "world_size": self.world, "validation": val}
+        if val["val_f06_mean"] > self.best["val_f06_mean"] or not self.data.val_trials:
+            self.best = {"val_f06_mean": val["val_f06_mean"], "step": step}
             model.save_pretrained(out / "best")
-            baseline.save(out / "best")
+            self.baseline.save(out / "best")
             (out / "best" / TRAINING_NAME).write_text(json.dumps(
-                {"train_config": dataclasses.asdict(cfg), "step": step,
-                 "total_steps": total_steps, "world_size": world, "validation": val,
-                 "data": data_info, "train_trials": len(train_trials),
-                 "val_trials": len(val_trials)}, indent=2) + "\n")
+                {**run, "data": self.data.info, "train_trials": len(self.data.train_trials),
+                 "val_trials": len(self.data.val_trials)}, indent=2) + "\n")
         d = out / "checkpoints" / f"{step}"
         tmp = out / "checkpoints" / f".{step}.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         model.save_pretrained(tmp / "model")
-        baseline.save(tmp / "model")
-        meta = {"train_config": dataclasses.asdict(cfg), "step": step,
-                "total_steps": total_steps, "world_size": world, "validation": val,
-                "best": best, "optimizer": save_optimizer(opt, tmp / "optimizer.safetensors")}
+        self.baseline.save(tmp / "model")
+        meta = {**run, "best": self.best, "optimizer": save_optimizer(self.opt, tmp / "optimizer.safetensors")}
         (tmp / "train_config.json").write_text(json.dumps(meta, indent=2) + "\n")
         shutil.rmtree(d, ignore_errors=True)
         tmp.rename(d)
@@ -309,21 +308,63 @@ def run(cfg: TrainConfig) -> dict:
         for p in old[:-cfg.keep_checkpoints]:
             shutil.rmtree(p)
 
-    # -- training loop
+
+def _batch_ids(cfg: TrainConfig, step: int, steps_per_epoch: int, n_windows: int, early, rank: int,
+               world: int) -> tuple[np.ndarray, list[int]]:
+    """This process's window ids of step ``step`` and the frames decoded (seeded by the step)."""
+    epoch, pos = divmod(step, steps_per_epoch)
+    perm = np.random.default_rng([cfg.seed, epoch]).permutation(n_windows)
+    n_early = int(round(cfg.batch_size * cfg.early_fraction)) if len(early) else 0
+    n_uniform = cfg.batch_size - n_early
+    step_rng = np.random.default_rng([cfg.seed, step, 1])
+    ids = np.concatenate([step_rng.choice(early, n_early, replace=len(early) < n_early),
+                          perm[pos * n_uniform:(pos + 1) * n_uniform]])[rank::world]
+    return ids, sorted(step_rng.permutation(cfg.window_frames)[:cfg.decode_steps].tolist())
+
+
+def run(cfg: TrainConfig) -> dict:
+    """Train (or resume) as ``cfg`` says; TrainError for bad input found on the way."""
+    world, rank = _processes(cfg)
+    master = rank == 0
+    out = Path(cfg.out)
+
+    def log(msg: str) -> None:
+        if master:
+            tqdm.write(msg)
+            with open(out / "train_log.txt", "a") as fh:
+                fh.write(msg + "\n")
+
+    if not cfg.resume and latest_checkpoint(out) is not None:
+        raise TrainError(f"{out} already holds checkpoints; pass --resume or a new --out")
+    if master:
+        out.mkdir(parents=True, exist_ok=True)
+    model_config = IENConfig(modality=cfg.modality, scene=cfg.scene, max_depth_mm=cfg.max_depth_mm,
+                             depth_near_mm=cfg.depth_near_mm)
+    data = _load_data(cfg, model_config)
+    early = data.windows.early_ids(cfg.early_max_start)
+    steps_per_epoch = max(len(data.windows) // cfg.batch_size, 1)
+    total_steps = cfg.epochs * steps_per_epoch
+    if cfg.max_steps:
+        total_steps = min(total_steps, cfg.max_steps)
+    model, opt, step, best = _model(cfg, model_config, out)
+    ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    baseline = SceneOnlyBaseline.fit(data.train_trials, cfg.scene, model_config.robot_width,
+                                     model_config.robot_height)
+    checkpoints = _Checkpoints(cfg, out, model, opt, baseline, data, total_steps, world, best)
+    log(f"IEN {model_config.case}: {model.n_parameters():,} parameters | "
+        f"{len(data.train_trials)} train trials -> {len(data.windows)} windows | {len(data.val_trials)} val "
+        f"trials | {world} process(es) | {total_steps} steps ({steps_per_epoch}/epoch)"
+        + (f" | learned scenes for {data.n_learned} trials, p {cfg.learned_scene_prob}"
+           if cfg.learned_scene_prob > 0 else "")
+        + (f" | resumed at step {step}" if step else ""))
+
     model.train()
     bar = tqdm(total=total_steps, initial=step, disable=not master, desc=model_config.case,
                dynamic_ncols=True, file=sys.stderr, mininterval=2.0)
     running, t0 = [], time.time()
     while step < total_steps:
-        epoch, pos = divmod(step, steps_per_epoch)
-        perm = np.random.default_rng([cfg.seed, epoch]).permutation(len(data))
-        n_early = int(round(cfg.batch_size * cfg.early_fraction)) if len(early) else 0
-        n_uniform = cfg.batch_size - n_early
-        step_rng = np.random.default_rng([cfg.seed, step, 1])
-        ids = np.concatenate([step_rng.choice(early, n_early, replace=len(early) < n_early),
-                              perm[pos * n_uniform:(pos + 1) * n_uniform]])[rank::world]
-        steps = sorted(step_rng.permutation(cfg.window_frames)[:cfg.decode_steps].tolist())
-        hand, scene, target = data.batch(ids, seed=(cfg.seed, step))
+        ids, steps = _batch_ids(cfg, step, steps_per_epoch, len(data.windows), early, rank, world)
+        hand, scene, target = data.windows.batch(ids, seed=(cfg.seed, step))
         for group in opt.param_groups:
             group["lr"] = lr_at(step, total_steps, cfg)
         logits, _ = ddp(hand, scene, decode_steps=steps)
@@ -336,21 +377,21 @@ def run(cfg: TrainConfig) -> dict:
         running.append(loss.item())
         bar.update(1)
         if step % cfg.log_every == 0 or step == total_steps:
-            log(f"step {step}/{total_steps} | epoch {epoch + 1} | loss {np.mean(running):.4f} | "
+            log(f"step {step}/{total_steps} | epoch {(step - 1) // steps_per_epoch + 1} | loss {np.mean(running):.4f} | "
                 f"lr {group['lr']:.2e} | {(time.time() - t0) / len(running):.3f} s/step")
             running, t0 = [], time.time()
         if step % cfg.checkpoint_every == 0 or step == total_steps:
             if master:
-                val = validate()
-                save(step, val)
+                val = checkpoints.validate()
+                checkpoints.save(step, val)
                 log(f"step {step}: val f(th 0.6) mean {val['val_f06_mean']:.3f} | frames 1..15 "
-                    f"{val['val_f06']} | best step {best['step']}")
+                    f"{val['val_f06']} | best step {checkpoints.best['step']}")
             if world > 1:
                 dist.barrier()
     bar.close()
     if world > 1:
         dist.destroy_process_group()
-    return {"step": step, "best": best}
+    return {"step": step, "best": checkpoints.best}
 
 
 if __name__ == "__main__":
