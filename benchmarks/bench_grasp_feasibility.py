@@ -102,4 +102,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from sim.cli import one_thread_per_process
+
+    one_thread_per_process()  # (this process's; the episodes' CLIs set the same)
     raise SystemExit(main())

@@ -43,7 +43,15 @@ from scenarios.pickup import (
     save_adapt_state,
 )
 from scenarios.report import format_table, summary_of
-from sim.cli import OneLineArgumentParser, check_output_dir, fail, non_negative_float, non_negative_int, positive_float
+from sim.cli import (
+    OneLineArgumentParser,
+    check_output_dir,
+    fail,
+    non_negative_float,
+    non_negative_int,
+    one_thread_per_process,
+    positive_float,
+)
 
 PROG = "python -m scenarios.live"
 LIVE_MODES = ("proactive", "hedge", "reactive")
@@ -282,6 +290,7 @@ def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = 
 def main(argv: list[str] | None = None) -> int:
     try:
         cfg, opts = parse_args(argv)
+        one_thread_per_process()  # (the process's thread counts: the CLI's, as scenarios.pickup's)
         run(cfg, opts)
     except PickupError as exc:
         return fail(PROG, exc)
