@@ -12,7 +12,8 @@ A recipe, top to bottom, on recordings of people drawn from the population prior
 3. the path model's noise: the (noise_m, noise_fraction) pair with the highest mean f-value
    (th_target 0.6) over frames 4..12, what the robot commits on;
 4. with ``--ien-checkpoint``: the IEN's probabilities on the same trials and the fusion's
-   weights (``intent.fusion``), chosen the same way.
+   weights (``intent.fusion``), chosen the same way (ties: the higher mean log-probability of
+   the target over frames 1..15).
 The folders get ``config.json`` with the model, the data, the command and the metrics.
 """
 
@@ -40,7 +41,7 @@ from sim.hand_track import grip_path_camera_m, track_depth
 from sim.recording import RecordingError, load_trial
 
 N_FRAMES = 15
-NOISE_GRID = list(itertools.product((0.0015, 0.002, 0.003, 0.005, 0.008), (0.015, 0.02, 0.03, 0.05, 0.10)))
+NOISE_GRID = list(itertools.product((0.001, 0.0015, 0.002, 0.003, 0.005), (0.01, 0.015, 0.02, 0.03, 0.05)))
 FUSION_GRID = list(itertools.product((0.0, 0.25, 0.5, 0.75, 1.0, 1.5), (0.0, 0.25, 0.5, 0.75, 1.0, 1.5)))
 
 
@@ -153,7 +154,8 @@ def main(argv=None) -> None:
                "f_th0.6": {str(k): f_at(motion, reaches, k) for k in (2, 4, 6, 8, 10, 12)},
                "noise_grid": {f"{a},{b}": round(v, 4) for (a, b), v in scores.items()}}
     command = "python -m intent.motion_calibrate " + " ".join(sys.argv[1:] if argv is None else argv)
-    data = {"folder": str(cfg.data), "trials": len(reaches), **{k: v for k, v in dataset_info(cfg.data).items() if k != "path"}}
+    data = {"folder": str(cfg.data), "trials": len(reaches),
+            **{k: v for k, v in dataset_info(cfg.data).items() if k not in ("path", "users")}}
     save_motion_config(cfg.out, model, data=data, command=command, metrics=metrics)
     print(f"motion model -> {cfg.out}: noise {noise_m} m + {noise_fraction} x moved, "
           f"f(th 0.6) at frame 8 {metrics['f_th0.6']['8']:.3f} on its own calibration reaches", file=sys.stderr)
@@ -162,12 +164,16 @@ def main(argv=None) -> None:
         from intent.fusion import fuse, save_fusion_config
 
         ien = ien_probabilities(cfg.ien_checkpoint, reaches)
-        fused = {w: mean_log_target([fuse(m, i, *w) for m, i in zip(motion, ien)], reaches) for w in FUSION_GRID}
+        fused = {}
+        for w in FUSION_GRID:
+            probs = [fuse(m, i, *w) for m, i in zip(motion, ien)]
+            fused[w] = (round(float(np.mean([f_at(probs, reaches, k) for k in range(4, 13)])), 6),
+                        mean_log_target(probs, reaches))
         weights = max(fused, key=fused.get)
         probs = [fuse(m, i, *weights) for m, i in zip(motion, ien)]
         save_fusion_config(cfg.fusion_out, motion_weight=weights[0], ien_weight=weights[1],
                            ien_checkpoint=cfg.ien_checkpoint, motion_checkpoint=cfg.out, data=data, command=command,
-                           metrics={"mean_log_p_target": fused[weights],
+                           metrics={"mean_f_th0.6_frames_4_12": fused[weights][0], "mean_log_p_target": fused[weights][1],
                                     "f_th0.6": {str(k): f_at(probs, reaches, k) for k in (2, 4, 6, 8, 10, 12)},
                                     "ien_f_th0.6": {str(k): f_at(ien, reaches, k) for k in (2, 4, 6, 8, 10, 12)}})
         print(f"fusion -> {cfg.fusion_out}: motion^{weights[0]} x IEN^{weights[1]}", file=sys.stderr)

@@ -126,3 +126,75 @@ def test_shipped_motion_and_fusion_load_and_bad_names_are_one_line():
         make_estimator("moton")
     with pytest.raises(EstimatorError, match="--adapt"):
         make_estimator("ien", checkpoint="checkpoints/depth-ao", adapt=True)
+
+
+# ----------------------------------------------------------------------------- the CLI, end to end
+@pytest.fixture(scope="module")
+def three_trials(tmp_path_factory):
+    from sim.record import RecordConfig, record_dataset
+
+    out = tmp_path_factory.mktemp("motion_trials")
+    record_dataset(RecordConfig(out=out, seed=33, trials=3, user_seed=93), progress=False)
+    return out
+
+
+def test_evaluate_motion_end_to_end(three_trials, tmp_path, capsys):
+    from intent.evaluate import main
+
+    out = tmp_path / "motion.json"
+    main(["--estimator", "motion", "--data", str(three_trials), "--json", str(out), "--table"])
+    r = json.loads(out.read_text())
+    assert r["case"] == "motion" and r["n_trials"] == 3 and r["frames"] == list(range(1, 16))
+    assert set(r["th_target"]) == {"0.6", "0.8"} and len(r["th_target"]["0.6"]["f"]) == 15
+    for row in r["per_trial"]:
+        for p in row["probabilities"]:
+            check_probabilities(p, len(p))
+    assert "ours  motion" in capsys.readouterr().out
+
+
+def test_evaluate_motion_adapts_and_saves_its_state(three_trials, tmp_path):
+    from intent.evaluate import main
+
+    state = tmp_path / "state"
+    r = main(["--estimator", "motion", "--data", str(three_trials), "--adapt-first", "2",
+              "--save-adapt-state", str(state)])[0]
+    assert r["adaptation"]["reaches_learnt"] == 2 and r["n_trials"] == 1
+    assert [p["adaptation_reaches"] for p in r["adaptation"]["learning_curve"]] == [0, 2]
+    saved = json.loads((state / "motion_adapter.json").read_text())
+    assert saved["n_reaches"] == 2 and saved["operator"] == "user-seed-93"
+
+
+def one_line_error(argv, capsys) -> str:
+    from intent.evaluate import main
+
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    return err
+
+
+def test_bad_input_is_one_line_and_writes_nothing(three_trials, tmp_path, capsys):
+    from sim.recording import load_trial, save_trial
+
+    out = tmp_path / "never.json"
+    assert "unknown estimator 'nope'" in one_line_error(["--estimator", "nope", "--data", str(three_trials),
+                                                         "--json", str(out)], capsys)
+    rgb_only = tmp_path / "rgb_only"
+    rgb_only.mkdir()
+    trial = load_trial(sorted(three_trials.glob("trial_*.npz"))[0])
+    trial["hand_depth_mm"] = np.zeros_like(trial["hand_depth_mm"])
+    save_trial(rgb_only / "trial_00000.npz", trial)
+    assert "reads hand depth" in one_line_error(["--estimator", "motion", "--data", str(rgb_only),
+                                                 "--json", str(out)], capsys)
+    other = tmp_path / "other"
+    MotionAdapter(make_estimator("motion").config, operator="someone-else").save_state(other)
+    assert "someone-else" in one_line_error(["--estimator", "motion", "--data", str(three_trials), "--adapt-first", "1",
+                                            "--adapt-state", str(other), "--json", str(out)], capsys)
+    ien_state = tmp_path / "ien_state"
+    ien_state.mkdir()
+    (ien_state / "adapter.json").write_text("{}")
+    assert "IEN adaptation state" in one_line_error(["--estimator", "motion", "--data", str(three_trials),
+                                                    "--adapt-first", "1", "--adapt-state", str(ien_state)], capsys)
+    assert not out.exists()
