@@ -60,7 +60,7 @@ def main() -> None:
         rrd_mb = (Path(tmp) / "bench.rrd").stat().st_size / 1e6 if args.rerun else None
     rows = []
     print(f"\n{'trial':>5} {'re-targets':>10} {'lag median':>10} {'lag max':>8} {'f2c median ms':>13} {'f2c max ms':>10} "
-          f"{'plan before t0 s':>16} {'plan in loop s':>14} {'CPU s / sim s':>13}  kept pace")
+          f"{'plan before t0 s':>16} {'plan in loop s':>14} {'CPU s / sim s':>13} {'stalled s':>9}  kept pace")
     for ep in result["episodes"]:
         lv = ep["live"]
         in_loop = ep["control"]["plan_wall_s"] - lv["prepare_wall_s"]
@@ -68,11 +68,12 @@ def main() -> None:
                      "lag_max": lv["lag_frames"]["max"], "f2c_median_ms": lv["frame_to_command_ms"]["median"],
                      "f2c_max_ms": lv["frame_to_command_ms"]["max"], "prepare_wall_s": lv["prepare_wall_s"],
                      "plan_in_loop_s": round(in_loop, 3), "cpu_per_sim_s": lv["cpu_per_sim_s"],
+                     "stalled_wall_s": lv["stalled_wall_s"], "stalled_ticks": lv["stalled_ticks"],
                      "loop_cpu_s": lv["loop_cpu_s"], "loop_wall_s": lv["loop_wall_s"], "loop_sim_s": lv["loop_sim_s"],
                      "kept_pace": lv["kept_pace"], "completion_s": ep["completion_s"]})
         r = rows[-1]
         print(f"{r['trial']:>5} {r['retargets']:>10} {r['lag_median']:>10.2f} {r['lag_max']:>8.2f} {r['f2c_median_ms']:>13} "
-              f"{r['f2c_max_ms']:>10} {r['prepare_wall_s']:>16.2f} {r['plan_in_loop_s']:>14.2f} {r['cpu_per_sim_s']:>13.2f}  "
+              f"{r['f2c_max_ms']:>10} {r['prepare_wall_s']:>16.2f} {r['plan_in_loop_s']:>14.2f} {r['cpu_per_sim_s']:>13.2f} {r['stalled_wall_s']:>9.2f}  "
               f"{r['kept_pace']}")
     no_retarget = [r for r in rows if r["retargets"] == 0]
     summary = {"episodes": len(rows), "kept_pace": sum(r["kept_pace"] for r in rows),

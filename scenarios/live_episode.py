@@ -23,6 +23,7 @@ that long and catches up afterwards, and the report says so.
 
 from __future__ import annotations
 
+import gc
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -220,6 +221,7 @@ def run_paced(episode: LiveEpisode, feed, meter: LagMeter, on_tick=None, clock=t
     """Ticks ``episode`` (started) to its end no faster than the wall clock from now (t = 0),
     handing it what ``feed`` releases (``feed.poll(now_s)`` -> [(t_sent_s, message)]); ``on_tick(now_s,
     lag_s)`` after each tick; ``stop()`` True ends it early. Returns the wall time t = 0 was."""
+    gc.collect()  # (the set-up's garbage -- the rest plans' -- collected now, not in a tick of the reach)
     t0, cpu0 = clock(), time.process_time()
     feed.start(t0)
     while True:
