@@ -59,6 +59,7 @@ from sim.cli import (
     one_thread_per_process,
     positive_int,
 )
+from sim.workers import results_of
 
 PROG = "python -m scenarios.sweep"
 # what fixes a sweep's episodes (sweep.json); --out, --workers and --ray only say where they run
@@ -286,11 +287,8 @@ def run_in_processes(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fn
     for proc in procs:
         proc.start()
     try:
-        for _ in units:
-            kind, value = results.get()
-            if kind == "error":
-                raise value
-            yield from value
+        for records in results_of(results, procs, len(units)):
+            yield from records
     finally:  # a failed episode (or a stopped run) stops the workers: the jobs not yet started are not run
         for proc in procs:
             if proc.is_alive():

@@ -79,6 +79,7 @@ from sim.user import (
     sample_user_style,
     user_style,
 )
+from sim.workers import results_of
 
 CLOSE_BEARING_DEG = 8.0  # two cups this close in bearing (seen from the robot camera) = "close" layout
 CLOSE_LAYOUT_FRACTION = 0.3  # share of 3-cup trials whose layout is searched to have such a pair
@@ -388,11 +389,7 @@ def _record_in_processes(cfg: RecordConfig, todo: list[tuple], quiet: bool) -> I
     for proc in procs:
         proc.start()
     try:
-        for _ in todo:
-            kind, value = results.get()
-            if kind == "error":
-                raise value
-            yield value
+        yield from results_of(results, procs, len(todo))
     finally:  # (after an error, the trials not yet made are not waited for)
         for proc in procs:
             if proc.is_alive():

@@ -16,6 +16,7 @@ import pytest
 
 from scenarios import pickup, sweep
 from scenarios.sweep import Cell, EpisodeFunctions, SweepConfig, main
+from sim.workers import WorkerDied
 from tests.helpers import GREY, MPL_BLUE, MPL_ORANGE, curve_ends, fake_ray_module, line_rows, read_rgb
 
 
@@ -177,6 +178,20 @@ def test_out_file_message(tmp_path, capfd):
     (tmp_path / "file").write_text("x")
     line = one_line_error(capfd, ["--out", tmp_path / "file"])
     assert f"--out {tmp_path / 'file'} exists and is not a folder" in line, line
+
+
+def dying_episode(trial, trial_index, mode, cfg, models):
+    if trial_index == 1:
+        os._exit(9)  # a worker process killed, or crashed in native code
+    return fake_episode(trial, trial_index, mode, cfg, models)
+
+
+def test_a_worker_that_dies_stops_the_sweep(tmp_path):
+    """Not a wait for results that never come: an error naming the workers' exit codes (a re-run
+    goes on from the records that reached the folder)."""
+    with pytest.raises(WorkerDied, match=r"exit codes \[.*9"):
+        main(["--out", str(tmp_path / "sweep"), "--estimator", "uniform", "--trials", "3", "--workers", "2"],
+             EpisodeFunctions(fake_trials, fake_models, dying_episode))
 
 
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc, a folder no one can create files in")
