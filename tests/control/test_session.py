@@ -95,7 +95,7 @@ def test_hedge_moves_along_the_likely_cups_path_and_its_plans_serve_the_commit(s
     session.set_hedge({0: 0.3, 1: 0.7})
     assert session.phase == "hedge" and session.goal is None
     plans = session.goals.n_plans
-    assert plans == 2  # each candidate's wrap, from rest
+    assert plans == 1  # the most probable cup's wrap, from rest (the others' only where the rule reads them)
     first = session.rest_plan(1, "wrap")  # the most probable cup's
     expected = first.dofs_via[0] if first.dofs_via else None
     if expected is not None:
