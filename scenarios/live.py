@@ -149,6 +149,7 @@ def run_trial(i: int, trial: dict, source, cfg: PickupConfig, opts: LiveOptions,
             view = LiveView(hub, episode, trial, meter, opts.view_fps, {**base, "trial": i,
                             "can_confirm": not source.has_reach_end}, time.perf_counter, renderer)
             episode.on_estimate = view.estimate
+            episode.on_plan = lambda text: hub.update(status=text)
             try:
                 run_paced(episode, feed, meter, on_tick=lambda now, lag: _on_tick(now, lag, episode, feed, view,
                                                                                   hub, shown))

@@ -140,6 +140,7 @@ class LiveEpisode(PickupEpisode):
         self.release_s: dict[int, float] = {}  # frame -> its time stamp (its release since t = 0)
         self.prepare_wall_s = 0.0
         self.on_estimate = None  # callable(k, arrival_s, probs), e.g. the page and the Rerun log
+        self.on_plan = None  # callable(text): a plan inside the loop is about to hold the simulation (the page)
 
     def start(self) -> bool:
         frames = self.trial["t_s"]
@@ -203,6 +204,8 @@ class LiveEpisode(PickupEpisode):
     def commit(self, cup: int, frame: int | None) -> None:
         if self.committed != cup:
             self.commits.append((cup, self.percept.grasp_affordance[cup]))
+            if self.on_plan is not None and self.committed is not None:  # (a re-target may plan from here)
+                self.on_plan(f"planning the re-target to cup {cup}: the simulation waits")
         super().commit(cup, frame)
 
     def on_frame(self, k: int, arrival_s: float) -> None:

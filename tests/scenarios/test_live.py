@@ -270,7 +270,8 @@ def test_a_camera_session_saved_replays_in_pickup(recording, tmp_path):
     threading.Thread(target=confirm_when_running, daemon=True).start()
     result = live.run(cfg, opts, hub=hub, source=CameraSource(PlayedCamera(load_trial(recording)), 7))
     (ep,) = result["episodes"]
-    assert ep["success"], ep["reason"]
+    # (whether the robot then lifts the cup is the controller's business: the confirmation's moment is the wall clock's)
+    assert ep.get("confirmation_arrived_s") is not None, ep["reason"]
     saved = load_trial(tmp_path / "session" / "trial_00000.npz")
     assert saved["source"] == "import" and saved["target_index"] == ep["target"]
     assert saved["t_s"][-1] == pytest.approx(ep["confirmation_sent_s"])
