@@ -27,6 +27,7 @@ from scenarios import live
 from scenarios.config import PickupConfig
 from scenarios.live_server import LiveHub
 from scenarios.pickup import load_trials
+from sim.cli import one_thread_per_process
 
 
 def make_recordings(trials: int, seed: int, folder: Path) -> Path:
@@ -46,6 +47,7 @@ def main() -> None:
     ap.add_argument("--rerun", action="store_true", help="also write a Rerun recording (its cost)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
+    one_thread_per_process()  # (as scenarios.live's main: one PyTorch / BLAS thread)
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.recordings or make_recordings(args.trials, args.seed, Path(tmp))
         argv = ["--source", str(folder), "--trials", str(args.trials), "--no-server", "--seed", str(args.seed)]
