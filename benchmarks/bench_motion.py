@@ -45,20 +45,22 @@ def track_errors(trial: dict) -> tuple[np.ndarray, np.ndarray, float, list[float
     return disp, pos, angle, wall
 
 
-def step_costs(trial: dict, estimator, n_frames: int = 15) -> list[float]:
+def step_costs(trial: dict, estimator, n_frames: int = 15) -> tuple[list[float], list[float]]:
+    """Wall and CPU seconds of each estimator step (track + inference) on the reach's frames."""
     labels, boxes = trial["affordance"], trial["cup_bboxes_px"]
     estimator.reset(perception_of(trial, labels, boxes, 0))
-    out = []
+    wall, cpu = [], []
     for frame in trial["hand_depth_mm"][:n_frames]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         estimator.step(frame)
-        out.append(time.perf_counter() - t0)
-    return out
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return wall, cpu
 
 
 def bench_folder(folder: str, n: int) -> dict:
     files = trial_files(folder)[: n or None]
-    disp, pos, angles, track_s, step_s = [], [], [], [], []
+    disp, pos, angles, track_s, step_s, step_cpu_s = [], [], [], [], [], []
     estimator = make_estimator("motion")
     for f in files:
         trial = load_trial(f)
@@ -67,7 +69,9 @@ def bench_folder(folder: str, n: int) -> dict:
         pos.append(p)
         angles.append(a)
         track_s += w
-        step_s += step_costs(trial, estimator)
+        wall, cpu = step_costs(trial, estimator)
+        step_s += wall
+        step_cpu_s += cpu
     disp, pos = np.array(disp) * 1000, np.array(pos) * 1000
     adapter = MotionAdapter(estimator.config)
     rng = np.random.default_rng(0)
@@ -82,6 +86,8 @@ def bench_folder(folder: str, n: int) -> dict:
                                            "p90": round(float(np.nanpercentile(angles, 90)), 1)},
             "track_ms_per_frame": round(1000 * float(np.median(track_s)), 2),
             "step_ms_per_frame": round(1000 * float(np.median(step_s)), 2),
+            "step_cpu_ms_per_frame": {"median": round(1000 * float(np.median(step_cpu_s)), 2),
+                                      "mean": round(1000 * float(np.mean(step_cpu_s)), 2)},
             "adaptation_update_ms": round(1000 * float(np.median(update_s)), 3)}
 
 
@@ -96,7 +102,8 @@ def main(argv=None) -> None:
     for r in results:
         print(f"{r['folder']} ({r['trials']} trials): displacement error mm (median) at frames {r['frames']}: "
               f"{r['displacement_error_mm']['median']}; direction at frame 8 {r['direction_error_frame8_deg']['median']} deg; "
-              f"track {r['track_ms_per_frame']} ms/frame, step {r['step_ms_per_frame']} ms/frame, "
+              f"track {r['track_ms_per_frame']} ms/frame, step {r['step_ms_per_frame']} ms/frame wall, "
+              f"{r['step_cpu_ms_per_frame']['median']} ms CPU (mean {r['step_cpu_ms_per_frame']['mean']}), "
               f"update {r['adaptation_update_ms']} ms")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

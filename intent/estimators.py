@@ -192,9 +192,9 @@ class AdaptiveIENEstimator:
         hand = np.stack(self._frames)
         mask = None
         if self.modality == "rgb-hand":
-            from sim.hand_extraction import extract_hand
+            from sim.hand_extraction import extract_hands
 
-            mask = np.stack([np.asarray(extract_hand(f), dtype=bool) for f in hand])
+            mask = np.asarray(extract_hands(hand), dtype=bool)  # the segmenter loaded once for the reach
         self._pending = Reach(hand=hand, hand_mask=mask, affordance=self._perception.affordance,
                               cup_bboxes_px=self._perception.cup_bboxes_px, target_index=int(cup))
 

@@ -241,6 +241,7 @@ class MotionEstimator:
     the (gain, bow, angle) grid is the operator's: the population's unless an adapter sets it."""
 
     modality = "depth"
+    adapt_frames = 20  # the frames after the hand is first seen whose evidence an adapter learns from
 
     def __init__(self, config: MotionModelConfig | None = None, track: HandTrackConfig | None = None,
                  geometry: HMDGeometry | None = None):
@@ -271,6 +272,7 @@ class MotionEstimator:
         self.goals_m = self.geometry.goals(points, self.config.gains)
         self._tracker: HandTracker | None = None
         self.model, self._evidence, self._first_frame = None, None, 0
+        self._early_evidence: np.ndarray | None = None
         self.track = []
         if self.operator is not None:
             self.log_prior = self.operator.log_prior()
@@ -290,6 +292,8 @@ class MotionEstimator:
         self.track.append(position)
         if self.model is not None:
             self._evidence += self.model.frame_log_likelihood(position)
+            if len(self.track) - self._first_frame == self.adapt_frames:
+                self._early_evidence = self._evidence.copy()
             p = goal_posterior(self._evidence, self.log_prior, self._seen)
         else:
             p = np.where(self._seen, 1.0 / max(self._seen.sum(), 1), 0.0)
@@ -300,7 +304,8 @@ class MotionEstimator:
         """The operator confirmed ``cup``: with an adapter, learn from this reach (closed form)."""
         if self.operator is not None and self._evidence is not None and 0 <= cup < self._evidence.shape[-1] \
                 and self._seen[cup]:
-            self.operator.add_reach(self._evidence[..., cup])
+            evidence = self._early_evidence if self._early_evidence is not None else self._evidence
+            self.operator.add_reach(evidence[..., cup])
 
     @property
     def update_s(self) -> list[float]:

@@ -67,6 +67,7 @@ IDENTITY = (*GRID_AXES, "modes", "trials", "seed", "recordings")
 RAY_MISSING = '--ray needs Ray, which is not installed: pip install -e ".[cluster]" (or pip install "ray>=2.9")'
 _DEFAULTS = PickupConfig()
 IEN_ESTIMATORS = ("ien", ADAPTIVE)  # the estimators that read --checkpoint (a grid axis for them only)
+ADAPTS = ("motion", "fusion")  # the estimators that adapt with --adapt
 
 
 # ----------------------------------------------------------------------------- the grid
@@ -98,6 +99,11 @@ class SweepConfig:
     recordings: Path | None = None
     workers: int = 1
     ray: str | None = None  # "local", "auto" or a cluster address
+    adapt: bool = False  # motion / fusion cells adapt to their operator (pickup --adapt): sessions
+
+    def learning(self) -> frozenset[str]:
+        """The estimators whose cells are one operator's session (they learn across trials)."""
+        return frozenset({ADAPTIVE, *(ADAPTS if self.adapt else ())})
 
     def cells(self) -> list[Cell]:
         out = []
@@ -114,7 +120,8 @@ class SweepConfig:
         """The settings ``python -m scenarios.pickup --compare --MODE ...`` runs with the cell's flags."""
         kw = {} if cell is None else {
             "latency_ms": cell.latency_ms, "jitter_ms": cell.jitter_ms, "th_target": cell.th_target,
-            "estimator": cell.estimator, "checkpoint": Path(cell.checkpoint) if cell.checkpoint else DEFAULT_IEN}
+            "estimator": cell.estimator, "checkpoint": Path(cell.checkpoint) if cell.checkpoint else DEFAULT_IEN,
+            "adapt": self.adapt and cell.estimator in ADAPTS}
         return PickupConfig(**{m: True for m in self.modes}, compare=len(self.modes) > 1, trials=self.trials,
                             seed=self.seed, recordings=self.recordings, **kw)
 
@@ -124,6 +131,8 @@ class SweepConfig:
         g.update({k: [float(v) for v in g[k]] for k in ("latency_ms", "jitter_ms", "th_target")})
         g.update({k: [str(v) for v in g[k]] for k in ("estimator", "checkpoint", "modes")})
         g["recordings"] = None if self.recordings is None else str(self.recordings)
+        if self.adapt:  # (only when given: the folders of sweeps without it keep their grid)
+            g["adapt"] = True
         return {"format_version": FORMAT_VERSION, **g}
 
     def validate(self) -> None:
@@ -213,14 +222,14 @@ def run_job(job: Job, trial: dict, sweep: SweepConfig, fns: EpisodeFunctions, mo
     return json.loads(json.dumps(record, default=json_default))
 
 
-def sessions(jobs: list[Job]) -> list[list[Job]]:
+def sessions(jobs: list[Job], learning: frozenset[str] = frozenset({ADAPTIVE})) -> list[list[Job]]:
     """The jobs as units, each run in one place, in order: all of an adaptive cell's jobs, in the
     order given (one operator's session: its estimator learns from each trial before the next),
     and every other job alone (its estimator resets per episode: it may run anywhere)."""
     units: list[list[Job]] = []
     adaptive: dict[Cell, list[Job]] = {}
     for job in jobs:
-        if job.cell.estimator != ADAPTIVE:
+        if job.cell.estimator not in learning:
             units.append([job])
             continue
         if job.cell not in adaptive:
@@ -230,8 +239,8 @@ def sessions(jobs: list[Job]) -> list[list[Job]]:
     return units
 
 
-def is_session(unit: list[Job]) -> bool:
-    return unit[0].cell.estimator == ADAPTIVE
+def is_session(unit: list[Job], learning: frozenset[str] = frozenset({ADAPTIVE})) -> bool:
+    return unit[0].cell.estimator in learning
 
 
 class EpisodeRunner:
@@ -245,7 +254,7 @@ class EpisodeRunner:
 
     def records(self, unit: list[Job], trials: list[dict]) -> Iterator[dict]:
         """A unit's records as its episodes end, run in order (``trials``: each job's trial)."""
-        models = {} if is_session(unit) else self.models
+        models = {} if is_session(unit, self.sweep.learning()) else self.models
         for job, trial in zip(unit, trials):
             yield run_job(job, trial, self.sweep, self.fns, models)
 
@@ -255,7 +264,7 @@ class EpisodeRunner:
 
 def run_here(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> Iterator[dict]:
     runner = EpisodeRunner(sweep, fns)
-    for unit in sessions(jobs):
+    for unit in sessions(jobs, sweep.learning()):
         yield from runner.records(unit, [trials[job.trial] for job in unit])
 
 
@@ -278,7 +287,7 @@ def run_in_processes(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fn
     all at its end). Forked where the platform allows (the trials are then inherited, not pickled),
     else spawned."""
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    units = sessions(jobs)
+    units = sessions(jobs, sweep.learning())
     queue, results = ctx.Queue(), ctx.Queue()
     n = min(workers, len(units))
     for unit in [*units, *[None] * n]:
@@ -310,7 +319,7 @@ def run_on_ray(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: Epi
         raise SweepError(RAY_MISSING) from None
     ray.init(address=address)
     try:
-        todo = deque(sessions(jobs))
+        todo = deque(sessions(jobs, sweep.learning()))
         runner = ray.remote(EpisodeRunner)
         actors = [runner.remote(sweep, fns) for _ in range(max(1, min(int(ray.cluster_resources().get("CPU", 1)),
                                                                        len(todo))))]
@@ -440,7 +449,7 @@ def run(sweep: SweepConfig, fns: EpisodeFunctions | None = None) -> dict:
     for rec in folder.finished():
         if record_key(rec) in wanted:
             records.setdefault(record_key(rec), rec)
-    restart_broken_sessions(jobs, records, folder)
+    restart_broken_sessions(jobs, records, folder, sweep.learning())
     todo = [job for job in jobs if job.key() not in records]
     if todo:
         trials = trials if trials is not None else fns.load_trials(sweep.pickup_config())
@@ -459,14 +468,15 @@ def run(sweep: SweepConfig, fns: EpisodeFunctions | None = None) -> dict:
     return summary
 
 
-def restart_broken_sessions(jobs: list[Job], records: dict[tuple, dict], folder: SweepFolder) -> None:
+def restart_broken_sessions(jobs: list[Job], records: dict[tuple, dict], folder: SweepFolder,
+                            learning: frozenset[str] = frozenset({ADAPTIVE})) -> None:
     """An adaptive cell run in part (a stopped run) cannot go on from there (its estimator's learning
     is not in the folder): its records are dropped, from ``records`` and the folder, and the whole
     cell runs again from its first trial."""
     dropped: set[tuple] = set()
-    for unit in sessions(jobs):
+    for unit in sessions(jobs, learning):
         done = [job.key() for job in unit if job.key() in records]
-        if is_session(unit) and 0 < len(done) < len(unit):
+        if is_session(unit, learning) and 0 < len(done) < len(unit):
             print(f"{unit[0].cell.label()}: an adaptive session cannot resume in the middle: its {len(done)} "
                   f"finished episodes of {len(unit)} are dropped and the cell runs again", file=sys.stderr)
             dropped.update(done)
@@ -512,6 +522,9 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
     ap.add_argument("--workers", type=positive_int, default=d.workers, metavar="K", help="local processes running episodes")
     ap.add_argument("--ray", default=None, metavar="ADDRESS",
                     help='run the episodes in Ray actors: "local" starts Ray here, "auto" joins a running cluster')
+    ap.add_argument("--adapt", action="store_true",
+                    help="motion and fusion cells adapt to their operator (pickup --adapt): each such cell is one "
+                         "operator's session, run in order in one process")
     ns = ap.parse_args(argv)
     return SweepConfig(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(SweepConfig)})
 
