@@ -353,15 +353,19 @@ def make_motion_estimator(name: str, checkpoint, motion_checkpoint, horizon_fram
 
     if adapt_state is not None and not adapt:
         raise EstimatorError("an adaptation state goes with --adapt")
-    if name == "motion":
-        est = motion = MotionEstimator.from_pretrained(motion_checkpoint or DEFAULT_MOTION)
-    else:
-        folder = Path(motion_checkpoint or DEFAULT_FUSION)
-        cfg = load_fusion_config(folder)
+    folder = Path(motion_checkpoint or (DEFAULT_MOTION if name == "motion" else DEFAULT_FUSION))
+    try:
+        if name == "motion":
+            est = motion = MotionEstimator.from_pretrained(folder)
+        else:
+            cfg = load_fusion_config(folder)
+            motion = MotionEstimator.from_pretrained(resolve_checkpoint(cfg.motion_checkpoint, folder))
+    except (OSError, ValueError) as e:
+        raise EstimatorError(f"its folder (--motion-checkpoint) {folder}: {e}") from None
+    if name == "fusion":
         ien = IENEstimator.from_pretrained(checkpoint or resolve_checkpoint(cfg.ien_checkpoint, folder), horizon_frames)
         if ien.modality != "depth":
             raise EstimatorError(f"the fusion reads hand depth: its IEN {checkpoint or cfg.ien_checkpoint} is {ien.modality}")
-        motion = MotionEstimator.from_pretrained(resolve_checkpoint(cfg.motion_checkpoint, folder))
         est = FusionEstimator(ien, motion, cfg)
     if adapt:
         motion.operator = (MotionAdapter.load_state(adapt_state, motion.config) if adapt_state is not None

@@ -198,3 +198,13 @@ def test_bad_input_is_one_line_and_writes_nothing(three_trials, tmp_path, capsys
     assert "IEN adaptation state" in one_line_error(["--estimator", "motion", "--data", str(three_trials),
                                                     "--adapt-first", "1", "--adapt-state", str(ien_state)], capsys)
     assert not out.exists()
+
+
+def test_a_bad_motion_or_fusion_folder_is_named(tmp_path):
+    with pytest.raises(EstimatorError, match="--motion-checkpoint.*no config.json"):
+        make_estimator("motion", motion_checkpoint=tmp_path)
+    with pytest.raises(EstimatorError, match="not a fusion config"):
+        make_estimator("fusion", motion_checkpoint="checkpoints/motion")
+    (tmp_path / "config.json").write_text("{not json")
+    with pytest.raises(EstimatorError, match="not valid JSON"):
+        make_estimator("motion", motion_checkpoint=tmp_path)
