@@ -415,7 +415,7 @@ class BasePlacementConfig:
     # an arm solve gives up after this many iterations: of the 3,142 solves of seed 300 trial 7
     # (proactive), the 1,458 that converged took 5 iterations median and at most 25 in 96 %, the
     # failing ones 32 median; 35 -> 25 left the 150 benchmark episodes identical and changed one
-    # of bench_control's 72 picks (faster); 20 slowed two episodes (docs/notes/issue-7.md)
+    # of bench_control's 72 picks (faster); 20 slowed two episodes (issue 7's notes: git show 929d4e7:docs/notes/issue-7.md)
     ik_iterations: int = 25
 
 
