@@ -298,6 +298,7 @@ def scene_trial(scene_seed: int, trial_index: int, n_cups: int = 3) -> dict:
     """A live trial's robot side, in the recording format (``sim.import_frames``'s fields), its
     hand frames still to come: a fresh scene of ``scene_seed``; the target is set when the user
     confirms (``LiveEpisode.set_target``)."""
+    from sim.recording import robot_view_fields
     from sim.scene import SceneConfig, TableScene
     from sim.user import UserStyle, room_T_hand_camera
 
@@ -308,12 +309,7 @@ def scene_trial(scene_seed: int, trial_index: int, n_cups: int = 3) -> dict:
         return {
             "hand_depth_mm": [], "hand_rgb": [], "t_s": [], "fps": CAMERA_FPS,
             "hand_intrinsics": HandCameraConfig().intrinsics, "room_T_hand_camera": room_T_hand_camera(style),
-            "robot_rgb": obs["rgb"], "robot_depth_mm": obs["depth_mm"], "affordance": obs["affordance"],
-            "cup_instance": obs["cup_instance"], "cup_bboxes_px": obs["cup_bboxes_px"],
-            "cup_positions_m": np.array([c.position_m for c in scene.cups], float),
-            "cup_handle_yaw_rad": np.array([c.handle_yaw_rad for c in scene.cups], float),
-            "cup_radius_m": np.array([c.radius_m for c in scene.cups], float),
-            "robot_intrinsics": obs["intrinsics"], "robot_world_T_camera": obs["world_T_camera"],
+            **robot_view_fields(obs, scene.cups),
             "target_index": 0, "grasp_type": "wrap", "perceived_target_m": np.zeros(3),
             "user_style": style.to_json(), "seed": int(scene_seed), "trial_index": int(trial_index),
             "scene_seed": int(scene_seed), "source": "import", "hand_mask_source": "none",

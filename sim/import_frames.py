@@ -28,7 +28,7 @@ import numpy as np
 from sim.cli import OneLineArgumentParser, check_output_file, fail, non_negative_int, positive_float
 from sim.hand_camera import HandCameraConfig, resize_depth_mm
 from sim.hand_extraction import HandExtractor
-from sim.recording import save_trial
+from sim.recording import robot_view_fields, save_trial
 from sim.user import UserStyle, grasp_type_for, room_T_hand_camera
 
 PROG = "python -m sim.import_frames"
@@ -191,12 +191,7 @@ def import_capture(cfg: ImportConfig) -> dict:
             "grip_center_m": zeros3, "wrist_position_m": zeros3, "grip_aperture_m": np.zeros(T),
             "wrist_roll_rad": np.zeros(T), "hand_intrinsics": cam.intrinsics,
             "room_T_hand_camera": room_T_hand_camera(style),
-            "robot_rgb": obs["rgb"], "robot_depth_mm": obs["depth_mm"], "affordance": obs["affordance"],
-            "cup_instance": obs["cup_instance"], "cup_bboxes_px": obs["cup_bboxes_px"],
-            "cup_positions_m": np.array([c.position_m for c in scene.cups], float),
-            "cup_handle_yaw_rad": np.array([c.handle_yaw_rad for c in scene.cups], float),
-            "cup_radius_m": np.array([c.radius_m for c in scene.cups], float),
-            "robot_intrinsics": obs["intrinsics"], "robot_world_T_camera": obs["world_T_camera"],
+            **robot_view_fields(obs, scene.cups),
             "target_index": int(cfg.target), "grasp_type": grasp, "perceived_target_m": np.zeros(3),
             "user_style": style.to_json(), "seed": int(info["seed"]), "trial_index": 0,
             "scene_seed": int(info["seed"]), "source": "import", "hand_mask_source": mask_source,

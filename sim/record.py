@@ -63,7 +63,7 @@ from sim.cli import (
 )
 from sim.hand import UserRoom, render_reach
 from sim.hand_camera import HandCameraConfig
-from sim.recording import FORMAT_VERSION, RecordingError, load_trial, save_trial
+from sim.recording import FORMAT_VERSION, RecordingError, load_trial, robot_view_fields, save_trial
 from sim.user import (
     TRAIN_USERS,
     ReachGoal,
@@ -276,12 +276,7 @@ class TrialMaker:
             "grip_center_m": kin["grip_center_m"], "wrist_position_m": frames["wrist_position_m"],
             "grip_aperture_m": kin["aperture_m"], "wrist_roll_rad": kin["roll_rad"],
             "hand_intrinsics": self.room.camera.intrinsics, "room_T_hand_camera": room_T_cam,
-            "robot_rgb": obs["rgb"], "robot_depth_mm": obs["depth_mm"], "affordance": obs["affordance"],
-            "cup_instance": obs["cup_instance"], "cup_bboxes_px": obs["cup_bboxes_px"],
-            "cup_positions_m": np.array([c.position_m for c in scene.cups], float),
-            "cup_handle_yaw_rad": np.array([c.handle_yaw_rad for c in scene.cups], float),
-            "cup_radius_m": np.array([c.radius_m for c in scene.cups], float),
-            "robot_intrinsics": obs["intrinsics"], "robot_world_T_camera": T_cam,
+            **robot_view_fields(obs, scene.cups),
             "target_index": target_index, "grasp_type": grasp, "perceived_target_m": goal.target_m,
             "user_style": style.to_json(), "seed": int(seed), "trial_index": int(index),
             "scene_seed": used_seed, "source": source, "hand_mask_source": "ground_truth",

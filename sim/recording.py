@@ -177,6 +177,20 @@ def validate_trial(arrays: dict[str, np.ndarray], path="<memory>") -> dict:
     return out
 
 
+def robot_view_fields(obs: dict, cups) -> dict:
+    """A recording's robot-side fields from ``TableScene.observe()`` and its cups (``scene.cups``):
+    the view at reset, the cups' ground truth and the head camera (``scene_json`` is the
+    caller's, ``scene.scene_json(obs)``)."""
+    return {
+        "robot_rgb": obs["rgb"], "robot_depth_mm": obs["depth_mm"], "affordance": obs["affordance"],
+        "cup_instance": obs["cup_instance"], "cup_bboxes_px": obs["cup_bboxes_px"],
+        "cup_positions_m": np.array([c.position_m for c in cups], float),
+        "cup_handle_yaw_rad": np.array([c.handle_yaw_rad for c in cups], float),
+        "cup_radius_m": np.array([c.radius_m for c in cups], float),
+        "robot_intrinsics": obs["intrinsics"], "robot_world_T_camera": obs["world_T_camera"],
+    }
+
+
 def _to_arrays(trial: dict) -> dict[str, np.ndarray]:
     arrays = {}
     for name, (kind, _shape) in SCHEMA.items():
