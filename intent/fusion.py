@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.checkpoint import CONFIG_NAME, CheckpointFolder
+
 FLOOR = 1e-3
-CONFIG_NAME = "config.json"
 MODEL_TYPE = "teleop-intent/fusion"
 
 
@@ -48,19 +49,16 @@ def save_fusion_config(directory: str | Path, *, motion_weight: float, ien_weigh
 
 
 def load_fusion_config(directory: str | Path) -> FusionConfig:
-    path = Path(directory) / CONFIG_NAME
-    if not path.is_file():
-        raise ValueError(f"{directory} is not a fusion folder (no {CONFIG_NAME})")
+    """A fusion folder's ``config.json`` (``sim.checkpoint.CheckpointError`` naming the problem)."""
+    folder = CheckpointFolder("fusion", Path(directory))
+    raw = folder.read_config("model_type", MODEL_TYPE, "a fusion config")
     try:
-        raw = json.loads(path.read_text())
-        if raw.get("model_type") != MODEL_TYPE:
-            raise ValueError(f"model_type is not {MODEL_TYPE!r}")
         cfg = FusionConfig(float(raw["motion_weight"]), float(raw["ien_weight"]), str(raw["ien_checkpoint"]),
                            str(raw["motion_checkpoint"]))
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as e:
-        raise ValueError(f"{path} is not a fusion config: {e}") from None
+    except (KeyError, TypeError, ValueError) as e:
+        raise folder.fail(f"{CONFIG_NAME} is not a fusion config ({type(e).__name__}: {e})") from None
     if min(cfg.motion_weight, cfg.ien_weight) < 0:
-        raise ValueError(f"{path}: the weights must be >= 0")
+        raise folder.fail("the weights must be >= 0")
     return cfg
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.checkpoint import CONFIG_NAME, CheckpointFolder
 from sim.hand_track import HandTrackConfig, HandTracker, intrinsics_for
 from sim.user import ARM_FOREARM_M, ARM_UPPER_M, EYE_T_D435, UserStyle, room_T_hand_camera, shoulder_m
 
@@ -205,25 +206,17 @@ def goal_posterior(log_likelihood: np.ndarray, log_prior: np.ndarray, valid: np.
     return p / p.sum()
 
 
-CONFIG_NAME = "config.json"
 MODEL_TYPE = "teleop-intent/motion"
 
 
 def load_motion_config(directory: str | Path) -> MotionModelConfig:
-    """A motion model folder's ``config.json`` (ValueError naming the problem)."""
-    path = Path(directory) / CONFIG_NAME
-    if not path.is_file():
-        raise ValueError(f"{directory} is not a motion model folder (no {CONFIG_NAME})")
-    try:
-        raw = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path} is not valid JSON: {e}") from None
-    if not isinstance(raw, dict) or raw.get("model_type") != MODEL_TYPE:
-        raise ValueError(f"{path} is not a motion model config (model_type {MODEL_TYPE!r})")
+    """A motion model folder's ``config.json`` (``sim.checkpoint.CheckpointError`` naming the problem)."""
+    folder = CheckpointFolder("motion model", Path(directory))
+    raw = folder.read_config("model_type", MODEL_TYPE, "a motion model config")
     try:
         return MotionModelConfig.from_json(raw.get("model", {}))
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: {e}") from None
+        raise folder.fail(str(e)) from None
 
 
 def save_motion_config(directory: str | Path, config: MotionModelConfig, **record) -> None:

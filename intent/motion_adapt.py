@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from intent.motion import MotionModelConfig
+from sim.checkpoint import CheckpointError, CheckpointFolder
 
 STATE_NAME = "motion_adapter.json"
 STATE_KIND = "teleop-intent/motion-adapter"
@@ -89,18 +90,18 @@ class MotionAdapter:
     @classmethod
     def load_state(cls, directory: str | Path, config: MotionModelConfig,
                    operator: str | None = None) -> MotionAdapter:
-        path = Path(directory) / STATE_NAME
-        if not path.is_file():
-            other = " (it holds an IEN adaptation state: ien-adaptive's)" if (Path(directory) / "adapter.json").is_file() else ""
-            raise MotionAdaptationError(f"{directory} holds no motion adaptation state ({STATE_NAME}){other}")
+        d = Path(directory)
+        other = " (it holds an IEN adaptation state: ien-adaptive's)" if (d / "adapter.json").is_file() else ""
+        folder = CheckpointFolder("motion adaptation state", d, STATE_NAME, hint=other)
+        path = folder.config_path
         try:
-            raw = json.loads(path.read_text())
-            if raw.get("kind") != STATE_KIND:
-                raise ValueError(f"kind is not {STATE_KIND!r}")
+            raw = folder.read_config("kind", STATE_KIND, "a motion adaptation state")
             posterior_sum = np.asarray(raw["posterior_sum"], float).reshape(raw["grid_shape"])
             adapter = cls(config, float(raw["prior_reaches"]), raw.get("operator"))
             n_reaches = int(raw["n_reaches"])
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as e:
+        except CheckpointError as e:
+            raise MotionAdaptationError(str(e)) from None
+        except (KeyError, TypeError, ValueError) as e:
             raise MotionAdaptationError(f"{path} is not a motion adaptation state: {e}") from None
         if raw.get("motion_config_sha256") != config_sha256(config):
             raise MotionAdaptationError(f"{path} was made for another motion model (its config differs)")

@@ -201,7 +201,7 @@ def test_bad_input_is_one_line_and_writes_nothing(three_trials, tmp_path, capsys
 
 
 def test_a_bad_motion_or_fusion_folder_is_named(tmp_path):
-    with pytest.raises(EstimatorError, match="--motion-checkpoint.*no config.json"):
+    with pytest.raises(EstimatorError, match="--motion-checkpoint.*missing config.json"):
         make_estimator("motion", motion_checkpoint=tmp_path)
     with pytest.raises(EstimatorError, match="not a fusion config"):
         make_estimator("fusion", motion_checkpoint="checkpoints/motion")
