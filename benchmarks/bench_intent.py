@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from intent.evaluate import EvaluateConfig, run
+from intent.scoring import prf
 
 FRAMES = (2, 4, 6, 8, 10, 12)
 IEN = "checkpoints/depth-ao"
@@ -36,22 +37,12 @@ def evaluate(estimator: str, data: str, adapt_first: int | None = None) -> dict:
     return run(cfg)[0]
 
 
-def zero_shot_on_test(estimator: str, data: str, adapt_first: int) -> float:
-    """f at frame 8 of the zero-shot estimator on the trials an adapted run tests on."""
-    from intent.estimators import make_estimator
-    from intent.evaluate_estimator import evaluate_estimator, load_recordings
-    from intent.scoring import evaluate_model
-
-    if estimator == "ien":
-        from intent.data import load_trials
-        from intent.ien import IEN as Model
-
-        model = Model.from_pretrained(IEN)
-        r = evaluate_model(model, load_trials(data, model.config)[adapt_first:])
-    else:
-        trials = load_recordings(data)[adapt_first:]
-        r = evaluate_estimator(make_estimator(estimator), trials, estimator, first_index=adapt_first)
-    return round(float(r["th_target"]["0.6"]["f"][7]), 3)
+def f8_on(result: dict, first: int) -> float:
+    """f (th 0.6) at frame 8 of a zero-shot result restricted to its trials from ``first`` on (an
+    estimator that does not adapt scores each trial alone, so its rows are those of a run on them)."""
+    rows = result["per_trial"][first:]
+    declared = np.array([r["declared"]["0.6"][7] for r in rows])
+    return round(float(prf(np.where(declared == -2, 10 ** 6, declared), np.array([r["target_index"] for r in rows]))[0]), 3)
 
 
 def main(argv=None) -> None:
@@ -65,15 +56,16 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     out = {"frames": list(FRAMES), "adapt_first": args.adapt_first, "estimators": {}}
     for est in args.estimators:
-        rows = {"zero_shot": {}, "adapted": {}}
+        rows, zero_shot = {"zero_shot": {}, "adapted": {}}, {}
         for d in args.users + ([args.human] if args.human else []):
-            rows["zero_shot"][d] = f_row(evaluate(est, d))
+            zero_shot[d] = evaluate(est, d)
+            rows["zero_shot"][d] = f_row(zero_shot[d])
             print(f"{est:7s} {Path(d).name:12s} zero-shot f(0.6) frames 2..12: {rows['zero_shot'][d]}", flush=True)
         if est in ("motion", "fusion"):
             for d in args.users:
                 r = evaluate(est, d, args.adapt_first)
                 rows["adapted"][d] = {"f_frame8": round(float(r["th_target"]["0.6"]["f"][7]), 3),
-                                      "zero_shot_same_test_f_frame8": zero_shot_on_test(est, d, args.adapt_first),
+                                      "zero_shot_same_test_f_frame8": f8_on(zero_shot[d], args.adapt_first),
                                       "learning_curve": r["adaptation"]["learning_curve"],
                                       "update_s": r["adaptation"]["update_s"]}
                 print(f"{est:7s} {Path(d).name:12s} adapted on {args.adapt_first}: f8 {rows['adapted'][d]['f_frame8']} "

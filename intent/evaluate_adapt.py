@@ -26,7 +26,12 @@ CURVE_FRAME = 8
 
 def operator_of(trials: list[Trial]) -> str:
     """The one operator (the recordings' user) of a folder; AdaptationError if it mixes several."""
-    names = sorted({str(t.user_style.get("name", "?")) for t in trials})
+    return single_operator([t.user_style for t in trials])
+
+
+def single_operator(user_styles: list[dict]) -> str:
+    """The one operator of these trials' ``user_style``s; AdaptationError if there are several."""
+    names = sorted({str(style.get("name", "?")) for style in user_styles})
     if len(names) != 1:
         shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
         raise AdaptationError(f"the data folder mixes {len(names)} operators ({shown}): --adapt-first "

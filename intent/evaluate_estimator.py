@@ -114,19 +114,11 @@ def evaluate_estimator(estimator, trials: list[dict], name: str, affordance: str
     return {"case": name, "affordance": affordance, **score(rows, trials, n_frames)}
 
 
-def operator_of(trials: list[dict]) -> str:
-    names = sorted({str(t["user_style"].get("name", "?")) for t in trials})
-    if len(names) != 1:
-        raise ValueError(f"the data folder mixes {len(names)} operators ({', '.join(names[:4])}"
-                         f"{', ...' if len(names) > 4 else ''}): --adapt-first adapts to one operator")
-    return names[0]
-
-
 def evaluate_adaptive_estimator(estimator, trials: list[dict], name: str, adapt_first: int,
                                 affordance: str = "oracle", aff_net=None) -> dict:
     """``--adapt-first K`` for an estimator with an operator adapter (``estimator.motion.operator``
     or ``estimator.operator``): the module doc's protocol."""
-    from intent.evaluate_adapt import curve_points
+    from intent.evaluate_adapt import curve_points, single_operator
 
     motion = getattr(estimator, "motion", estimator)
     adapter = getattr(motion, "operator", None)
@@ -134,7 +126,7 @@ def evaluate_adaptive_estimator(estimator, trials: list[dict], name: str, adapt_
         raise ValueError(f"--adapt-first: estimator {name} does not adapt (give --adapt, with motion or fusion)")
     if adapt_first >= len(trials):
         raise ValueError(f"--adapt-first {adapt_first} leaves no test trial: the folder has {len(trials)} trial(s)")
-    operator = operator_of(trials)
+    operator = single_operator([t["user_style"] for t in trials])
     if adapter.operator not in (None, operator):
         raise ValueError(f"the adaptation state belongs to operator {adapter.operator!r}, these trials to {operator!r}")
     adapter.operator = operator

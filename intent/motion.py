@@ -260,8 +260,12 @@ class MotionEstimator:
                                            perception.robot_depth_mm, perception.robot_intrinsics)
         seen = np.zeros(len(points), bool)
         seen[perception.perceived] = True
-        self._seen = seen & np.all(np.isfinite(points), axis=1)
-        points[~self._seen] = np.nan
+        self.reset_cups(np.where(seen[:, None], points, np.nan))
+
+    def reset_cups(self, points_camera_m: np.ndarray) -> None:
+        """A new reach toward these cups (robot-camera grasp points, NaN rows: not perceived)."""
+        points = np.array(points_camera_m, float)
+        self._seen = np.all(np.isfinite(points), axis=1)
         self.goals_m = self.geometry.goals(points, self.config.gains)
         self._tracker: HandTracker | None = None
         self.model, self._evidence, self._first_frame = None, None, 0
@@ -277,11 +281,15 @@ class MotionEstimator:
         if self._tracker is None:
             self._tracker = HandTracker(intrinsics_for(frame.shape[1], frame.shape[0]), self.track_config)
         obs = self._tracker.step(frame)
-        if self.model is None and obs.valid:
-            self.model = MotionGoalModel(self.config, self.goals_m, obs.hand_m, self.geometry.up)
+        return self.observe(obs.hand_m, obs.valid)
+
+    def observe(self, hand_m: np.ndarray, valid: bool) -> np.ndarray:
+        """One tracked hand position (``sim.hand_track``'s ``hand_m``) -> the cups' probabilities."""
+        if self.model is None and valid:
+            self.model = MotionGoalModel(self.config, self.goals_m, hand_m, self.geometry.up)
             self._evidence = np.zeros(self.model.paths.shape[:4])
             self._first_frame = len(self.track)
-        position = obs.hand_m - self.config.drift(len(self.track) - self._first_frame)
+        position = hand_m - self.config.drift(len(self.track) - self._first_frame)
         self.track.append(position)
         if self.model is not None:
             self._evidence += self.model.frame_log_likelihood(position)

@@ -30,10 +30,9 @@ import numpy as np
 from intent.data import dataset_info, trial_files
 from intent.motion import (
     HMDGeometry,
-    MotionGoalModel,
+    MotionEstimator,
     MotionModelConfig,
     cup_grasp_points_camera_m,
-    goal_posterior,
     save_motion_config,
 )
 from sim.cli import OneLineArgumentParser, fail
@@ -90,22 +89,11 @@ def tracker_calibration(reaches: list[dict]) -> tuple[tuple, tuple]:
 
 
 def motion_probabilities(config: MotionModelConfig, reach: dict, geometry: HMDGeometry) -> np.ndarray:
-    """(N_FRAMES, n_cups) the motion model's probabilities on a tracked reach (as the estimator)."""
-    points = np.where(np.isfinite(reach["points_m"]), reach["points_m"], np.nan)
-    goals = geometry.goals(points, config.gains)
-    valid = np.flatnonzero(reach["valid"][:N_FRAMES])
-    n = len(points)
-    if not len(valid):
-        return np.full((N_FRAMES, n), 1.0 / n)
-    first = int(valid[0])
-    model = MotionGoalModel(config, goals, reach["hand_m"][first], geometry.up)
-    evidence, out = np.zeros(model.paths.shape[:4]), []
-    log_prior = np.log(config.prior())
-    for k in range(N_FRAMES):
-        if k >= first:
-            evidence += model.frame_log_likelihood(reach["hand_m"][k] - config.drift(k - first))
-        out.append(goal_posterior(evidence, log_prior, model.valid) if k >= first else np.full(n, 1.0 / n))
-    return np.array(out)
+    """(N_FRAMES, n_cups) the motion estimator's probabilities on a tracked reach (its own
+    per-frame step, on the track made once)."""
+    estimator = MotionEstimator(config, geometry=geometry)
+    estimator.reset_cups(reach["points_m"])
+    return np.array([estimator.observe(reach["hand_m"][k], bool(reach["valid"][k])) for k in range(N_FRAMES)])
 
 
 def mean_log_target(probs: list[np.ndarray], reaches: list[dict]) -> float:
