@@ -142,8 +142,10 @@ def main(argv=None) -> None:
                "f_th0.6": {str(k): f_at(motion, reaches, k) for k in (2, 4, 6, 8, 10, 12)},
                "noise_grid": {f"{a},{b}": round(v, 4) for (a, b), v in scores.items()}}
     command = "python -m intent.motion_calibrate " + " ".join(sys.argv[1:] if argv is None else argv)
-    data = {"folder": str(cfg.data), "trials": len(reaches),
-            **{k: v for k, v in dataset_info(cfg.data).items() if k not in ("path", "users")}}
+    # what the data is (its seed and recorder flags; the command names its folder), not where it lay
+    info = dataset_info(cfg.data)
+    data = {"trials": len(reaches), "n_trials": info["n_trials"], "seed": info.get("seed"),
+            "config": {k: v for k, v in info.get("config", {}).items() if k != "out"}}
     save_motion_config(cfg.out, model, data=data, command=command, metrics=metrics)
     print(f"motion model -> {cfg.out}: noise {noise_m} m + {noise_fraction} x moved, "
           f"f(th 0.6) at frame 8 {metrics['f_th0.6']['8']:.3f} on its own calibration reaches", file=sys.stderr)
