@@ -308,10 +308,6 @@ class MotionEstimator:
             evidence = self._early_evidence if self._early_evidence is not None else self._evidence
             self.operator.add_reach(evidence[..., cup])
 
-    @property
-    def update_s(self) -> list[float]:
-        return [] if self.operator is None else self.operator.update_s
-
     def evidence(self) -> np.ndarray | None:
         """(G, B, A, N) log-likelihood of the reach so far (None before the hand was seen)."""
         return None if self._evidence is None else self._evidence.copy()
