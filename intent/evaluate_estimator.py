@@ -19,7 +19,7 @@ import numpy as np
 
 from intent.data import trial_files
 from intent.estimators import Perception, check_probabilities
-from intent.scoring import N_EVAL_FRAMES, TH_TARGETS, curves, declare, match_boxes
+from intent.scoring import N_EVAL_FRAMES, TH_TARGETS, curves, declare, match_boxes, perceived_scene
 
 CURVE_FRAME = 8
 
@@ -38,12 +38,8 @@ def load_recordings(data: str | Path) -> list[dict]:
 
 def scene_of(trial: dict, affordance: str, aff_net) -> tuple[np.ndarray, np.ndarray]:
     """(labels, cup boxes) the robot perceives: the recording's, or the AffordanceNet's."""
-    if affordance == "oracle":
-        return trial["affordance"], np.asarray(trial["cup_bboxes_px"]).reshape(-1, 4)
-    use_depth = bool(getattr(getattr(aff_net, "config", None), "use_depth", False))
-    depth_m = trial["robot_depth_mm"].astype(np.float32) / 1000.0 if use_depth else None
-    pred = aff_net.predict(trial["robot_rgb"], depth_m)
-    return np.asarray(pred["affordance"]), np.asarray(pred["cup_bboxes_px"], dtype=np.int64).reshape(-1, 4)
+    return perceived_scene(trial["name"], trial["affordance"], np.asarray(trial["cup_bboxes_px"]).reshape(-1, 4),
+                           trial["robot_rgb"], trial["robot_depth_mm"], affordance, aff_net)
 
 
 def perception_of(trial: dict, labels: np.ndarray, boxes: np.ndarray, index: int) -> Perception:

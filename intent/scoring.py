@@ -79,17 +79,24 @@ def match_boxes(pred_boxes: np.ndarray, gt_boxes: np.ndarray, min_iou: float = 0
 
 def affordance_scene(trial: Trial, affordance: str, aff_net) -> tuple[np.ndarray, np.ndarray]:
     """(affordance labels, cup boxes) the IEN sees: ground truth, or AffordanceNet's."""
+    return perceived_scene(trial.name, trial.affordance, trial.cup_bboxes_px, trial.robot_rgb, trial.robot_depth_mm,
+                           affordance, aff_net)
+
+
+def perceived_scene(name: str, labels: np.ndarray, boxes: np.ndarray, robot_rgb: np.ndarray | None,
+                    robot_depth_mm: np.ndarray | None, affordance: str, aff_net) -> tuple[np.ndarray, np.ndarray]:
+    """A recorded trial's (labels, boxes) as the robot perceives them: with ``affordance``
+    "oracle" the recorded ground truth, else the AffordanceNet's on the recorded robot view."""
     if affordance == "oracle":
-        return trial.affordance, trial.cup_bboxes_px
-    if trial.robot_rgb is None:
-        raise ValueError(f"trial {trial.name} has no robot_rgb for the learned affordances")
-    uses_depth = bool(getattr(getattr(aff_net, "config", None), "use_depth", False))
+        return labels, boxes
+    if robot_rgb is None:
+        raise ValueError(f"trial {name} has no robot_rgb for the learned affordances")
     depth_m = None
-    if uses_depth:
-        if trial.robot_depth_mm is None:
-            raise ValueError(f"trial {trial.name} has no robot_depth_mm for the affordance net")
-        depth_m = trial.robot_depth_mm.astype(np.float32) / 1000.0
-    pred = aff_net.predict(trial.robot_rgb, depth_m)
+    if bool(getattr(getattr(aff_net, "config", None), "use_depth", False)):
+        if robot_depth_mm is None:
+            raise ValueError(f"trial {name} has no robot_depth_mm for the affordance net")
+        depth_m = robot_depth_mm.astype(np.float32) / 1000.0
+    pred = aff_net.predict(robot_rgb, depth_m)
     if isinstance(pred, dict):
         labels, boxes = pred["affordance"], pred["cup_bboxes_px"]
     else:
