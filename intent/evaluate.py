@@ -258,8 +258,9 @@ def _plot_learning_curves(ax, results: list[dict]) -> None:
         curve = r["adaptation"]["learning_curve"]
         n = [p["adaptation_reaches"] for p in curve]
         ax.plot(n, [p["f_frame8"] for p in curve], marker="o", ms=3, label=f"{r['case']}, acted on")
-        ax.plot(n, [p["f_frame8_adapted"] for p in curve], marker="s", ms=3, ls="--",
-                color=ax.lines[-1].get_color(), label=f"{r['case']}, adapted IEN")
+        if all("f_frame8_adapted" in p for p in curve):  # the IEN's: the adapted one beside the one acted on
+            ax.plot(n, [p["f_frame8_adapted"] for p in curve], marker="s", ms=3, ls="--",
+                    color=ax.lines[-1].get_color(), label=f"{r['case']}, adapted IEN")
     ax.set_title("learning curve: f (th 0.6) at frame 8, test trials")
     ax.set_xlabel("adaptation reaches")
     ax.set_ylim(0, 1)

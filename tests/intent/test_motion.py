@@ -155,9 +155,13 @@ def test_evaluate_motion_end_to_end(three_trials, tmp_path, capsys):
 def test_evaluate_motion_adapts_and_saves_its_state(three_trials, tmp_path):
     from intent.evaluate import main
 
-    state = tmp_path / "state"
+    state, png = tmp_path / "state", tmp_path / "curve.png"
     r = main(["--estimator", "motion", "--data", str(three_trials), "--adapt-first", "2",
-              "--save-adapt-state", str(state)])[0]
+              "--save-adapt-state", str(state), "--plot", str(png)])[0]
+    import cv2
+
+    image = cv2.imread(str(png))
+    assert image is not None and image.shape[1] > 3 * image.shape[0]  # three panels: f at th 0.6, 0.8, the learning curve
     assert r["adaptation"]["reaches_learnt"] == 2 and r["n_trials"] == 1
     assert [p["adaptation_reaches"] for p in r["adaptation"]["learning_curve"]] == [0, 2]
     saved = json.loads((state / "motion_adapter.json").read_text())
