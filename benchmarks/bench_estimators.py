@@ -8,7 +8,7 @@ On the same trials (fresh reaches of the held-out simulated user, ``--trials`` p
 estimator, and hedge with the IEN. Prints, per estimator, completion (mean and 95 % CI over
 the trials every compared mode completed), saving against reactive, oracle share, wrong
 commits, success, wrong-cup grasps and safety events (limit-violation ticks + collision ticks),
-and the robustness check: trials reactive completed that proactive did not (must be 0 whatever
+every failed episode with its cause, and the robustness check: trials reactive completed that proactive did not (must be 0 whatever
 the estimator). Episodes are independent, so ``--workers`` processes share them; the results do
 not depend on how many.
 """
@@ -108,6 +108,14 @@ def render(rows: dict) -> str:
     return "\n".join(f"{line}  {extra:>5}" for line, extra in zip(table, lost))
 
 
+def render_failures(episodes: list[dict]) -> str:
+    """Every episode that did not pick its cup, with the cause its report names."""
+    failed = [e for e in episodes if not e["success"]]
+    lines = [f"failures: {len(failed)} of {len(episodes)} episodes"]
+    lines += [f"  seed {e['seed']} trial {e['trial']} {e['mode']} {e['estimator']}: {e['reason']}" for e in failed]
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=list(BenchConfig.seeds))
@@ -124,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         episodes = [ep for block in pool.map(run_block, blocks) for ep in block]
     rows = summarise(episodes, cfg.estimators)
     print(render(rows))
+    print(render_failures(episodes))
     if cfg.json is not None:
         cfg.json.parent.mkdir(parents=True, exist_ok=True)
         cfg.json.write_text(json.dumps({"config": dataclasses.asdict(cfg), "summary": rows, "episodes": episodes},
