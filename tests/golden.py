@@ -1,0 +1,116 @@
+"""The golden episodes: what ``python -m scenarios.pickup`` decides on one fixed fresh trial in
+every mode, kept in ``tests/data/golden_episode.json`` so that a refactoring that changes a
+decision or a number of the simulated timeline is caught (``tests/test_golden_episode.py``).
+
+The reference holds every field of every episode and of the modes' summary but the wall-clock
+ones (any key with ``wall`` in it: ``wall_s``, ``plan_wall_s``, ...), and the run's ``config``
+(the JSON's settings) with the repository's paths made relative to it. Regenerate it only on
+purpose, when a change of the timeline is meant (and say so in docs/CHANGELOG.md)::
+
+    python -m tests.golden --write                       # run the episodes in this checkout
+    python -m tests.golden --write --from RESULT.json --repo DIR   # a result made in checkout DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+REFERENCE = REPO / "tests" / "data" / "golden_episode.json"
+# one fresh trial of the held-out simulated user, every mode: the proactive and hedge episodes of
+# this trial commit early to a wrong cup and re-target, so the reference covers a re-target too
+ARGV = ["--compare", "--seed", "100", "--trials", "1"]
+REL_TOL = 1e-9  # floats: equal up to the last digits (another BLAS may round otherwise)
+
+
+def run_pickup(json_path: Path) -> dict:
+    """The pickup CLI's JSON on the golden trial, run in this process through its ``main``."""
+    from scenarios.pickup import main
+
+    status = main([*ARGV, "--json", str(json_path)])
+    if status != 0:
+        raise RuntimeError(f"python -m scenarios.pickup {' '.join(ARGV)} exited {status}")
+    return json.loads(json_path.read_text())
+
+
+def without_wall(value):
+    """``value`` with every wall-clock key removed, at any depth."""
+    if isinstance(value, dict):
+        return {k: without_wall(v) for k, v in value.items() if "wall" not in k}
+    if isinstance(value, list):
+        return [without_wall(v) for v in value]
+    return value
+
+
+def settings_of(config: dict, repo: Path) -> dict:
+    """The JSON's ``config`` with paths inside ``repo`` made relative to it and the ``--json``
+    path (where this run wrote) left out of the comparison."""
+    root = str(Path(repo).resolve()) + "/"
+    out = {}
+    for key, value in config.items():
+        if key == "json":
+            value = "<json>" if value is not None else None
+        elif isinstance(value, str) and value.startswith(root):
+            value = value[len(root):]
+        out[key] = value
+    return out
+
+
+def decisions_of(result: dict, repo: Path) -> dict:
+    """What the reference keeps of a pickup result (see the module's doc)."""
+    return {"argv": ARGV, "config": settings_of(result["config"], repo),
+            "modes": without_wall(result["modes"]), "episodes": without_wall(result["episodes"])}
+
+
+def differences(reference, new, where: str = "") -> list[str]:
+    """Every place where ``new`` differs from ``reference``: a key missing or added, another
+    value, a float off by more than ``REL_TOL`` (relative)."""
+    if isinstance(reference, dict) and isinstance(new, dict):
+        out = [f"{where}.{k}: missing" for k in reference if k not in new]
+        out += [f"{where}.{k}: added" for k in new if k not in reference]
+        for k in reference:
+            if k in new:
+                out += differences(reference[k], new[k], f"{where}.{k}")
+        return out
+    if isinstance(reference, list) and isinstance(new, list):
+        if len(reference) != len(new):
+            return [f"{where}: {len(reference)} items, now {len(new)}"]
+        return [d for i, (a, b) in enumerate(zip(reference, new)) for d in differences(a, b, f"{where}[{i}]")]
+    if isinstance(reference, float) and isinstance(new, float):
+        same = math.isclose(reference, new, rel_tol=REL_TOL, abs_tol=1e-12) or (math.isnan(reference) and math.isnan(new))
+    else:  # (an int is not a float, nor a bool an int: a changed type is a change)
+        same = type(reference) is type(new) and reference == new
+    return [] if same else [f"{where}: {reference!r} -> {new!r}"]
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tests.golden", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--write", action="store_true", help=f"write {REFERENCE.relative_to(REPO)}")
+    ap.add_argument("--from", dest="source", type=Path, default=None,
+                    help="a pickup result JSON already made with the golden flags (else run them here)")
+    ap.add_argument("--repo", type=Path, default=REPO, help="the checkout that made --from (its paths)")
+    args = ap.parse_args(argv)
+    if args.source is not None:
+        result = json.loads(args.source.read_text())
+    else:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            result = run_pickup(Path(tmp) / "golden.json")
+    new = decisions_of(result, args.repo)
+    if args.write:
+        REFERENCE.parent.mkdir(parents=True, exist_ok=True)
+        REFERENCE.write_text(json.dumps(new, indent=1) + "\n")
+        print(f"wrote {REFERENCE}")
+        return 0
+    diff = differences(json.loads(REFERENCE.read_text()), new)
+    print("\n".join(diff) if diff else "the golden episodes are unchanged")
+    return 1 if diff else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

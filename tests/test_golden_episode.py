@@ -1,0 +1,65 @@
+"""The pickup CLI decides as it did: its JSON on one fixed fresh trial in every mode against the
+reference in tests/data/golden_episode.json (tests/golden.py: what it keeps, how to regenerate
+it on purpose)."""
+
+import copy
+import json
+
+import pytest
+
+from tests import golden
+
+
+def _reference() -> dict:
+    return json.loads(golden.REFERENCE.read_text())
+
+
+@pytest.mark.slow  # four full pickup episodes (about a minute)
+def test_pickup_json_matches_the_golden_episodes(tmp_path):
+    result = golden.run_pickup(tmp_path / "golden.json")
+    diff = golden.differences(_reference(), golden.decisions_of(result, golden.REPO))
+    assert not diff, "the pickup episodes changed (regenerate only on purpose: python -m tests.golden " \
+                     "--write):\n" + "\n".join(diff[:40])
+
+
+def test_reference_covers_every_mode_and_a_retarget():
+    ref = _reference()
+    assert [e["mode"] for e in ref["episodes"]] == ["reactive", "proactive", "oracle", "hedge"]
+    assert all(e["success"] for e in ref["episodes"])
+    assert any(e["retargets"] > 0 for e in ref["episodes"])
+    assert not any("wall" in k for e in ref["episodes"] for k in e)
+
+
+@pytest.mark.parametrize("path, value", [
+    (("episodes", 1, "commit_frame"), 3),                      # a decision
+    (("episodes", 2, "completion_s"), 4.0167),                 # a number of the timeline
+    (("episodes", 3, "control", "grasp_way", "hook"), "side"),  # deep inside
+    (("episodes", 0, "safety", "collisions"), 1),
+    (("episodes", 1, "path_length_m"), None),                  # a type
+    (("modes", "proactive", "oracle_share"), 0.885593),         # a float past REL_TOL
+    (("config", "th_target"), 0.7),                            # a setting
+])
+def test_a_changed_decision_is_caught(path, value):
+    ref = _reference()
+    new = copy.deepcopy(ref)
+    node = new
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    diff = golden.differences(ref, new)
+    assert len(diff) == 1 and diff[0].startswith("." + path[0]), diff
+
+
+def test_a_missing_or_added_field_is_caught_and_wall_clock_is_not():
+    ref = _reference()
+    new = copy.deepcopy(ref)
+    del new["episodes"][0]["commit_s"]
+    new["episodes"][1]["extra"] = 1
+    assert len(golden.differences(ref, new)) == 2
+    timed = copy.deepcopy(ref)
+    timed["episodes"][0]["wall_s"] = 3.0
+    timed["episodes"][0]["control"]["plan_wall_s"] = 1.0
+    assert golden.differences(ref, golden.without_wall(timed)) == []
+    tiny = copy.deepcopy(ref)
+    tiny["episodes"][1]["completion_s"] *= 1 + 1e-12
+    assert golden.differences(ref, tiny) == []
