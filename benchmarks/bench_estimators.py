@@ -58,7 +58,7 @@ def make_trials(args: tuple[int, int, Path]) -> list[Path]:
         from sim.recording import save_trial
 
         folder.mkdir(parents=True, exist_ok=True)
-        for f, trial in zip(files, load_trials(PickupConfig(trials=trials, seed=seed))):
+        for f, trial in zip(files, load_trials(PickupConfig.of(trials=trials, seed=seed))):
             save_trial(f, trial)
     return files
 
@@ -69,7 +69,7 @@ def run_block(args: tuple[int, str, str, list[Path]]) -> list[dict]:
     from sim.recording import load_trial
 
     seed, mode, estimator, files = args
-    cfg = PickupConfig(**{mode: True}, trials=len(files), seed=seed, estimator=estimator)
+    cfg = PickupConfig.of(**{mode: True}, trials=len(files), seed=seed, estimator=estimator)
     models, episodes = load_models(cfg), []
     for i, f in enumerate(files):
         ep = run_episode(load_trial(f), i, mode, cfg, models)

@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--all-cups", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
-    cfg = PickupConfig(reactive=True, trials=args.trials, seed=args.seed, recordings=args.recordings)
+    cfg = PickupConfig.of(reactive=True, trials=args.trials, seed=args.seed, recordings=args.recordings)
     models = load_models(cfg)
     trials = load_trials(cfg)
     rows = []

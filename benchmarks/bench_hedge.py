@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
 
     files = make_trials((args.seed, args.trials, BenchConfig.cache))
     indices = args.only or list(range(args.trials))
-    cfg = PickupConfig(compare=True, hedge=True, proactive=True, trials=args.trials, seed=args.seed)
+    cfg = PickupConfig.of(compare=True, hedge=True, proactive=True, trials=args.trials, seed=args.seed)
     models = load_models(cfg)
     episodes = []
     for i in indices:

@@ -33,7 +33,7 @@ from sim.cli import one_thread_per_process
 def make_recordings(trials: int, seed: int, folder: Path) -> Path:
     from sim.recording import save_trial
 
-    for i, trial in enumerate(load_trials(PickupConfig(trials=trials, seed=seed))):
+    for i, trial in enumerate(load_trials(PickupConfig.of(trials=trials, seed=seed))):
         save_trial(folder / f"trial_{i:05d}.npz", trial)
     return folder
 

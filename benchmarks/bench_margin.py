@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         files = [files[i] for i in args.only]
     result = {"seed": args.seed, "trials": args.trials, "estimator": args.estimator, "modes": {}}
     for mode in args.modes:
-        cfg = PickupConfig(**{mode: True}, trials=args.trials, seed=args.seed, estimator=args.estimator)
+        cfg = PickupConfig.of(**{mode: True}, trials=args.trials, seed=args.seed, estimator=args.estimator)
         models = load_models(cfg)
         by_margin = {m: run_margin(files, mode, m, cfg, models) for m in args.margins}
         rows = summarise(by_margin)

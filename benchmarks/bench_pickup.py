@@ -38,7 +38,7 @@ def main() -> None:
         for latency in args.latencies:
             t0 = time.perf_counter()
             first = latency not in baselines
-            cfg = PickupConfig(compare=True, reactive=first, proactive=True, oracle=first,
+            cfg = PickupConfig.of(compare=True, reactive=first, proactive=True, oracle=first,
                                hedge=args.hedge and th == args.th[0] and latency == 150.0,
                                trials=args.trials, seed=args.seed, th_target=th, latency_ms=latency)
             result = run(cfg)

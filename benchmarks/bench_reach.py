@@ -32,7 +32,7 @@ from sim.scene import TableScene
 def reach_of_trial(trial: dict, models, cfg) -> dict:
     with TableScene(scene_config_from_trial(trial)) as scene:
         obs = scene.reset(int(trial["scene_seed"]))
-        percept = perceive(obs, models.affordance_net, cfg.affordance)
+        percept = perceive(obs, models.affordance_net, cfg.affordance.labels)
         executor = PickExecutor(scene)
         cup = confirmed_cup_of(trial, percept.cup_bboxes_px)
         session = PickSession(executor, percept.estimates)

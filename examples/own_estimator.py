@@ -50,7 +50,7 @@ class HandColumn:
 
 def main() -> None:
     one_thread_per_process()  # one torch and one BLAS thread, as the scenario's CLIs run
-    cfg = PickupConfig(proactive=True, trials=1, affordance="oracle", serial_planning=True)
+    cfg = PickupConfig.of(proactive=True, trials=1, affordance="oracle", serial_planning=True)
     trial = load_trials(cfg)[0]  # the first fresh reach of the held-out simulated user
     models = Models(HandColumn, affordance_net=None)  # (oracle affordances: no network to load)
     for mode in ("proactive", "reactive"):  # the robot on HandColumn's estimate, then waiting for the user

@@ -1,9 +1,14 @@
-"""The pickup scenario's settings: one dataclass, one field per flag of ``python -m scenarios.pickup``."""
+"""The pickup scenario's settings: ``PickupConfig``, one group per part of the run (the modes, the
+trials, the estimator, the affordances, the channel, the robot's commits, the outputs), one
+setting per flag of ``python -m scenarios.pickup`` (``sim.config_groups``: flat flags and
+recorded settings, grouped fields)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+
+from sim.config_groups import SETTING, from_settings, settings
 
 MODES = ("reactive", "proactive", "oracle", "hedge")
 ESTIMATE_MODES = ("proactive", "hedge")  # the modes whose robot reads the intent estimator
@@ -18,8 +23,8 @@ class PickupError(ValueError):
 
 
 @dataclass
-class PickupConfig:
-    """Flags of ``python -m scenarios.pickup`` (one field per flag)."""
+class ModeChoice:
+    """Which modes run on every trial (``--reactive`` ... ``--hedge``, ``--compare``, ``--no-baseline``)."""
 
     reactive: bool = False
     proactive: bool = False
@@ -28,34 +33,6 @@ class PickupConfig:
     compare: bool = False
     # one mode without --compare also runs reactive on the same trials (the time saved needs it)
     no_baseline: bool = False
-    trials: int = 3  # episodes per mode
-    seed: int = 0  # trial seed (fresh reaches) and channel jitter seed
-    estimator: str = "ien"  # a built-in of intent.estimators.BUILTIN or a user's module:Class
-    switch_frame: int = 40  # late-switch: the first frame (1-based) that names the target
-    checkpoint: Path = DEFAULT_IEN  # IEN checkpoint (default: the shipped depth-ao)
-    adapt: bool = False  # motion, fusion: adapt a few per-operator parameters after each confirmed pick
-    motion_checkpoint: Path | None = None  # motion / fusion: their folder (else the shipped one)
-    adapt_state: Path | None = None  # ien-adaptive, motion / fusion --adapt: the saved operator state it starts from
-    save_adapt_state: Path | None = None  # ien-adaptive: where the proactive mode's operator state goes after the run
-    affordance_checkpoint: Path = DEFAULT_AFFORDANCE
-    affordance: str = "learned"  # "learned" (the network on the robot's view) or "oracle" (ground truth)
-    th_target: float = 0.6
-    latency_ms: float = 150.0
-    jitter_ms: float = 20.0
-    recordings: Path | None = None  # a trial .npz or a folder of them; else fresh reaches
-    user: str = "gus"  # simulated user for fresh reaches (held out from the shipped IEN's training)
-    ien_frames: int = 60  # frames the IEN reads, from the first; the estimate then holds
-    ien_horizon_frames: int = 10  # history the streaming IEN rests on at most (its training window, the paper's 10 frames); 0 = unbounded
-    commit_frames: int = 2  # consecutive frames a cup must exceed th_target before the robot commits / re-targets to it (1 = at the first crossing)
-    max_episode_s: float = 25.0
-    # proactive / hedge: the rest plans of the perceived cups computed by a second process (the
-    # robot's second core) while the episode runs (control.plan_ahead): the same plans
-    serial_planning: bool = False
-    json: Path | None = None
-    video: Path | None = None
-    plot: Path | None = None
-    rerun: Path | None = None  # the run as one Rerun recording (.rrd; scenarios.rerun_log, extra [viz])
-    gui: bool = False
 
     def modes(self) -> list[str]:
         """The modes run on every trial, in the order they run.
@@ -72,44 +49,136 @@ class PickupConfig:
             return [chosen[0], "reactive"]
         return chosen
 
+
+@dataclass
+class TrialSource:
+    """The trials: recorded ones, else fresh reaches of a simulated user."""
+
+    trials: int = 3  # episodes per mode
+    seed: int = 0  # trial seed (fresh reaches) and channel jitter seed
+    recordings: Path | None = None  # a trial .npz or a folder of them; else fresh reaches
+    user: str = "gus"  # simulated user for fresh reaches (held out from the shipped IEN's training)
+
+
+@dataclass
+class EstimatorConfig:
+    """The intent estimator the proactive and hedge robots read, and its operator adaptation."""
+
+    name: str = field(default="ien", metadata={SETTING: "estimator"})  # a built-in of intent.estimators.BUILTIN or a user's module:Class
+    checkpoint: Path = DEFAULT_IEN  # IEN checkpoint (default: the shipped depth-ao)
+    switch_frame: int = 40  # late-switch: the first frame (1-based) that names the target
+    ien_frames: int = 60  # frames the IEN reads, from the first; the estimate then holds
+    ien_horizon_frames: int = 10  # history the streaming IEN rests on at most (its training window, the paper's 10 frames); 0 = unbounded
+    adapt: bool = False  # motion, fusion: adapt a few per-operator parameters after each confirmed pick
+    motion_checkpoint: Path | None = None  # motion / fusion: their folder (else the shipped one)
+    adapt_state: Path | None = None  # ien-adaptive, motion / fusion --adapt: the saved operator state it starts from
+    save_adapt_state: Path | None = None  # ien-adaptive: where the proactive mode's operator state goes after the run
+
+
+@dataclass
+class AffordanceConfig:
+    """The cups' affordances the estimator and the robot see."""
+
+    labels: str = field(default="learned", metadata={SETTING: "affordance"})  # "learned" (the network on the robot's view) or "oracle" (ground truth)
+    checkpoint: Path = field(default=DEFAULT_AFFORDANCE, metadata={SETTING: "affordance_checkpoint"})
+
+
+@dataclass
+class ChannelConfig:
+    """The tele-operation channel between the user and the robot (``scenarios.channel``)."""
+
+    latency_ms: float = 150.0  # one way
+    jitter_ms: float = 20.0
+
+
+@dataclass
+class RobotConfig:
+    """When the robot commits to a cup, how long an episode may last, where it plans."""
+
+    th_target: float = 0.6
+    commit_frames: int = 2  # consecutive frames a cup must exceed th_target before the robot commits / re-targets to it (1 = at the first crossing)
+    max_episode_s: float = 25.0
+    # proactive / hedge: the rest plans of the perceived cups computed by a second process (the
+    # robot's second core) while the episode runs (control.plan_ahead): the same plans
+    serial_planning: bool = False
+
+
+@dataclass
+class OutputConfig:
+    """What the run writes and shows besides its printed lines."""
+
+    json: Path | None = None
+    video: Path | None = None
+    plot: Path | None = None
+    rerun: Path | None = None  # the run as one Rerun recording (.rrd; scenarios.rerun_log, extra [viz])
+    gui: bool = False
+
+
+@dataclass
+class PickupConfig:
+    """Settings of ``python -m scenarios.pickup``, grouped by part (one setting per flag)."""
+
+    choice: ModeChoice = field(default_factory=ModeChoice)
+    source: TrialSource = field(default_factory=TrialSource)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    affordance: AffordanceConfig = field(default_factory=AffordanceConfig)
+    channel: ChannelConfig = field(default_factory=ChannelConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    outputs: OutputConfig = field(default_factory=OutputConfig)
+
+    @classmethod
+    def of(cls, **values) -> PickupConfig:
+        """The config of these settings by flag name (``PickupConfig.of(trials=2, th_target=0.8)``)."""
+        return from_settings(cls, values)
+
+    def settings(self) -> dict:
+        """Every setting by flag name: what a run's JSON records as its ``config``."""
+        return settings(self)
+
+    def modes(self) -> list[str]:
+        """The modes run on every trial, in order (``ModeChoice.modes``)."""
+        return self.choice.modes()
+
     def validate(self) -> None:
-        if not 0.0 < self.th_target < 1.0:
-            raise PickupError(f"--th-target must be in (0, 1), got {self.th_target}")
-        if self.latency_ms < 0 or self.jitter_ms < 0:
+        source, est, robot = self.source, self.estimator, self.robot
+        if not 0.0 < robot.th_target < 1.0:
+            raise PickupError(f"--th-target must be in (0, 1), got {robot.th_target}")
+        if self.channel.latency_ms < 0 or self.channel.jitter_ms < 0:
             raise PickupError("--latency-ms and --jitter-ms must be >= 0")
-        if self.trials < 1:
+        if source.trials < 1:
             raise PickupError("--trials must be >= 1")
-        if self.affordance not in ("learned", "oracle"):
+        if self.affordance.labels not in ("learned", "oracle"):
             raise PickupError("--affordance must be learned or oracle")
-        if self.ien_frames < 1:
+        if est.ien_frames < 1:
             raise PickupError("--ien-frames must be >= 1")
-        if self.ien_horizon_frames < 0 or self.ien_horizon_frames == 1:
+        if est.ien_horizon_frames < 0 or est.ien_horizon_frames == 1:
             raise PickupError("--ien-horizon-frames must be 0 (unbounded) or >= 2")
-        if self.commit_frames < 1:
+        if robot.commit_frames < 1:
             raise PickupError("--commit-frames must be >= 1")
-        if self.switch_frame < 1:
+        if est.switch_frame < 1:
             raise PickupError("--switch-frame must be >= 1")
-        if self.estimator == "random" and self.seed < 0:  # numpy's SeedSequence takes non-negative entropy
+        if est.name == "random" and source.seed < 0:  # numpy's SeedSequence takes non-negative entropy
             raise PickupError("--estimator random needs --seed >= 0")
-        if sum(getattr(self, m) for m in MODES) > 1 and not self.compare:
+        if sum(getattr(self.choice, m) for m in MODES) > 1 and not self.choice.compare:
             raise PickupError("several modes given: add --compare to run them side by side")
         self._validate_adaptation()
-        if self.gui:
+        if self.outputs.gui:
             import os
 
             if not os.environ.get("DISPLAY"):
                 raise PickupError("--gui needs a display (DISPLAY is not set); the default is headless")
 
     def _validate_adaptation(self) -> None:
-        given = [f for f, v in (("--adapt-state", self.adapt_state), ("--save-adapt-state", self.save_adapt_state))
+        est = self.estimator
+        given = [f for f, v in (("--adapt-state", est.adapt_state), ("--save-adapt-state", est.save_adapt_state))
                  if v is not None]
-        if self.adapt and self.estimator not in ("motion", "fusion"):
+        if est.adapt and est.name not in ("motion", "fusion"):
             raise PickupError(f"--adapt: only --estimator motion or fusion adapt a few per-operator parameters "
-                              f"(ien-adaptive fine-tunes the IEN), not --estimator {self.estimator}")
-        if given and self.estimator in ("motion", "fusion") and not self.adapt:
-            raise PickupError(f"{' and '.join(given)}: an operator state of --estimator {self.estimator} goes with --adapt")
-        if given and self.estimator != ADAPTIVE and not self.adapt:
+                              f"(ien-adaptive fine-tunes the IEN), not --estimator {est.name}")
+        if given and est.name in ("motion", "fusion") and not est.adapt:
+            raise PickupError(f"{' and '.join(given)}: an operator state of --estimator {est.name} goes with --adapt")
+        if given and est.name != ADAPTIVE and not est.adapt:
             raise PickupError(f"{' and '.join(given)}: only with --estimator {ADAPTIVE} (an operator's adaptation "
-                              "state), not --estimator " + self.estimator)
-        if self.save_adapt_state is not None and "proactive" not in self.modes():
+                              "state), not --estimator " + est.name)
+        if est.save_adapt_state is not None and "proactive" not in self.modes():
             raise PickupError("--save-adapt-state saves the proactive mode's operator state: run --proactive")

@@ -32,7 +32,7 @@ Gymnasium's semantics: ``reset(seed=s)`` seeds the environment's own random gene
 of ``user`` (trial k of ``python -m scenarios.pickup --seed <seed>``, k drawn) or one of the
 ``recordings``; the same seed gives the same sequence of episodes. ``reset(options={"trial": i})``
 runs trial i itself (recording i modulo their number with ``recordings=``), whatever the
-generator. Keyword arguments: any :class:`scenarios.config.PickupConfig` field (``estimator``,
+generator. Keyword arguments: any :class:`scenarios.config.PickupConfig` setting by flag name (``estimator``,
 ``latency_ms``, ``affordance``, ``serial_planning``, ...), ``recordings`` also as a list of trial
 dicts, ``max_cups``, ``failure_penalty``. A script that steps it is faster with one torch and
 one BLAS thread, as the scenario's CLIs run (``sim.cli.one_thread_per_process()`` in its main;
@@ -41,7 +41,6 @@ the environment, a library, leaves the process's thread counts alone).
 
 from __future__ import annotations
 
-import dataclasses
 from collections import OrderedDict
 from pathlib import Path
 
@@ -67,20 +66,19 @@ class TeleopPickupEnv(gym.Env):
         from control.kinematics import TiagoKinematics
         from scenarios.pickup import load_models
 
-        fields = {f.name for f in dataclasses.fields(PickupConfig)}
-        unknown = sorted(set(config) - fields)
+        unknown = sorted(set(config) - set(PickupConfig().settings()))
         if unknown:
-            raise TypeError(f"TeleopPickupEnv: unknown keyword {', '.join(unknown)} (PickupConfig fields, "
+            raise TypeError(f"TeleopPickupEnv: unknown keyword {', '.join(unknown)} (PickupConfig settings, "
                             "recordings, max_cups, failure_penalty)")
         self.recordings = list(recordings) if isinstance(recordings, list | tuple) else None
         if self.recordings == []:
             raise PickupError("recordings: an empty list (give trial dicts, a .npz file or a folder of them)")
         given = {**config, "recordings": None if self.recordings is not None else recordings, "proactive": True}
-        self.cfg = PickupConfig(**given)  # (proactive: the channel carries the hand frames to the estimator)
+        self.cfg = PickupConfig.of(**given)  # (proactive: the channel carries the hand frames to the estimator)
         self.cfg.validate()
         self.max_cups, self.failure_penalty = int(max_cups), float(failure_penalty)
         self.models = load_models(self.cfg)  # once: each episode resets the estimator
-        if self.recordings is None and self.cfg.recordings is not None:
+        if self.recordings is None and self.cfg.source.recordings is not None:
             self.recordings = self._load_recordings()
         self.modality = getattr(self.models.estimator, "modality", "depth")
         self.observation_space = self._observation_space(TiagoKinematics())
@@ -102,7 +100,7 @@ class TeleopPickupEnv(gym.Env):
         else:
             from sim.record import RecordConfig
 
-            cam = RecordConfig(out=Path("unused"), user=self.cfg.user).hand_camera()
+            cam = RecordConfig(out=Path("unused"), user=self.cfg.source.user).hand_camera()
             hw = (cam.height, cam.width)
         return hw if self.modality == "depth" else (*hw, 3)
 
@@ -118,16 +116,16 @@ class TeleopPickupEnv(gym.Env):
             "joint_velocities": spaces.Box(-vmax, vmax, dtype=np.float64),
             "cup_positions": spaces.Box(-CUP_BOUND_M, CUP_BOUND_M, (n, 3), np.float64),
             "cup_mask": spaces.MultiBinary(n),
-            "frame_number": spaces.Discrete(self.cfg.ien_frames + 1),
+            "frame_number": spaces.Discrete(self.cfg.estimator.ien_frames + 1),
             "confirmed": spaces.Discrete(2),
-            "t_s": spaces.Box(0.0, self.cfg.max_episode_s + 1.0, (1,), np.float64),
+            "t_s": spaces.Box(0.0, self.cfg.robot.max_episode_s + 1.0, (1,), np.float64),
         })
 
     # ------------------------------------------------------------------ trials
     def _load_recordings(self) -> list[dict]:
         from scenarios.pickup import load_trials
 
-        return load_trials(dataclasses.replace(self.cfg, trials=10**9))  # every file of the folder
+        return load_trials(PickupConfig.of(**{**self.cfg.settings(), "trials": 10**9}))  # every file of the folder
 
     def _trial(self, index: int) -> dict:
         if self.recordings is not None:
@@ -136,8 +134,8 @@ class TeleopPickupEnv(gym.Env):
             from sim.record import RecordConfig, TrialMaker
 
             if self._maker is None:
-                self._maker = TrialMaker(RecordConfig(out=Path("unused"), seed=self.cfg.seed, user=self.cfg.user))
-            self._trials[index] = self._maker.make(self.cfg.seed, index)
+                self._maker = TrialMaker(RecordConfig(out=Path("unused"), seed=self.cfg.source.seed, user=self.cfg.source.user))
+            self._trials[index] = self._maker.make(self.cfg.source.seed, index)
             while len(self._trials) > TRIAL_CACHE:
                 self._trials.popitem(last=False)
         self._trials.move_to_end(index)

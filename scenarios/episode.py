@@ -173,7 +173,7 @@ def estimate(estimator, frame: np.ndarray, n_cups: int, cfg: PickupConfig, k: in
     try:
         return check_probabilities(estimator.step(frame), n_cups)
     except EstimatorError as exc:
-        raise PickupError(f"--estimator {cfg.estimator}, hand frame {k + 1}: {exc}") from None
+        raise PickupError(f"--estimator {cfg.estimator.name}, hand frame {k + 1}: {exc}") from None
 
 
 # ----------------------------------------------------------------------------- one episode
@@ -215,9 +215,9 @@ class PickupEpisode:
         self.ep = {"mode": mode, "trial": trial_index, "success": False, "completion_s": None, "commit_s": None,
                    "commit_frame": None, "wrong_commits": 0, "retargets": 0, "wrong_cup_grasp": False,
                    "path_length_m": 0.0, "reason": "", "target": int(trial["target_index"]),
-                   "grasp_type": str(trial["grasp_type"]), "estimator": cfg.estimator}
+                   "grasp_type": str(trial["grasp_type"]), "estimator": cfg.estimator.name}
         self.trial_index = trial_index
-        self.scene = TableScene(scene_config_from_trial(trial), gui=cfg.gui)
+        self.scene = TableScene(scene_config_from_trial(trial), gui=cfg.outputs.gui)
         self.session = None
         self.estimator = None
         self.committed: int | None = None
@@ -241,7 +241,7 @@ class PickupEpisode:
         cfg, ep, trial = self.cfg, self.ep, self.trial
         obs = self.scene.reset(int(trial["scene_seed"]))
         ep["scene_matches_recording"] = bool(np.array_equal(obs["rgb"], trial["robot_rgb"]))
-        self.percept = perceive(obs, self.models.affordance_net, cfg.affordance)
+        self.percept = perceive(obs, self.models.affordance_net, cfg.affordance.labels)
         self.seen = [i for i, e in enumerate(self.percept.estimates) if e is not None]
         if not self.seen:
             ep["reason"] = "nothing to pick: no cup detected in the robot's view"
@@ -261,7 +261,7 @@ class PickupEpisode:
         # from the first estimate on (PickSession.plan_ahead), the likely re-targets first. Not
         # for reactive / oracle runs: their one goal is planned here at once, and a worker
         # planning the other cups beside it only slows it (the two cores share caches)
-        self.ahead_goals = [] if cfg.serial_planning or self.estimator is None else [
+        self.ahead_goals = [] if cfg.robot.serial_planning or self.estimator is None else [
             (i, self.percept.grasp_affordance[i]) for i in self.seen]
         if self.mode == "hedge" and self.ahead_goals:
             # hedge reads each likely cup's wrap rest plan (set_hedge) before any commit: within a
@@ -277,10 +277,10 @@ class PickupEpisode:
 
     def _open_channel(self, t_confirm: float) -> LatencyChannel:
         cfg, trial = self.cfg, self.trial
-        channel = LatencyChannel(cfg.latency_ms, cfg.jitter_ms, seed=hash((cfg.seed, self.trial_index)) % 2**32)
+        channel = LatencyChannel(cfg.channel.latency_ms, cfg.channel.jitter_ms, seed=hash((cfg.source.seed, self.trial_index)) % 2**32)
         outgoing = []  # (t_sent_s, message): the user side's messages, sent in the order they happen
         if self.mode in ("proactive", "hedge"):
-            self.frames_sent = min(cfg.ien_frames, len(trial["t_s"]))
+            self.frames_sent = min(cfg.estimator.ien_frames, len(trial["t_s"]))
             outgoing += [(float(trial["t_s"][k]), ("frame", k)) for k in range(self.frames_sent)]
         if self.mode == "oracle":
             outgoing.append((0.0, ("oracle", self.confirmed_cup, self.confirmed_grasp)))
@@ -297,7 +297,7 @@ class PickupEpisode:
         told = self.confirmed_cup if getattr(self.estimator, "needs_target", False) else None  # robustness tests only
         base_xy = self.scene.robot.base_xy_yaw[:2]
         updates = len(getattr(self.estimator, "update_s", ()))
-        self.estimator.reset(estimator_perception(self.percept, base_xy, (self.cfg.seed, self.trial_index), told))
+        self.estimator.reset(estimator_perception(self.percept, base_xy, (self.cfg.source.seed, self.trial_index), told))
         self.modality = getattr(self.estimator, "modality", "depth")
         adapter = getattr(self.estimator, "adapter", None)
         if adapter is not None:  # ien-adaptive: its reset has just learnt the previous confirmed reach, if any
@@ -325,10 +325,10 @@ class PickupEpisode:
             if not self.session.planning_ahead and self.session.goal is None:
                 self.session.plan_ahead(self.ahead_goals, alternatives)
             self.session.prefer(alternatives)
-        self.above = np.where(probs > self.cfg.th_target, self.above + 1, 0)
+        self.above = np.where(probs > self.cfg.robot.th_target, self.above + 1, 0)
         if not self.decide:
             return  # the caller commits (or not) on this frame
-        if self.above[best] >= self.cfg.commit_frames and self.percept.estimates[best] is not None:
+        if self.above[best] >= self.cfg.robot.commit_frames and self.percept.estimates[best] is not None:
             self.commit(best, k + 1)
         elif self.mode == "hedge" and self.committed is None:
             self.session.set_hedge({i: float(probs[i]) for i in self.seen})
@@ -394,8 +394,8 @@ class PickupEpisode:
         self.ep["path_length_m"] += float(np.linalg.norm(base - self.last_base))
         self.last_base = base
         self.done = self._ended(phase)
-        if not self.done and self.n_ticks >= int(self.cfg.max_episode_s * 240):
-            self.ep["reason"] = f"not done after {self.cfg.max_episode_s:.0f} s ({phase}: {self.session.message})"
+        if not self.done and self.n_ticks >= int(self.cfg.robot.max_episode_s * 240):
+            self.ep["reason"] = f"not done after {self.cfg.robot.max_episode_s:.0f} s ({phase}: {self.session.message})"
             self.done = self.timed_out = True
         return self.done
 

@@ -97,8 +97,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[PickupConfig, LiveOptions
                        linger_s=ns.linger_s)
     ns.trials = ns.trials or 1  # (PickupConfig's count: the live run counts its own)
     cfg = config_from_args(ns)
-    setattr(cfg, opts.mode, True)
-    cfg.no_baseline = True
+    setattr(cfg.choice, opts.mode, True)
+    cfg.choice.no_baseline = True
     return cfg, opts
 
 
@@ -107,8 +107,8 @@ def check_outputs(cfg: PickupConfig, opts: LiveOptions) -> None:
     from sim.cli import check_output_file
 
     try:
-        if cfg.json is not None:
-            check_output_file(cfg.json, "--json")
+        if cfg.outputs.json is not None:
+            check_output_file(cfg.outputs.json, "--json")
         if opts.save is not None:
             check_output_dir(opts.save, "--save")
     except ValueError as exc:
@@ -123,10 +123,10 @@ def check_modality(models, cfg: PickupConfig, source) -> None:
     est = models.estimator_for(cfg.modes()[0])
     modality = getattr(est, "modality", "depth")
     if source.kind == "camera" and modality == "depth" and "depth" not in source.camera.modalities:
-        raise PickupError(f"--source {source.camera.name} gives colour only, and --estimator {cfg.estimator} reads "
+        raise PickupError(f"--source {source.camera.name} gives colour only, and --estimator {cfg.estimator.name} reads "
                           "depth: give an RGB checkpoint (e.g. --checkpoint checkpoints/rgb-hand-ao)")
     if source.kind == "camera" and getattr(est, "needs_target", False):
-        raise PickupError(f"--estimator {cfg.estimator} is told the target, which a live camera trial does not know")
+        raise PickupError(f"--estimator {cfg.estimator.name} is told the target, which a live camera trial does not know")
 
 
 # ----------------------------------------------------------------------------- one trial
@@ -134,7 +134,7 @@ def run_trial(i: int, trial: dict, source, cfg: PickupConfig, opts: LiveOptions,
               rerun, base: dict, renderer=None) -> dict:
     mode = cfg.modes()[0]
     log = EpisodeLog() if rerun is not None else None
-    shown = None if rerun is None else rerun.episode(trial, i, mode, cfg.th_target, log=log)
+    shown = None if rerun is None else rerun.episode(trial, i, mode, cfg.robot.th_target, log=log)
     episode = LiveEpisode(trial, i, mode, cfg, models, target_known=source.has_reach_end, log=log,
                           frame_callback=shown)
     fps = float(trial["fps"])
@@ -158,7 +158,7 @@ def run_trial(i: int, trial: dict, source, cfg: PickupConfig, opts: LiveOptions,
         ep = episode.finish()
     finally:
         episode.close()
-    ep["th_target"] = cfg.th_target
+    ep["th_target"] = cfg.robot.th_target
     ep["live"] = {"source": opts.source, **meter.report(), "prepare_wall_s": round(episode.prepare_wall_s, 3)}
     if shown is not None:
         shown.hand_frames(trial)
@@ -212,7 +212,7 @@ def wait_for_next(hub: LiveHub) -> None:
 def run_session(cfg: PickupConfig, opts: LiveOptions, source, models, hub: LiveHub, rerun, renderer=None) -> list[dict]:
     n = source.n_trials(opts.trials)
     mode = cfg.modes()[0]
-    base = {"source": opts.source, "mode": mode, "th_target": cfg.th_target}
+    base = {"source": opts.source, "mode": mode, "th_target": cfg.robot.th_target}
     completed, episodes = [], []
     i = 0
     if opts.wait_page and not opts.no_server:
@@ -247,7 +247,7 @@ def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = 
     check_outputs(cfg, opts)
     if not opts.no_server:
         require_web()
-    source = source or parse_source(opts.source, cfg.seed)
+    source = source or parse_source(opts.source, cfg.source.seed)
     server = rerun = renderer = None
     ok = False
     try:
@@ -274,17 +274,17 @@ def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = 
             renderer.close()
         source.close()
     models.finish()  # (ien-adaptive: the last confirmed reach learnt)
-    if cfg.save_adapt_state is not None:
+    if cfg.estimator.save_adapt_state is not None:
         save_adapt_state(models, cfg)
     summary = summary_of(episodes)
-    cfg.trials = len(episodes)  # (the trials the session ran)
-    result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
+    cfg.source.trials = len(episodes)  # (the trials the session ran)
+    result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in cfg.settings().items()},
               "live": dataclasses.asdict(opts) | {"save": str(opts.save) if opts.save else None},
               "modes": summary, "episodes": episodes}
     print()
     print(format_table(summary))
-    if cfg.json is not None:
-        cfg.json.write_text(json.dumps(result, indent=2, default=json_default))
+    if cfg.outputs.json is not None:
+        cfg.outputs.json.write_text(json.dumps(result, indent=2, default=json_default))
     return result
 
 

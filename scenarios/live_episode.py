@@ -153,7 +153,7 @@ class LiveEpisode(PickupEpisode):
             self.trial["t_s"] = frames
         cfg = self.cfg
         # the channel of scenarios.episode, empty: messages are sent as the source releases them
-        self.channel = LatencyChannel(cfg.latency_ms, cfg.jitter_ms, seed=hash((cfg.seed, self.trial_index)) % 2**32)
+        self.channel = LatencyChannel(cfg.channel.latency_ms, cfg.channel.jitter_ms, seed=hash((cfg.source.seed, self.trial_index)) % 2**32)
         t0 = time.perf_counter()
         # the rest plans, before t = 0: the plan-ahead worker's keys (hedge's wraps among them), else
         # (reactive, --serial-planning) each perceived cup's predicted grasp
@@ -172,7 +172,7 @@ class LiveEpisode(PickupEpisode):
         ``("frame", k)`` (hand frame k of the trial, already stored there) or ``("confirm",)``."""
         if message[0] == "frame":
             k = message[1]
-            if self.estimator is None or k >= self.cfg.ien_frames:
+            if self.estimator is None or k >= self.cfg.estimator.ien_frames:
                 return  # (the estimator reads the first ien_frames frames; reactive reads none)
             self.release_s[k] = t_sent
             self.sent_frames += 1

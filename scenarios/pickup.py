@@ -31,7 +31,6 @@ Completion time: t = 0 until the confirmed cup's bottom is 5 cm above where it s
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -49,8 +48,8 @@ from sim.cli import OneLineArgumentParser, check_output_file, one_thread_per_pro
 def load_trials(cfg: PickupConfig) -> list[dict]:
     from sim.recording import RecordingError, load_trial
 
-    if cfg.recordings is not None:
-        path = Path(cfg.recordings)
+    if cfg.source.recordings is not None:
+        path = Path(cfg.source.recordings)
         if path.is_dir():
             files = sorted(path.glob("*.npz"))
             if not files:
@@ -60,7 +59,7 @@ def load_trials(cfg: PickupConfig) -> list[dict]:
         else:
             raise PickupError(f"--recordings {path}: no such file or folder")
         trials = []
-        for f in files[: cfg.trials]:
+        for f in files[: cfg.source.trials]:
             try:
                 trials.append(load_trial(f))
             except RecordingError as exc:
@@ -68,9 +67,9 @@ def load_trials(cfg: PickupConfig) -> list[dict]:
         return trials
     from sim.record import RecordConfig, TrialMaker
 
-    maker = TrialMaker(RecordConfig(out=Path("unused"), seed=cfg.seed, trials=cfg.trials, user=cfg.user))
+    maker = TrialMaker(RecordConfig(out=Path("unused"), seed=cfg.source.seed, trials=cfg.source.trials, user=cfg.source.user))
     try:
-        return [maker.make(cfg.seed, i) for i in range(cfg.trials)]
+        return [maker.make(cfg.source.seed, i) for i in range(cfg.source.trials)]
     finally:
         maker.close()
 
@@ -86,28 +85,28 @@ def load_models(cfg: PickupConfig) -> Models:
 
     def build():  # one per mode that reads an estimate (Models.estimator_for)
         try:
-            return make_estimator(cfg.estimator, checkpoint=cfg.checkpoint,
-                                  horizon_frames=cfg.ien_horizon_frames or None, switch_frame=cfg.switch_frame,
-                                  adapt_state=cfg.adapt_state, adapt=cfg.adapt, motion_checkpoint=cfg.motion_checkpoint)
+            return make_estimator(cfg.estimator.name, checkpoint=cfg.estimator.checkpoint,
+                                  horizon_frames=cfg.estimator.ien_horizon_frames or None, switch_frame=cfg.estimator.switch_frame,
+                                  adapt_state=cfg.estimator.adapt_state, adapt=cfg.estimator.adapt, motion_checkpoint=cfg.estimator.motion_checkpoint)
         except EstimatorError as exc:
-            raise PickupError(f"--estimator {cfg.estimator}: {exc}") from None
+            raise PickupError(f"--estimator {cfg.estimator.name}: {exc}") from None
         except (AdaptationError, MotionAdaptationError) as exc:  # (ValueErrors: before the checkpoint's)
             raise PickupError(f"--adapt-state: {exc}") from None
         except (OSError, ValueError) as exc:  # the IEN's checkpoint
-            raise PickupError(f"--checkpoint {cfg.checkpoint}: {exc}") from None
+            raise PickupError(f"--checkpoint {cfg.estimator.checkpoint}: {exc}") from None
 
     models = Models(build, None)
     # built now, so that a bad estimator or state stops the run before any episode (whatever the
     # modes, as when one estimator served them all)
     for mode in [m for m in ESTIMATE_MODES if m in cfg.modes()] or ["proactive"]:
         models.estimator_for(mode)
-    if cfg.affordance == "learned":
+    if cfg.affordance.labels == "learned":
         from intent.affordance_net import AffordanceNet
 
         try:
-            models.affordance_net = AffordanceNet.from_pretrained(cfg.affordance_checkpoint)
+            models.affordance_net = AffordanceNet.from_pretrained(cfg.affordance.checkpoint)
         except (OSError, ValueError) as exc:
-            raise PickupError(f"affordance checkpoint {cfg.affordance_checkpoint}: {exc}") from None
+            raise PickupError(f"affordance checkpoint {cfg.affordance.checkpoint}: {exc}") from None
     return models
 
 
@@ -125,13 +124,13 @@ def estimator_help() -> str:
 def add_setting_flags(ap, d: PickupConfig | None = None) -> None:
     """The flags of every episode setting and of the run's outputs that ``scenarios.live`` shares
     (one definition: its parser adds these, then its own)."""
-    d = d or PickupConfig()
-    ap.add_argument("--trials", type=int, default=d.trials)
-    ap.add_argument("--seed", type=int, default=d.seed)
-    ap.add_argument("--estimator", default=d.estimator, metavar="NAME|module:Class", help=estimator_help())
-    ap.add_argument("--switch-frame", type=int, default=d.switch_frame,
+    d = (d or PickupConfig()).settings()  # the defaults by flag name
+    ap.add_argument("--trials", type=int, default=d["trials"])
+    ap.add_argument("--seed", type=int, default=d["seed"])
+    ap.add_argument("--estimator", default=d["estimator"], metavar="NAME|module:Class", help=estimator_help())
+    ap.add_argument("--switch-frame", type=int, default=d["switch_frame"],
                     help="late-switch: the first hand frame (1-based) that names the target")
-    ap.add_argument("--checkpoint", type=Path, default=d.checkpoint,
+    ap.add_argument("--checkpoint", type=Path, default=d["checkpoint"],
                     help="IEN checkpoint folder (--estimator ien, ien-adaptive)")
     ap.add_argument("--motion-checkpoint", type=Path, default=None, metavar="DIR",
                     help="--estimator motion / fusion: their folder (default: the shipped checkpoints/motion, "
@@ -145,17 +144,17 @@ def add_setting_flags(ap, d: PickupConfig | None = None) -> None:
     ap.add_argument("--save-adapt-state", type=Path, default=None, metavar="DIR",
                     help=f"--estimator {ADAPTIVE} (or motion / fusion with --adapt): after the run, write the proactive "
                          "mode's operator state here (every confirmed reach learnt; --adapt-state DIR goes on from it)")
-    ap.add_argument("--affordance-checkpoint", type=Path, default=d.affordance_checkpoint)
-    ap.add_argument("--affordance", choices=("learned", "oracle"), default=d.affordance)
-    ap.add_argument("--th-target", type=float, default=d.th_target)
-    ap.add_argument("--latency-ms", type=float, default=d.latency_ms)
-    ap.add_argument("--jitter-ms", type=float, default=d.jitter_ms)
-    ap.add_argument("--ien-frames", type=int, default=d.ien_frames)
-    ap.add_argument("--ien-horizon-frames", type=int, default=d.ien_horizon_frames,
+    ap.add_argument("--affordance-checkpoint", type=Path, default=d["affordance_checkpoint"])
+    ap.add_argument("--affordance", choices=("learned", "oracle"), default=d["affordance"])
+    ap.add_argument("--th-target", type=float, default=d["th_target"])
+    ap.add_argument("--latency-ms", type=float, default=d["latency_ms"])
+    ap.add_argument("--jitter-ms", type=float, default=d["jitter_ms"])
+    ap.add_argument("--ien-frames", type=int, default=d["ien_frames"])
+    ap.add_argument("--ien-horizon-frames", type=int, default=d["ien_horizon_frames"],
                     help="at most this many past frames behind each estimate (IEN training window); 0 = unbounded")
-    ap.add_argument("--commit-frames", type=int, default=d.commit_frames,
+    ap.add_argument("--commit-frames", type=int, default=d["commit_frames"],
                     help="consecutive frames above th_target before committing or re-targeting")
-    ap.add_argument("--max-episode-s", type=float, default=d.max_episode_s)
+    ap.add_argument("--max-episode-s", type=float, default=d["max_episode_s"])
     ap.add_argument("--serial-planning", action="store_true",
                     help="plan in this process only (default with the IEN: a second process plans the cups ahead; same plans)")
     ap.add_argument("--json", type=Path, default=None)
@@ -166,7 +165,7 @@ def add_setting_flags(ap, d: PickupConfig | None = None) -> None:
 
 def config_from_args(ns) -> PickupConfig:
     """The PickupConfig of parsed flags (a field with no flag in ``ns`` keeps its default)."""
-    return PickupConfig(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(PickupConfig) if hasattr(ns, f.name)})
+    return PickupConfig.of(**{name: getattr(ns, name) for name in PickupConfig().settings() if hasattr(ns, name)})
 
 
 def parse_args(argv: list[str] | None = None) -> PickupConfig:
@@ -181,7 +180,7 @@ def parse_args(argv: list[str] | None = None) -> PickupConfig:
                          "for the time saved)")
     add_setting_flags(ap, d)
     ap.add_argument("--recordings", type=Path, default=None, help="a trial .npz or a folder of them")
-    ap.add_argument("--user", default=d.user, help="simulated user for fresh reaches")
+    ap.add_argument("--user", default=d.source.user, help="simulated user for fresh reaches")
     ap.add_argument("--video", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
     ap.add_argument("--gui", action="store_true", help="PyBullet GUI (only where a display exists)")
@@ -220,21 +219,21 @@ def save_adapt_state(models: Models, cfg: PickupConfig) -> None:
 
     est = models.estimator_for("proactive")
     try:
-        if cfg.adapt:  # motion / fusion: the motion model's operator parameters
-            getattr(est, "motion", est).operator.save_state(cfg.save_adapt_state)
+        if cfg.estimator.adapt:  # motion / fusion: the motion model's operator parameters
+            getattr(est, "motion", est).operator.save_state(cfg.estimator.save_adapt_state)
         else:
-            est.adapter.save_state(cfg.save_adapt_state)
+            est.adapter.save_state(cfg.estimator.save_adapt_state)
     except (AdaptationError, MotionAdaptationError, OSError) as exc:
-        raise PickupError(f"--save-adapt-state {cfg.save_adapt_state}: {exc}") from None
+        raise PickupError(f"--save-adapt-state {cfg.estimator.save_adapt_state}: {exc}") from None
 
 
 def open_rerun(cfg: PickupConfig):
     """``--rerun``: the run's Rerun recording (scenarios.rerun_log), checked before any work; else None."""
-    if cfg.rerun is None:
+    if cfg.outputs.rerun is None:
         return None
     from scenarios.rerun_log import RerunLog
 
-    return RerunLog(cfg.rerun)
+    return RerunLog(cfg.outputs.rerun)
 
 
 def run_trials(cfg: PickupConfig, models: Models, trials: list[dict], rerun=None) -> list[dict]:
@@ -248,30 +247,30 @@ def run_trials(cfg: PickupConfig, models: Models, trials: list[dict], rerun=None
             # PickExecutor), so a trial's result does not depend on the order or on the others
             # (but for ien-adaptive's estimate: each mode's learns from its trials before)
             first = i == 0 and mode == shown_mode
-            log = EpisodeLog() if (first and (cfg.plot or cfg.video)) or rerun is not None else None
-            video = VideoWriter(cfg.video, trial, log=log, mode=mode, th_target=cfg.th_target) \
-                if first and cfg.video else None
-            shown = None if rerun is None else rerun.episode(trial, i, mode, cfg.th_target, log=log)
+            log = EpisodeLog() if (first and (cfg.outputs.plot or cfg.outputs.video)) or rerun is not None else None
+            video = VideoWriter(cfg.outputs.video, trial, log=log, mode=mode, th_target=cfg.robot.th_target) \
+                if first and cfg.outputs.video else None
+            shown = None if rerun is None else rerun.episode(trial, i, mode, cfg.robot.th_target, log=log)
             try:
                 ep = run_episode(trial, i, mode, cfg, models, log=log, frame_callback=chain(video, shown))
             finally:
                 if video is not None:
                     video.close()
-            ep["th_target"] = cfg.th_target
+            ep["th_target"] = cfg.robot.th_target
             if shown is not None:
                 shown.end(ep)
             episodes.append(ep)
             print(episode_line(ep), flush=True)
-            if first and log is not None and cfg.plot:
-                plot_episode(log, ep, cfg.plot)
+            if first and log is not None and cfg.outputs.plot:
+                plot_episode(log, ep, cfg.outputs.plot)
     return episodes
 
 
 def run(cfg: PickupConfig) -> dict:
     cfg.validate()
-    for path, flag in ((cfg.json, "--json"), (cfg.video, "--video"), (cfg.plot, "--plot")):
+    for path, flag in ((cfg.outputs.json, "--json"), (cfg.outputs.video, "--video"), (cfg.outputs.plot, "--plot")):
         _check_writable(path, flag)
-    _check_state_folder(cfg.save_adapt_state)
+    _check_state_folder(cfg.estimator.save_adapt_state)
     rerun = open_rerun(cfg)
     try:
         models = load_models(cfg)
@@ -285,18 +284,18 @@ def run(cfg: PickupConfig) -> dict:
         rerun.close()
     if models is not None:  # (None: the tests' stand-in models)
         models.finish()  # the sessions' last confirmed reaches learnt (ien-adaptive)
-    if cfg.save_adapt_state is not None:
+    if cfg.estimator.save_adapt_state is not None:
         save_adapt_state(models, cfg)
     summary = summary_of(episodes)  # with the per-block figures for a long or an adaptive run
-    result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
+    result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in cfg.settings().items()},
               "modes": summary, "episodes": episodes}
     print()
     print(format_table(summary))
     blocks = format_blocks(summary)
     if blocks:
         print(f"\n{blocks}")
-    if cfg.json is not None:
-        cfg.json.write_text(json.dumps(result, indent=2, default=json_default))
+    if cfg.outputs.json is not None:
+        cfg.outputs.json.write_text(json.dumps(result, indent=2, default=json_default))
     return result
 
 

@@ -88,10 +88,10 @@ class SweepConfig:
     """Flags of ``python -m scenarios.sweep`` (one field per flag; the grid's are lists)."""
 
     out: Path = Path("sweep")
-    latency_ms: list[float] = field(default_factory=lambda: [_DEFAULTS.latency_ms])
-    jitter_ms: list[float] = field(default_factory=lambda: [_DEFAULTS.jitter_ms])
-    th_target: list[float] = field(default_factory=lambda: [_DEFAULTS.th_target])
-    estimator: list[str] = field(default_factory=lambda: [_DEFAULTS.estimator])
+    latency_ms: list[float] = field(default_factory=lambda: [_DEFAULTS.channel.latency_ms])
+    jitter_ms: list[float] = field(default_factory=lambda: [_DEFAULTS.channel.jitter_ms])
+    th_target: list[float] = field(default_factory=lambda: [_DEFAULTS.robot.th_target])
+    estimator: list[str] = field(default_factory=lambda: [_DEFAULTS.estimator.name])
     checkpoint: list[Path] = field(default_factory=lambda: [DEFAULT_IEN])
     modes: list[str] = field(default_factory=lambda: ["reactive", "proactive"])
     trials: int = 3  # trials per cell, the same in every cell
@@ -122,8 +122,8 @@ class SweepConfig:
             "latency_ms": cell.latency_ms, "jitter_ms": cell.jitter_ms, "th_target": cell.th_target,
             "estimator": cell.estimator, "checkpoint": Path(cell.checkpoint) if cell.checkpoint else DEFAULT_IEN,
             "adapt": self.adapt and cell.estimator in ADAPTS}
-        return PickupConfig(**{m: True for m in self.modes}, compare=len(self.modes) > 1, trials=self.trials,
-                            seed=self.seed, recordings=self.recordings, **kw)
+        return PickupConfig.of(**{m: True for m in self.modes}, compare=len(self.modes) > 1, trials=self.trials,
+                               seed=self.seed, recordings=self.recordings, **kw)
 
     def grid(self) -> dict:
         """What sweep.json holds: every flag that fixes the episodes."""
@@ -212,11 +212,11 @@ def run_job(job: Job, trial: dict, sweep: SweepConfig, fns: EpisodeFunctions, mo
     local worker and in a Ray actor. ``models``: the caller's cache of loaded models, filled here."""
     cfg = sweep.pickup_config(job.cell)
     loader = fns.load_models  # by name: a function shipped to a Ray worker arrives as a new object per task
-    key = (f"{loader.__module__}.{loader.__qualname__}", cfg.estimator, str(cfg.checkpoint))
+    key = (f"{loader.__module__}.{loader.__qualname__}", cfg.estimator.name, str(cfg.estimator.checkpoint))
     if key not in models:
         models[key] = fns.load_models(cfg)
     ep = fns.run_episode(trial, job.trial, job.mode, cfg, models[key])
-    ep["th_target"] = cfg.th_target  # as scenarios.pickup.run records it
+    ep["th_target"] = cfg.robot.th_target  # as scenarios.pickup.run records it
     record = {"cell": dataclasses.asdict(job.cell), "trial": job.trial, "mode": job.mode, "episode": ep}
     # what a record reads back as from episodes.jsonl (numpy scalars to numbers), wherever it ran
     return json.loads(json.dumps(record, default=json_default))

@@ -37,7 +37,7 @@ def recordings(tmp_path_factory):
     from sim.recording import save_trial
 
     folder = tmp_path_factory.mktemp("adaptive_session")
-    for i, trial in enumerate(pickup.load_trials(PickupConfig(trials=2, seed=0))):
+    for i, trial in enumerate(pickup.load_trials(PickupConfig.of(trials=2, seed=0))):
         save_trial(folder / f"trial_{i:04d}.npz", trial)
     return folder
 
@@ -94,13 +94,13 @@ def test_adaptation_flags_refused_in_one_line(capsys, monkeypatch, argv, needle)
 
 
 def test_every_mode_that_reads_an_estimate_has_its_own(monkeypatch):
-    cfg = PickupConfig(compare=True, proactive=True, hedge=True, reactive=True, estimator="ien", affordance="oracle")
+    cfg = PickupConfig.of(compare=True, proactive=True, hedge=True, reactive=True, estimator="ien", affordance="oracle")
     models = pickup.load_models(cfg)
     assert set(models.estimators) == {"proactive", "hedge"}  # built before any episode
     assert models.estimator_for("hedge") is not models.estimator_for("proactive")
     assert models.estimator_for("hedge") is models.estimator_for("hedge")
     assert models.estimator is models.estimators["proactive"]  # (the Gymnasium environment's)
-    alone = pickup.load_models(PickupConfig(reactive=True, estimator="uniform", affordance="oracle"))
+    alone = pickup.load_models(PickupConfig.of(reactive=True, estimator="uniform", affordance="oracle"))
     assert list(alone.estimators) == ["proactive"]  # a bad --estimator is refused whatever the modes, as before
 
 
@@ -146,27 +146,27 @@ def test_block_keys_are_documented():
 def test_pickup_and_report_print_the_block_table(monkeypatch, capsys, tmp_path):
     eps = {(e["trial"], e["mode"]): e for e in synthetic(20)}
     monkeypatch.setattr(pickup, "load_models", lambda cfg: None)
-    monkeypatch.setattr(pickup, "load_trials", lambda cfg: [{}] * cfg.trials)
+    monkeypatch.setattr(pickup, "load_trials", lambda cfg: [{}] * cfg.source.trials)
     monkeypatch.setattr(pickup, "run_episode", lambda trial, i, mode, cfg, models, **kw: {
         **eps[(i, mode)], "commit_s": None, "commit_frame": None, "wall_s": 0.0, "reason": "picked"})
     out = tmp_path / "run.json"
-    result = pickup.run(PickupConfig(compare=True, proactive=True, reactive=True, oracle=True, trials=20, json=out))
+    result = pickup.run(PickupConfig.of(compare=True, proactive=True, reactive=True, oracle=True, trials=20, json=out))
     assert len(result["modes"]["proactive"]["blocks"]) == 2
     printed = capsys.readouterr().out
     assert printed.index("oracle share  success") < printed.index("per block of 10 consecutive trials")
     assert report.main([str(out)]) == 0
     assert format_blocks(result["modes"]) in capsys.readouterr().out
-    short = pickup.run(PickupConfig(compare=True, proactive=True, reactive=True, trials=3))
+    short = pickup.run(PickupConfig.of(compare=True, proactive=True, reactive=True, trials=3))
     assert "blocks" not in short["modes"]["proactive"] and "per block" not in capsys.readouterr().out
 
 
 # ----------------------------------------------------------------------------- sweeps
 def fake_trials(cfg):
-    return [{"index": i} for i in range(cfg.trials)]
+    return [{"index": i} for i in range(cfg.source.trials)]
 
 
 def fake_models(cfg):
-    return {"estimator": cfg.estimator, "episodes": 0}
+    return {"estimator": cfg.estimator.name, "episodes": 0}
 
 
 def fake_episode(trial, trial_index, mode, cfg, models):
@@ -174,7 +174,7 @@ def fake_episode(trial, trial_index, mode, cfg, models):
     t = 10.0 - (mode != "reactive") * (1.0 + 0.1 * trial_index)
     return {"mode": mode, "trial": trial_index, "success": True, "completion_s": t, "commit_s": None,
             "commit_frame": None, "wrong_commits": 0, "retargets": 0, "wrong_cup_grasp": False, "reason": "picked",
-            "wall_s": 0.0, "estimator": cfg.estimator, "session_position": models["episodes"]}
+            "wall_s": 0.0, "estimator": cfg.estimator.name, "session_position": models["episodes"]}
 
 
 FAKE = EpisodeFunctions(fake_trials, fake_models, fake_episode)

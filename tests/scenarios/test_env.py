@@ -24,7 +24,7 @@ CONTROL_WALL_KEYS = {"plan_wall_s", "plan_ahead_wall_s"}
 @pytest.fixture(scope="module")
 def trial():
     """The first fresh reach of ``python -m scenarios.pickup --seed 0``."""
-    return load_trials(PickupConfig(trials=1, seed=0))[0]
+    return load_trials(PickupConfig.of(trials=1, seed=0))[0]
 
 
 def test_registered_on_import_without_the_heavy_modules():
@@ -97,7 +97,7 @@ def test_the_rule_as_a_policy_gives_the_scenarios_episode(trial):
         cfg, models = env.unwrapped.cfg, env.unwrapped.models
         confirmed = []
         models.estimator.confirmed = confirmed.append  # the optional hook: told the confirmed cup
-        rule = ProactiveRule(cfg.th_target, cfg.commit_frames)
+        rule = ProactiveRule(cfg.robot.th_target, cfg.robot.commit_frames)
         obs, info = env.reset(options={"trial": 0})
         assert np.array_equal(env.unwrapped.episode.trial["hand_depth_mm"], trial["hand_depth_mm"])
         ret, steps, over = 0.0, 0, False
@@ -105,14 +105,14 @@ def test_the_rule_as_a_policy_gives_the_scenarios_episode(trial):
             obs, reward, terminated, truncated, info = env.step(rule(obs))
             ret, steps, over = ret + reward, steps + 1, terminated or truncated
         by_env = info["episode"]
-        by_scenario = run_episode(trial, 0, "proactive", PickupConfig(proactive=True, serial_planning=True), models)
+        by_scenario = run_episode(trial, 0, "proactive", PickupConfig.of(proactive=True, serial_planning=True), models)
     finally:
         env.close()
     assert terminated and by_scenario["success"] and by_scenario["commit_s"] is not None
     assert by_env["completion_s"] == by_scenario["completion_s"]
     assert _without_wall(by_env) == _without_wall(by_scenario)
     assert ret == pytest.approx(-by_env["completion_s"])  # each step costs the simulated time it spans
-    assert steps >= cfg.ien_frames
+    assert steps >= cfg.estimator.ien_frames
     assert confirmed == [by_env["target_perceived"]] * 2
 
 

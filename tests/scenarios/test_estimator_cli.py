@@ -15,7 +15,7 @@ def recording(tmp_path_factory):
     from sim.recording import save_trial
 
     path = tmp_path_factory.mktemp("estimator_cli") / "trial_0000.npz"
-    save_trial(path, load_trials(PickupConfig(trials=1, seed=0))[0])
+    save_trial(path, load_trials(PickupConfig.of(trials=1, seed=0))[0])
     return path
 
 

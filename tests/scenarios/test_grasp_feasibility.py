@@ -28,7 +28,7 @@ def trial(tmp_path_factory):
 
 def test_the_handle_facing_a_neighbour_is_picked_from_another_base_placement(trial):
     assert str(trial["grasp_type"]) == "handle"
-    cfg = PickupConfig(reactive=True, seed=416)
+    cfg = PickupConfig.of(reactive=True, seed=416)
     ep = run_episode(trial, 20, "reactive", cfg, load_models(cfg))
     assert ep["success"], ep["reason"]
     way = ep["control"]["grasp_way"]

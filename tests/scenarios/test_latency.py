@@ -26,13 +26,13 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def episodes() -> dict[tuple[float, str, int], dict]:
-    base = PickupConfig(compare=True, reactive=True, proactive=True, oracle=True, trials=TRIALS, seed=SEED,
+    base = PickupConfig.of(compare=True, reactive=True, proactive=True, oracle=True, trials=TRIALS, seed=SEED,
                         jitter_ms=0.0)
     trials = load_trials(base)
     models = load_models(base)
     out = {}
     for latency in LATENCIES_MS:
-        cfg = PickupConfig(**{**base.__dict__, "latency_ms": latency})
+        cfg = PickupConfig.of(**{**base.settings(), "latency_ms": latency})
         for i, trial in enumerate(trials):
             for mode in MODES:
                 out[(latency, mode, i)] = run_episode(trial, i, mode, cfg, models)

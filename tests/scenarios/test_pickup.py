@@ -17,7 +17,7 @@ MODE_KEYS = {"completion_s", "success_rate", "wrong_cup_grasps", "wrong_commits"
 @pytest.fixture(scope="module")
 def compared(tmp_path_factory):
     out = tmp_path_factory.mktemp("pickup") / "result.json"
-    cfg = PickupConfig(compare=True, reactive=True, oracle=True, proactive=True, trials=3, seed=0, json=out,
+    cfg = PickupConfig.of(compare=True, reactive=True, oracle=True, proactive=True, trials=3, seed=0, json=out,
                        plot=out.with_suffix(".png"))
     run(cfg)
     return json.loads(out.read_text()), out
@@ -113,7 +113,7 @@ def test_bad_recording_is_a_clear_error(tmp_path):
     bad = tmp_path / "trial.npz"
     np.savez(bad, format_version=np.int64(1))
     with pytest.raises(PickupError, match="field"):
-        run(PickupConfig(proactive=True, recordings=bad, trials=1))
+        run(PickupConfig.of(proactive=True, recordings=bad, trials=1))
 
 
 @pytest.mark.parametrize("argv,modes", [
@@ -129,7 +129,7 @@ def test_one_mode_runs_with_the_reactive_baseline_unless_told_not_to(argv, modes
     cfg = parse_args(argv)
     cfg.validate()
     assert cfg.modes() == modes
-    assert cfg.no_baseline == ("--no-baseline" in argv)
+    assert cfg.choice.no_baseline == ("--no-baseline" in argv)
 
 
 def fake_episode(trial: dict, i: int, mode: str, cfg, models, log=None, frame_callback=None) -> dict:
@@ -141,16 +141,16 @@ def fake_episode(trial: dict, i: int, mode: str, cfg, models, log=None, frame_ca
 
 def test_run_adds_the_baseline_on_the_same_trials_and_prints_the_time_saved(monkeypatch, capsys):
     monkeypatch.setattr(pickup, "load_models", lambda cfg: None)
-    monkeypatch.setattr(pickup, "load_trials", lambda cfg: [{}] * cfg.trials)
+    monkeypatch.setattr(pickup, "load_trials", lambda cfg: [{}] * cfg.source.trials)
     monkeypatch.setattr(pickup, "run_episode", fake_episode)
-    result = run(PickupConfig(hedge=True, trials=2))
+    result = run(PickupConfig.of(hedge=True, trials=2))
     assert [(e["trial"], e["mode"]) for e in result["episodes"]] == [
         (0, "hedge"), (0, "reactive"), (1, "hedge"), (1, "reactive")]
     assert result["modes"]["hedge"]["time_saved_vs_reactive_s"] == pytest.approx(1.95)
     table = capsys.readouterr().out.splitlines()
     hedge_row = next(line for line in table if line.startswith("hedge"))
     assert "1.95" in hedge_row and "32.5" in hedge_row  # saved s, saved %
-    alone = run(PickupConfig(hedge=True, trials=2, no_baseline=True))
+    alone = run(PickupConfig.of(hedge=True, trials=2, no_baseline=True))
     assert {e["mode"] for e in alone["episodes"]} == {"hedge"}
 
 

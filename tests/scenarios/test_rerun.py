@@ -43,7 +43,7 @@ def recording(tmp_path_factory):
     from sim.recording import save_trial
 
     path = tmp_path_factory.mktemp("rerun") / "trial_00000.npz"
-    save_trial(path, load_trials(PickupConfig(trials=1, seed=0))[0])
+    save_trial(path, load_trials(PickupConfig.of(trials=1, seed=0))[0])
     return path
 
 

@@ -17,7 +17,7 @@ CONTROL_WALL_KEYS = {"plan_wall_s", "plan_ahead_wall_s", "plans_ahead"}
 @pytest.fixture(scope="module")
 def wrong_until_confirm():
     """Seed 7's first two fresh reaches (the wrong commit there needs the robot to back out)."""
-    cfg = PickupConfig(reactive=True, proactive=True, compare=True, trials=2, seed=7,
+    cfg = PickupConfig.of(reactive=True, proactive=True, compare=True, trials=2, seed=7,
                        estimator="wrong-until-confirm")
     return run(cfg)
 
@@ -54,11 +54,11 @@ def _without_wall(ep: dict) -> dict:
 
 
 def test_an_episode_is_the_same_alone_after_another_and_without_the_worker():
-    cfg = PickupConfig(proactive=True, trials=2, seed=3)
+    cfg = PickupConfig.of(proactive=True, trials=2, seed=3)
     models, trials = load_models(cfg), load_trials(cfg)
     alone = run_episode(trials[1], 1, "proactive", cfg, models)  # first in the process, with the worker
     run_episode(trials[0], 0, "proactive", cfg, models)
-    serial = PickupConfig(proactive=True, trials=2, seed=3, serial_planning=True)
+    serial = PickupConfig.of(proactive=True, trials=2, seed=3, serial_planning=True)
     again = run_episode(trials[1], 1, "proactive", serial, models)  # after another trial, without the worker
     assert alone["success"] and alone["commit_s"] is not None
     assert _without_wall(again) == _without_wall(alone)
@@ -67,7 +67,7 @@ def test_an_episode_is_the_same_alone_after_another_and_without_the_worker():
 
 @pytest.mark.parametrize("mode, affordance", [("hedge", "learned"), ("proactive", "oracle")])
 def test_hedge_and_ground_truth_affordance_episodes_pick_safely(mode, affordance):
-    result = run(PickupConfig(**{mode: True}, trials=1, seed=0, affordance=affordance, no_baseline=True))
+    result = run(PickupConfig.of(**{mode: True}, trials=1, seed=0, affordance=affordance, no_baseline=True))
     (ep,) = result["episodes"]
     assert ep["success"], ep["reason"]
     assert ep["safety"]["limit_violations"] == 0 and ep["safety"]["collisions"] == 0

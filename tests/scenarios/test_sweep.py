@@ -23,22 +23,22 @@ from tests.helpers import GREY, MPL_BLUE, MPL_ORANGE, curve_ends, fake_ray_modul
 def fake_trials(cfg):
     """Each call makes new trials (``made``: which call), so a test can tell how often they were made."""
     made = uuid.uuid4().hex
-    return [{"index": i, "seed": cfg.seed, "made": made} for i in range(cfg.trials)]
+    return [{"index": i, "seed": cfg.source.seed, "made": made} for i in range(cfg.source.trials)]
 
 
 def fake_models(cfg):
     """Each load is a new set of models (``load``: which load; ``pid``: in which process)."""
-    return {"estimator": cfg.estimator, "load": uuid.uuid4().hex, "pid": os.getpid()}
+    return {"estimator": cfg.estimator.name, "load": uuid.uuid4().hex, "pid": os.getpid()}
 
 
 def fake_episode(trial, trial_index, mode, cfg, models):
     """Reactive takes 10 s + the trial index; the others save (1 - latency / 1 s) x th_target x 2 s."""
-    assert trial["index"] == trial_index and models["estimator"] == cfg.estimator
-    t = 10.0 + trial_index - (0.0 if mode == "reactive" else (1 - cfg.latency_ms / 1000) * cfg.th_target * 2)
+    assert trial["index"] == trial_index and models["estimator"] == cfg.estimator.name
+    t = 10.0 + trial_index - (0.0 if mode == "reactive" else (1 - cfg.channel.latency_ms / 1000) * cfg.robot.th_target * 2)
     return {"mode": mode, "trial": trial_index, "success": True, "completion_s": np.float64(t), "commit_s": None,
             "commit_frame": None, "wrong_commits": 0, "retargets": 0, "wrong_cup_grasp": False, "reason": "picked",
-            "wall_s": 0.0, "estimator": cfg.estimator, "model_load": models["load"], "pid": models["pid"],
-            "trials_made": trial["made"], "latency_ms": cfg.latency_ms, "jitter_ms": cfg.jitter_ms, "seed": cfg.seed}
+            "wall_s": 0.0, "estimator": cfg.estimator.name, "model_load": models["load"], "pid": models["pid"],
+            "trials_made": trial["made"], "latency_ms": cfg.channel.latency_ms, "jitter_ms": cfg.channel.jitter_ms, "seed": cfg.source.seed}
 
 
 WHERE_KEYS = ("model_load", "pid", "trials_made")  # where and when an episode ran, not what it gave
@@ -258,7 +258,7 @@ def test_one_real_tiny_sweep(tmp_path):
     assert main(["--out", str(out), "--modes", "reactive", "--trials", "1"]) == 0
     (rec,) = records(out)
     assert rec["cell"] == {"latency_ms": 150.0, "jitter_ms": 20.0, "th_target": 0.6, "estimator": "ien",
-                           "checkpoint": str(pickup.PickupConfig().checkpoint)}
+                           "checkpoint": str(pickup.PickupConfig().estimator.checkpoint)}
     ep = rec["episode"]
     assert (ep["mode"], ep["trial"]) == ("reactive", 0) and ep["success"], ep["reason"]
     assert {"safety", "control", "completion_s", "confirmation_sent_s"} <= set(ep)

@@ -16,7 +16,7 @@ def test_adapt_makes_motion_cells_sessions_and_passes_the_flag(tmp_path):
     assert len(motion) == 1 and len(motion[0]) == 3 * len(cfg.modes) and is_session(motion[0], cfg.learning())
     assert all(len(u) == 1 and not is_session(u, cfg.learning()) for u in ien)
     by_estimator = {c.estimator: cfg.pickup_config(c) for c in cfg.cells()}
-    assert by_estimator["motion"].adapt and not by_estimator["ien"].adapt
+    assert by_estimator["motion"].estimator.adapt and not by_estimator["ien"].estimator.adapt
     by_estimator["motion"].validate()
 
 
@@ -24,4 +24,4 @@ def test_without_adapt_nothing_changes():
     cfg = SweepConfig(out=Path("unused"), estimator=["motion"])
     assert "adapt" not in cfg.grid()
     assert all(len(u) == 1 for u in sessions(cfg.jobs(2), cfg.learning()))
-    assert not cfg.pickup_config(cfg.cells()[0]).adapt
+    assert not cfg.pickup_config(cfg.cells()[0]).estimator.adapt
