@@ -16,14 +16,13 @@ same weights.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,79 +34,11 @@ from tqdm import tqdm
 from intent.data import WindowDataset, attach_learned_scenes, dataset_info, load_trials, split_trials
 from intent.evaluate import TRAINING_NAME, SceneOnlyBaseline, evaluate_model
 from intent.ien import IEN, CheckpointError, IENConfig, kl_loss
+from intent.train_config import TrainConfig
 from sim.cli import OneLineArgumentParser, fail
+from sim.config_groups import from_settings, settings, settings_of
 
 PROG = "python -m intent.train"
-
-
-@dataclass
-class TrainConfig:
-    modality: str = field(default="depth", metadata={"help": "depth | rgb | rgb-hand"})
-    scene: str = field(default="ao", metadata={"help": "ao (affordances + boxes) | o (boxes)"})
-    data: str = field(default="", metadata={"help": "folder of training trial files"})
-    out: str = field(default="", metadata={"help": "output folder (checkpoints/, best/, log)"})
-    epochs: int = field(default=6, metadata={"help": "passes over all training windows"})
-    seed: int = field(default=0, metadata={"help": "seeds init, split, shuffling, step picks"})
-    resume: bool = field(default=False, metadata={"help": "continue from the latest checkpoint"})
-    batch_size: int = field(default=32, metadata={
-        "help": "global windows per step (split over torchrun ranks)"})
-    lr: float = field(default=3e-3, metadata={"help": "peak AdamW learning rate"})
-    weight_decay: float = field(default=1e-4, metadata={"help": "AdamW weight decay"})
-    warmup_steps: int = field(default=50, metadata={"help": "linear warm-up steps"})
-    min_lr_ratio: float = field(default=0.05, metadata={"help": "cosine floor / peak"})
-    grad_clip: float = field(default=1.0, metadata={"help": "global grad-norm clip"})
-    window_frames: int = field(default=10, metadata={"help": "frames per window (paper: 10)"})
-    decode_steps: int = field(default=3, metadata={
-        "help": "steps of each window whose heatmap is supervised (random, saves compute)"})
-    mix_prob: float = field(default=0.9, metadata={
-        "help": "chance a window's non-target cups are swapped for other trials' cups "
-                "(stops layout memorisation)"})
-    early_fraction: float = field(default=0.5, metadata={
-        "help": "share of each batch drawn from early windows (the test feeds frames "
-                "1..15 from the trial start)"})
-    early_max_start: int = field(default=3, metadata={
-        "help": "a window is 'early' if it starts before this frame (recordings start at "
-                "movement onset, so frames 0-2 are where the test's sequences start)"})
-    shift_px: int = field(default=3, metadata={
-        "help": "random translation of each training window's hand frames, pixels "
-                "(the same for all its frames)"})
-    time_stretch: float = field(default=0.0, metadata={
-        "help": "play each training window at a random speed, rate in [1/(1+x), 1+x] "
-                "(users reach at different speeds)"})
-    zoom: float = field(default=0.0, metadata={
-        "help": "scale each training window's hand frames about the centre by a factor in "
-                "[1/(1+x), 1+x] (hand sizes and reach distances differ between people)"})
-    learned_scene_prob: float = field(default=0.0, metadata={
-        "help": "share of training windows whose scene (masks + boxes) is the AffordanceNet's "
-                "prediction on the trial's robot view instead of the ground truth (run time "
-                "sees the network's output; predicted once per trial)"})
-    box_jitter_px: int = field(default=0, metadata={
-        "help": "move each edge of each cup box in a training window's scene input by up to "
-                "this many pixels (the AffordanceNet's boxes are a pixel off on some edges; "
-                "the target stays on the true cup)"})
-    label_noise: float = field(default=0.0, metadata={
-        "help": "chance that a pixel on an affordance-label boundary of a training window's "
-                "scene takes a neighbour's label (the AffordanceNet's outlines are a pixel "
-                "off here and there)"})
-    init_from: str = field(default="", metadata={
-        "help": "start from this IEN model folder's weights instead of a fresh init "
-                "(same modality and scene), e.g. to fine-tune a shipped checkpoint"})
-    affordance_checkpoint: str = field(default="checkpoints/affordance", metadata={
-        "help": "AffordanceNet folder for --learned-scene-prob"})
-    max_depth_mm: float = field(default=650.0, metadata={
-        "help": "depth modality: farther is background (IENConfig.max_depth_mm)"})
-    depth_near_mm: float = field(default=250.0, metadata={
-        "help": "depth modality: nearness 1 at this depth (IENConfig.depth_near_mm)"})
-    target_sigma_px: float = field(default=5.0, metadata={
-        "help": "std of the target Gaussian on the cup, robot pixels"})
-    val_fraction: float = field(default=0.1, metadata={"help": "trials held out for validation"})
-    log_every: int = field(default=25, metadata={"help": "steps per log line"})
-    checkpoint_every: int = field(default=200, metadata={"help": "steps per checkpoint"})
-    keep_checkpoints: int = field(default=3, metadata={"help": "step folders kept on disk"})
-    max_steps: int = field(default=0, metadata={"help": "stop after this many steps (0: all)"})
-    hand_mask_source: str = field(default="extractor", metadata={
-        "help": "rgb-hand masks: extractor (sim.hand_extraction, honest) | recorded"})
-    threads: int = field(default=1, metadata={"help": "torch threads per process"})
 
 
 class TrainError(ValueError):
@@ -115,30 +46,26 @@ class TrainError(ValueError):
 
 
 def parse_args(argv=None) -> TrainConfig:
+    """The flags are TrainConfig's settings (``sim.config_groups``): one flag each, named after it."""
     p = OneLineArgumentParser(prog=PROG, description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    for f in dataclasses.fields(TrainConfig):
-        flag = "--" + f.name.replace("_", "-")
-        help_ = f.metadata["help"]
-        if f.type in ("bool", bool):
-            p.add_argument(flag, dest=f.name, action="store_true", help=help_)
-        elif f.name in ("modality", "scene"):
-            p.add_argument(flag, dest=f.name, required=True, help=help_,
-                           choices={"modality": ("depth", "rgb", "rgb-hand"),
-                                    "scene": ("ao", "o")}[f.name])
-        elif f.name in ("data", "out"):
-            p.add_argument(flag, dest=f.name, required=True, help=help_)
+    for s in settings_of(TrainConfig):
+        flag, meta = "--" + s.name.replace("_", "-"), s.field.metadata
+        if s.field.type in ("bool", bool):
+            p.add_argument(flag, dest=s.name, action="store_true", help=meta["help"])
+        elif meta.get("required"):
+            p.add_argument(flag, dest=s.name, required=True, choices=meta.get("choices"), help=meta["help"])
         else:
-            typ = {"int": int, "float": float, "str": str}[str(f.type)]
-            p.add_argument(flag, dest=f.name, type=typ, default=f.default, help=help_)
-    return TrainConfig(**vars(p.parse_args(argv)))
+            typ = {"int": int, "float": float, "str": str}[str(s.field.type)]
+            p.add_argument(flag, dest=s.name, type=typ, default=s.field.default, help=meta["help"])
+    return from_settings(TrainConfig, vars(p.parse_args(argv)))
 
 
 def lr_at(step: int, total: int, cfg: TrainConfig) -> float:
-    if step < cfg.warmup_steps:
-        return cfg.lr * (step + 1) / cfg.warmup_steps
-    progress = (step - cfg.warmup_steps) / max(total - cfg.warmup_steps, 1)
-    return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 *
+    if step < cfg.optim.warmup_steps:
+        return cfg.optim.lr * (step + 1) / cfg.optim.warmup_steps
+    progress = (step - cfg.optim.warmup_steps) / max(total - cfg.optim.warmup_steps, 1)
+    return cfg.optim.lr * (cfg.optim.min_lr_ratio + (1 - cfg.optim.min_lr_ratio) * 0.5 *
                      (1 + math.cos(math.pi * min(progress, 1.0))))
 
 
@@ -203,36 +130,36 @@ def _processes(cfg: TrainConfig) -> tuple[int, int]:
     rank = int(os.environ.get("RANK", "0"))
     if world > 1:
         dist.init_process_group("gloo")
-    if cfg.batch_size % world:
-        raise TrainError(f"--batch-size {cfg.batch_size} must divide by {world} processes")
+    if cfg.optim.batch_size % world:
+        raise TrainError(f"--batch-size {cfg.optim.batch_size} must divide by {world} processes")
     return world, rank
 
 
 def _load_data(cfg: TrainConfig, model_config: IENConfig) -> _Data:
-    use_learned = cfg.learned_scene_prob > 0
+    use_learned = cfg.augment.learned_scene_prob > 0
     try:
-        trials = load_trials(cfg.data, model_config, target_sigma_px=cfg.target_sigma_px,
-                             hand_mask_source=cfg.hand_mask_source,
+        trials = load_trials(cfg.data.folder, model_config, target_sigma_px=cfg.data.target_sigma_px,
+                             hand_mask_source=cfg.data.hand_mask_source,
                              keep_robot_images=use_learned)
     except ValueError as e:
         raise TrainError(str(e)) from None
-    train_trials, val_trials = split_trials(trials, cfg.val_fraction, cfg.seed)
-    data_info = dataset_info(cfg.data)
+    train_trials, val_trials = split_trials(trials, cfg.data.val_fraction, cfg.seed)
+    data_info = dataset_info(cfg.data.folder)
     n_learned = 0
     if use_learned:  # the AffordanceNet's view of each training trial, predicted once
         from intent.affordance_net import AffordanceNet
         try:
-            aff_net = AffordanceNet.from_pretrained(cfg.affordance_checkpoint)
+            aff_net = AffordanceNet.from_pretrained(cfg.augment.affordance_checkpoint)
             n_learned = attach_learned_scenes(train_trials, aff_net, model_config)
         except ValueError as e:
             raise TrainError(str(e)) from None
         for tr in val_trials:  # validation (model selection) stays on the ground truth
             tr.robot_rgb = tr.robot_depth_mm = None
-        data_info["learned_scenes"] = {"affordance_checkpoint": cfg.affordance_checkpoint,
+        data_info["learned_scenes"] = {"affordance_checkpoint": cfg.augment.affordance_checkpoint,
                                        "trials": n_learned}
-    windows = WindowDataset(train_trials, model_config, cfg.window_frames, cfg.mix_prob,
-                            cfg.shift_px, cfg.time_stretch, cfg.zoom, cfg.learned_scene_prob,
-                            cfg.box_jitter_px, cfg.label_noise)
+    aug = cfg.augment
+    windows = WindowDataset(train_trials, model_config, cfg.data.window_frames, aug.mix_prob, aug.shift_px,
+                            aug.time_stretch, aug.zoom, aug.learned_scene_prob, aug.box_jitter_px, aug.label_noise)
     return _Data(train_trials, val_trials, windows, data_info, n_learned)
 
 
@@ -240,18 +167,18 @@ def _model(cfg: TrainConfig, model_config: IENConfig, out: Path):
     """(model, optimiser, step, best): fresh (seeded), from ``--init-from``, or resumed."""
     torch.manual_seed(cfg.seed)
     model = IEN(model_config)
-    if cfg.init_from:
+    if cfg.model.init_from:
         try:
-            init = IEN.from_pretrained(cfg.init_from)
+            init = IEN.from_pretrained(cfg.model.init_from)
         except CheckpointError as e:
             raise TrainError(f"--init-from: {e}") from None
         if init.config.to_dict() != model_config.to_dict():
-            raise TrainError(f"--init-from {cfg.init_from} is a {init.config.case} model "
+            raise TrainError(f"--init-from {cfg.model.init_from} is a {init.config.case} model "
                              f"with another config than this {model_config.case} run")
         model.load_state_dict(init.state_dict())
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
     step, best = 0, {"val_f06_mean": -1.0, "step": -1}
-    if cfg.resume:
+    if cfg.output.resume:
         ck = latest_checkpoint(out)
         if ck is not None:
             meta = json.loads((ck / "train_config.json").read_text())
@@ -286,7 +213,7 @@ class _Checkpoints:
 
     def save(self, step: int, val: dict) -> None:
         cfg, out, model = self.cfg, self.out, self.model
-        run = {"train_config": dataclasses.asdict(cfg), "step": step, "total_steps": self.total_steps,
+        run = {"train_config": settings(cfg), "step": step, "total_steps": self.total_steps,
                "world_size": self.world, "validation": val}
         if val["val_f06_mean"] > self.best["val_f06_mean"] or not self.data.val_trials:
             self.best = {"val_f06_mean": val["val_f06_mean"], "step": step}
@@ -305,7 +232,7 @@ class _Checkpoints:
         shutil.rmtree(d, ignore_errors=True)
         tmp.rename(d)
         old = sorted((p for p in d.parent.iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
-        for p in old[:-cfg.keep_checkpoints]:
+        for p in old[:-cfg.output.keep_checkpoints]:
             shutil.rmtree(p)
 
 
@@ -314,19 +241,19 @@ def _batch_ids(cfg: TrainConfig, step: int, steps_per_epoch: int, n_windows: int
     """This process's window ids of step ``step`` and the frames decoded (seeded by the step)."""
     epoch, pos = divmod(step, steps_per_epoch)
     perm = np.random.default_rng([cfg.seed, epoch]).permutation(n_windows)
-    n_early = int(round(cfg.batch_size * cfg.early_fraction)) if len(early) else 0
-    n_uniform = cfg.batch_size - n_early
+    n_early = int(round(cfg.optim.batch_size * cfg.data.early_fraction)) if len(early) else 0
+    n_uniform = cfg.optim.batch_size - n_early
     step_rng = np.random.default_rng([cfg.seed, step, 1])
     ids = np.concatenate([step_rng.choice(early, n_early, replace=len(early) < n_early),
                           perm[pos * n_uniform:(pos + 1) * n_uniform]])[rank::world]
-    return ids, sorted(step_rng.permutation(cfg.window_frames)[:cfg.decode_steps].tolist())
+    return ids, sorted(step_rng.permutation(cfg.data.window_frames)[:cfg.optim.decode_steps].tolist())
 
 
 def run(cfg: TrainConfig) -> dict:
     """Train (or resume) as ``cfg`` says; TrainError for bad input found on the way."""
     world, rank = _processes(cfg)
     master = rank == 0
-    out = Path(cfg.out)
+    out = Path(cfg.output.folder)
 
     def log(msg: str) -> None:
         if master:
@@ -334,28 +261,28 @@ def run(cfg: TrainConfig) -> dict:
             with open(out / "train_log.txt", "a") as fh:
                 fh.write(msg + "\n")
 
-    if not cfg.resume and latest_checkpoint(out) is not None:
+    if not cfg.output.resume and latest_checkpoint(out) is not None:
         raise TrainError(f"{out} already holds checkpoints; pass --resume or a new --out")
     if master:
         out.mkdir(parents=True, exist_ok=True)
-    model_config = IENConfig(modality=cfg.modality, scene=cfg.scene, max_depth_mm=cfg.max_depth_mm,
-                             depth_near_mm=cfg.depth_near_mm)
+    model_config = IENConfig(modality=cfg.model.modality, scene=cfg.model.scene,
+                             max_depth_mm=cfg.model.max_depth_mm, depth_near_mm=cfg.model.depth_near_mm)
     data = _load_data(cfg, model_config)
-    early = data.windows.early_ids(cfg.early_max_start)
-    steps_per_epoch = max(len(data.windows) // cfg.batch_size, 1)
-    total_steps = cfg.epochs * steps_per_epoch
-    if cfg.max_steps:
-        total_steps = min(total_steps, cfg.max_steps)
+    early = data.windows.early_ids(cfg.data.early_max_start)
+    steps_per_epoch = max(len(data.windows) // cfg.optim.batch_size, 1)
+    total_steps = cfg.optim.epochs * steps_per_epoch
+    if cfg.optim.max_steps:
+        total_steps = min(total_steps, cfg.optim.max_steps)
     model, opt, step, best = _model(cfg, model_config, out)
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    baseline = SceneOnlyBaseline.fit(data.train_trials, cfg.scene, model_config.robot_width,
+    baseline = SceneOnlyBaseline.fit(data.train_trials, cfg.model.scene, model_config.robot_width,
                                      model_config.robot_height)
     checkpoints = _Checkpoints(cfg, out, model, opt, baseline, data, total_steps, world, best)
     log(f"IEN {model_config.case}: {model.n_parameters():,} parameters | "
         f"{len(data.train_trials)} train trials -> {len(data.windows)} windows | {len(data.val_trials)} val "
         f"trials | {world} process(es) | {total_steps} steps ({steps_per_epoch}/epoch)"
-        + (f" | learned scenes for {data.n_learned} trials, p {cfg.learned_scene_prob}"
-           if cfg.learned_scene_prob > 0 else "")
+        + (f" | learned scenes for {data.n_learned} trials, p {cfg.augment.learned_scene_prob}"
+           if cfg.augment.learned_scene_prob > 0 else "")
         + (f" | resumed at step {step}" if step else ""))
 
     model.train()
@@ -371,16 +298,16 @@ def run(cfg: TrainConfig) -> dict:
         loss = kl_loss(logits, model.grid_target(target)[:, None].expand_as(logits))
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip)
         opt.step()
         step += 1
         running.append(loss.item())
         bar.update(1)
-        if step % cfg.log_every == 0 or step == total_steps:
+        if step % cfg.output.log_every == 0 or step == total_steps:
             log(f"step {step}/{total_steps} | epoch {(step - 1) // steps_per_epoch + 1} | loss {np.mean(running):.4f} | "
                 f"lr {group['lr']:.2e} | {(time.time() - t0) / len(running):.3f} s/step")
             running, t0 = [], time.time()
-        if step % cfg.checkpoint_every == 0 or step == total_steps:
+        if step % cfg.output.checkpoint_every == 0 or step == total_steps:
             if master:
                 val = checkpoints.validate()
                 checkpoints.save(step, val)
