@@ -20,7 +20,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from sim.record import RecordConfig, record_dataset
+from sim.record import record_dataset
+from sim.trial_maker import RecordConfig
 
 TARGET_S_FOR_206 = 180.0
 

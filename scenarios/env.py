@@ -98,7 +98,7 @@ class TeleopPickupEnv(gym.Env):
                 raise PickupError(f"recordings: hand frames of several shapes {sorted(shapes)}; give one kind")
             hw = shapes.pop()[:2]
         else:
-            from sim.record import RecordConfig
+            from sim.trial_maker import RecordConfig
 
             cam = RecordConfig(out=Path("unused"), user=self.cfg.source.user).hand_camera()
             hw = (cam.height, cam.width)
@@ -131,7 +131,7 @@ class TeleopPickupEnv(gym.Env):
         if self.recordings is not None:
             return self.recordings[index % len(self.recordings)]
         if index not in self._trials:
-            from sim.record import RecordConfig, TrialMaker
+            from sim.trial_maker import RecordConfig, TrialMaker
 
             if self._maker is None:
                 self._maker = TrialMaker(RecordConfig(out=Path("unused"), seed=self.cfg.source.seed, user=self.cfg.source.user))

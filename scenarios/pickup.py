@@ -65,7 +65,7 @@ def load_trials(cfg: PickupConfig) -> list[dict]:
             except RecordingError as exc:
                 raise PickupError(str(exc)) from None
         return trials
-    from sim.record import RecordConfig, TrialMaker
+    from sim.trial_maker import RecordConfig, TrialMaker
 
     maker = TrialMaker(RecordConfig(out=Path("unused"), seed=cfg.source.seed, trials=cfg.source.trials, user=cfg.source.user))
     try:

@@ -33,8 +33,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sim.record import population_user  # noqa: E402
 from sim.recording import load_trial  # noqa: E402
+from sim.trial_maker import population_user  # noqa: E402
 from sim.user import ReachGoal, UserStyle, generate_reach, grasp_point_world, perceived_target_m, user_style  # noqa: E402
 
 CUP_LIFT_M = 0.05  # the cup point whose ray the probe is given (about mid-height)

@@ -33,8 +33,9 @@ from sim.hand_extraction import (  # noqa: E402
     iou,
     keep_hand_components,
 )
-from sim.record import RecordConfig, record_dataset  # noqa: E402
+from sim.record import record_dataset  # noqa: E402
 from sim.recording import load_trial  # noqa: E402
+from sim.trial_maker import RecordConfig  # noqa: E402
 from sim.user import HELD_OUT_USERS  # noqa: E402
 
 

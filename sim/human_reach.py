@@ -6,7 +6,7 @@ Reads the motion-captured reach-to-grasp movements of one person
 (``../shared/data/human_reach/rtg_trials_00-29.tsv`` next to the repository by default, see the
 README there) and writes one CSV per usable trial, ``DIR/reach_NN.csv`` (NN = the mocap trial
 number), with the columns ``t_s, x_m, y_m, z_m, aperture_m`` that
-:func:`sim.record.read_kinematics_csv` reads:
+:func:`sim.kinematics_csv.read_kinematics_csv` reads:
 
 - the path is the thumb-index midpoint and the aperture the thumb-index distance, both cleaned,
   put on the 200 Hz grid and smoothed exactly as the calibration does it

@@ -131,7 +131,8 @@ def test_shipped_motion_and_fusion_load_and_bad_names_are_one_line():
 # ----------------------------------------------------------------------------- the CLI, end to end
 @pytest.fixture(scope="module")
 def three_trials(tmp_path_factory):
-    from sim.record import RecordConfig, record_dataset
+    from sim.record import record_dataset
+    from sim.trial_maker import RecordConfig
 
     out = tmp_path_factory.mktemp("motion_trials")
     record_dataset(RecordConfig(out=out, seed=33, trials=3, user_seed=93), progress=False)

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def trial(tmp_path_factory):
-    from sim.record import RecordConfig, TrialMaker
+    from sim.trial_maker import RecordConfig, TrialMaker
 
     maker = TrialMaker(RecordConfig(out=tmp_path_factory.mktemp("s16"), seed=416, trials=60, user_seed=16))
     try:

@@ -29,8 +29,8 @@ def recording(tmp_path_factory):
 
 
 def recorded_trial(path: Path, seed: int, index: int) -> Path:
-    from sim.record import RecordConfig, TrialMaker
     from sim.recording import save_trial
+    from sim.trial_maker import RecordConfig, TrialMaker
 
     maker = TrialMaker(RecordConfig(out=path.parent, seed=seed, trials=index + 1))
     try:

@@ -39,8 +39,8 @@ def test_page_shows_the_reach_and_the_completion(tmp_path):
     pytest.importorskip("fastapi", reason="pip install -e '.[live]'")
     pytest.importorskip("uvicorn", reason="pip install -e '.[live]'")
     from scenarios import live
-    from sim.record import RecordConfig, TrialMaker
     from sim.recording import save_trial
+    from sim.trial_maker import RecordConfig, TrialMaker
 
     recording = tmp_path / "trial_00002.npz"  # trial 2 of python -m sim.record --seed 0: commits and re-targets
     maker = TrialMaker(RecordConfig(out=tmp_path, seed=0, trials=3))

@@ -9,7 +9,7 @@ import pytest
 from sim.hand import HandModel
 from sim.hand_camera import HandCameraConfig, depth_noise_sd_m, depth_to_d435_mm, render_hand_camera
 from sim.hand_extraction import extract_hand, extract_hand_skin, extraction_iou, iou
-from sim.record import RecordConfig, TrialMaker
+from sim.trial_maker import RecordConfig, TrialMaker
 from sim.user import user_style
 
 

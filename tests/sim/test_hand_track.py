@@ -7,8 +7,9 @@ import pytest
 
 from sim.hand_camera import HandCameraConfig
 from sim.hand_track import HandTracker, grip_path_camera_m, intrinsics_for, track_depth
-from sim.record import RecordConfig, record_dataset
+from sim.record import record_dataset
 from sim.recording import load_trial
+from sim.trial_maker import RecordConfig
 
 # The bound the benchmark's figures support (benchmarks/bench_motion.py, docs/intent.md): over the
 # first 15 frames the tracked hand's displacement since frame 1 is within 30 mm of the grip's in

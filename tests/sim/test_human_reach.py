@@ -9,8 +9,10 @@ import pytest
 
 from sim import human_reach
 from sim import record as record_cli
-from sim.record import RecordConfig, TrialMaker, parse_args, read_kinematics_csv, record_dataset
+from sim.kinematics_csv import read_kinematics_csv
+from sim.record import parse_args, record_dataset
 from sim.recording import load_trial
+from sim.trial_maker import RecordConfig, TrialMaker
 from tests.helpers import refused  # one stderr line 'python -m PROG: error: ...', exit 2
 
 UNMEASURABLE = [0, 8, 20, 22, 24]  # mocap trials whose movement end falls in a gap (docs/user-model.md)

@@ -10,9 +10,11 @@ import pytest
 
 from sim import record as record_cli
 from sim.import_frames import main as import_main
-from sim.record import RecordConfig, TrialMaker, parse_args, read_kinematics_csv, record_dataset
+from sim.kinematics_csv import read_kinematics_csv
+from sim.record import parse_args, record_dataset
 from sim.recording import FORMAT_VERSION, SCHEMA, RecordingError, load_trial, save_trial
 from sim.replay import main as replay_main
+from sim.trial_maker import RecordConfig, TrialMaker
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +175,7 @@ def test_record_cli_flags():
 
 
 def test_population_gives_every_trial_its_own_unnamed_person():
-    from sim.record import population_user
+    from sim.trial_maker import population_user
     from sim.user import NAMED_USERS
 
     assert parse_args(["--trials", "3", "--seed", "1", "--out", "x", "--population"]).population
