@@ -13,10 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from scenarios import pickup, report, sweep
+from scenarios import pickup, report, sweep, sweep_config
 from scenarios.config import PickupConfig
 from scenarios.report import BLOCK_TRIALS, block_summary, format_blocks, summary_of
-from scenarios.sweep import EpisodeFunctions
+from scenarios.sweep_files import record_key
+from scenarios.sweep_runner import EpisodeFunctions
 from tests.helpers import fake_ray_module
 
 REPO = Path(__file__).resolve().parents[2]
@@ -187,7 +188,7 @@ def records(out: Path) -> list[dict]:
 @pytest.mark.parametrize("where", [["--workers", "1"], ["--workers", "2"], ["--ray", "local"]])
 def test_an_adaptive_cell_is_one_session_in_order(tmp_path, monkeypatch, where):
     monkeypatch.setitem(__import__("sys").modules, "ray", fake_ray_module({}))
-    monkeypatch.setattr(sweep, "ray_available", lambda: True)
+    monkeypatch.setattr(sweep_config, "ray_available", lambda: True)
     out = tmp_path / "sweep"
     argv = ["--out", str(out), "--estimator", "ien", "ien-adaptive", "--latency-ms", "0", "300", "--trials", "3",
             *where]
@@ -222,5 +223,5 @@ def test_a_rerun_runs_a_partly_run_adaptive_cell_again(tmp_path, capfd):
                    key=lambda r: r["episode"]["session_position"])  # one new session, from trial 0
     assert [(r["trial"], r["mode"], r["episode"]["session_position"]) for r in again] == \
         [(i, m, 2 * i + k + 1) for i in range(3) for k, m in enumerate(("reactive", "proactive"))]
-    assert len(recs) == len({sweep.record_key(r) for r in recs}) == 2 * 3 * 2  # no record twice
+    assert len(recs) == len({record_key(r) for r in recs}) == 2 * 3 * 2  # no record twice
     assert [r for r in recs if r["cell"]["estimator"] == "ien"] == [json.loads(ln) for ln in lines if '"ien"' in ln]

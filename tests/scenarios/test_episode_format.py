@@ -15,7 +15,9 @@ from pathlib import Path
 import pytest
 
 from scenarios.report import Source, aggregate, pool
-from scenarios.sweep import GRID_AXES, SweepConfig, summarise
+from scenarios.sweep import summarise
+from scenarios.sweep_config import SweepConfig
+from scenarios.sweep_files import GRID_AXES
 
 REPO = Path(__file__).resolve().parents[2]
 DOC = REPO / "docs" / "episode-format.md"

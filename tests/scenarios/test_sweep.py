@@ -14,8 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scenarios import pickup, sweep
-from scenarios.sweep import Cell, EpisodeFunctions, SweepConfig, main
+from scenarios import pickup, sweep_config, sweep_runner
+from scenarios.sweep import main
+from scenarios.sweep_config import SweepConfig
+from scenarios.sweep_files import Cell, record_key
+from scenarios.sweep_runner import EpisodeFunctions
 from sim.workers import WorkerDied
 from tests.helpers import GREY, MPL_BLUE, MPL_ORANGE, curve_ends, fake_ray_module, line_rows, read_rgb
 
@@ -75,7 +78,7 @@ def records(out: Path) -> list[dict]:
 
 
 def by_key(recs: list[dict]) -> dict:
-    return {sweep.record_key(r): r for r in recs}
+    return {record_key(r): r for r in recs}
 
 
 def one_line_error(capfd, argv, fns=NONE_RUN) -> str:
@@ -216,17 +219,17 @@ def test_two_workers_give_the_records_of_one(tmp_path):
 def test_ray_runs_the_same_per_episode_function(tmp_path, monkeypatch):
     calls: dict = {}
     monkeypatch.setitem(__import__("sys").modules, "ray", fake_ray_module(calls))
-    monkeypatch.setattr(sweep, "ray_available", lambda: True)
+    monkeypatch.setattr(sweep_config, "ray_available", lambda: True)
     argv = ["--th-target", "0.5", "0.7", "--trials", "2"]
     assert main(["--out", str(tmp_path / "ray"), *argv, "--ray", "local"], FAKE) == 0
-    assert calls["remote"] == [sweep.EpisodeRunner] and calls["init"] == ["local"] and calls["shutdown"] == [True]
+    assert calls["remote"] == [sweep_runner.EpisodeRunner] and calls["init"] == ["local"] and calls["shutdown"] == [True]
     assert main(["--out", str(tmp_path / "here"), *argv], FAKE) == 0
     assert what_they_gave(records(tmp_path / "ray")) == what_they_gave(records(tmp_path / "here"))
     assert list(loads_per_process(records(tmp_path / "ray")).values()) == [1]  # the actor keeps its models
 
 
 def test_ray_not_installed_says_how_to_install(tmp_path, capfd, monkeypatch):
-    monkeypatch.setattr(sweep, "ray_available", lambda: False)
+    monkeypatch.setattr(sweep_config, "ray_available", lambda: False)
     line = one_line_error(capfd, ["--out", tmp_path / "sweep", "--ray", "auto"])
     assert line.endswith('--ray needs Ray, which is not installed: pip install -e ".[cluster]" (or pip install '
                          '"ray>=2.9")'), line

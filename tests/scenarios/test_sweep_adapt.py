@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scenarios.sweep import SweepConfig, is_session, parse_args, sessions
+from scenarios.sweep import parse_args
+from scenarios.sweep_config import SweepConfig
+from scenarios.sweep_runner import is_session, sessions
 
 
 def test_adapt_makes_motion_cells_sessions_and_passes_the_flag(tmp_path):
