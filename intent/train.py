@@ -31,10 +31,11 @@ import torch.distributed as dist
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from intent.data import WindowDataset, attach_learned_scenes, dataset_info, load_trials, split_trials
+from intent.data import attach_learned_scenes, dataset_info, load_trials, split_trials
 from intent.evaluate import TRAINING_NAME, SceneOnlyBaseline, evaluate_model
 from intent.ien import IEN, CheckpointError, IENConfig, kl_loss
 from intent.train_config import TrainConfig
+from intent.windows import WindowDataset
 from sim.cli import OneLineArgumentParser, fail
 from sim.config_groups import from_settings, settings, settings_of
 

@@ -3,8 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from intent.data import DataError, WindowDataset, load_trials, split_trials, trial_files
+from intent.data import DataError, load_trials, split_trials, trial_files
 from intent.ien import IENConfig, scene_inputs
+from intent.windows import WindowDataset
 from tests.helpers import make_trial, write_trials
 
 
@@ -127,7 +128,7 @@ def test_scene_mixing_keeps_the_target_and_pastes_other_cups(tmp_path):
 def test_shift_frames_translates_every_frame_alike():
     import torch
 
-    from intent.data import shift_frames
+    from intent.windows import shift_frames
     x = torch.zeros(3, 1, 60, 80)
     x[:, :, 30, 40] = 1.0
     y = shift_frames(x, 3, -2)
@@ -175,7 +176,7 @@ def test_time_stretch_plays_windows_at_other_speeds(trial_dir):
 def test_zoom_frames_scales_about_the_centre(trial_dir):
     import torch
 
-    from intent.data import zoom_frames
+    from intent.windows import zoom_frames
 
     x = torch.zeros(3, 1, 60, 80)
     x[:, :, 26:34, 36:44] = 1.0  # an 8x8 blob at the centre
@@ -296,7 +297,7 @@ def test_windows_with_learned_scenes(tmp_path):
 
 
 def test_box_jitter_moves_box_edges_only(tmp_path):
-    from intent.data import jitter_boxes
+    from intent.windows import jitter_boxes
 
     rng = np.random.default_rng(0)
     boxes = np.array([[0, 10, 20, 30], [-1, -1, -1, -1], [150, 100, 159, 119], [5, 5, 5, 5]])
@@ -321,7 +322,7 @@ def test_box_jitter_moves_box_edges_only(tmp_path):
 
 
 def test_label_noise_moves_boundaries_by_one_pixel(trial_dir):
-    from intent.data import jitter_labels
+    from intent.windows import jitter_labels
 
     tr = load_trials(trial_dir, IENConfig())[0]
     aff = tr.affordance
