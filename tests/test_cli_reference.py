@@ -36,3 +36,21 @@ def test_a_changed_flag_is_caught(reference):
     flags = ref.flags_of(ref.parser_of("scenarios.pickup", []), ref.REPO)
     flags["--th-target"]["default"] = 0.7
     assert flags != reference["flags"]["scenarios.pickup"]
+
+
+@pytest.mark.parametrize("path", ["scenarios.config:PickupConfig", "intent.train_config:TrainConfig"])
+def test_each_group_is_small(path):
+    """Configs in groups: no group (nor the config itself) over 15 fields."""
+    import dataclasses
+    import importlib
+
+    from sim.config_groups import settings_of
+
+    module, name = path.split(":")
+    cls = getattr(importlib.import_module(module), name)
+    sizes = {None: len(dataclasses.fields(cls))}
+    for s in settings_of(cls):
+        if s.group is not None:
+            sizes[s.group] = sizes.get(s.group, 0) + 1
+    assert max(sizes.values()) <= 15, sizes
+    assert len(sizes) > 2  # (in groups, not flat)
