@@ -12,15 +12,17 @@ made once (``scenarios.pickup.load_trials``), so every cell sees the same reache
 
 An ``ien-adaptive`` cell is one operator's session: its estimator learns from each confirmed
 trial before the next, so its episodes run in order, in one process, with models of their own
-(``scenarios.sweep_runner.sessions``); the other cells' episodes run anywhere, in any order. A session cannot resume
-in the middle: a re-run drops a partly run adaptive cell's records and runs the whole cell again.
+(``scenarios.sweep_runner.sessions``); the other cells' episodes run anywhere, in any order. A
+session cannot resume in the middle: a re-run drops a partly run adaptive cell's records and runs
+the whole cell again.
 
 Files in DIR (docs/episode-format.md): ``sweep.json`` (the grid; a folder made with another grid
 is refused), ``episodes.jsonl`` (one record per episode, appended as each ends: a re-run runs
 only the missing ones), ``summary.json`` (``scenarios.report.aggregate`` per cell) and
 ``saving_vs_latency_<mode>.png``. ``--workers K`` runs the episodes in K local processes,
-``--ray ADDRESS`` in Ray actors (``pip install -e ".[cluster]"``); all call ``scenarios.sweep_runner.run_job``,
-the one per-episode function, so the records do not depend on where an episode ran.
+``--ray ADDRESS`` in Ray actors (``pip install -e ".[cluster]"``); all call
+``scenarios.sweep_runner.run_job``, the one per-episode function, so the records do not depend on
+where an episode ran.
 """
 
 from __future__ import annotations

@@ -46,7 +46,7 @@ def without_wall(value):
     return value
 
 
-def settings_of(config: dict, repo: Path) -> dict:
+def portable_config(config: dict, repo: Path) -> dict:
     """The JSON's ``config`` with paths inside ``repo`` made relative to it and the ``--json``
     path (where this run wrote) left out of the comparison."""
     root = str(Path(repo).resolve()) + "/"
@@ -62,7 +62,7 @@ def settings_of(config: dict, repo: Path) -> dict:
 
 def decisions_of(result: dict, repo: Path) -> dict:
     """What the reference keeps of a pickup result (see the module's doc)."""
-    return {"argv": ARGV, "config": settings_of(result["config"], repo),
+    return {"argv": ARGV, "config": portable_config(result["config"], repo),
             "modes": without_wall(result["modes"]), "episodes": without_wall(result["episodes"])}
 
 
