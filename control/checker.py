@@ -93,6 +93,8 @@ class ClearanceChecker:
         link = [go.name.rsplit("_", 1)[0] for go in self.gmodel.geometryObjects]  # "arm_5_link_0" -> "arm_5_link"
         self.self_link_pairs = sorted({(link[i], link[j]) for i, j, _ in self._self_pairs})  # (arm / hand, body)
         self._self_j = np.array([j for _, j, _ in self._self_pairs], int)
+        self._self_radius_i = self._radius_margin[self._self_i, 0]  # (bounding sphere + mesh margin per pair)
+        self._self_radius_j = self._radius_margin[self._self_j, 0]
         self.gdata = pin.GeometryData(self.gmodel)
         # Coal warm-starts a pair's distance from where the last one of that pair ended (the
         # support vertices of its convex hulls), which moves an overlapping pair's answer by up
@@ -245,8 +247,9 @@ class ClearanceChecker:
         """``best`` or, if smaller, the arm's / hand's distance to the robot's own base, torso
         and head plus ``SELF_SLACK_M`` (pairs whose bounding spheres cannot beat ``best`` skipped);
         the elements placed by the last forward kinematics."""
-        gap = np.linalg.norm(centre[self._self_i] - centre[self._self_j], axis=1)
-        bound = gap - self._radius_margin[self._self_i, 0] - self._radius_margin[self._self_j, 0] + SELF_SLACK_M
+        apart = centre[self._self_i] - centre[self._self_j]
+        gap = np.sqrt((apart * apart).sum(axis=1))  # (np.linalg.norm's own sum, without its wrapper)
+        bound = gap - self._self_radius_i - self._self_radius_j + SELF_SLACK_M
         order = np.flatnonzero(bound < best)
         if not len(order):
             return best
@@ -275,13 +278,18 @@ class ClearanceChecker:
         # bound on the element / obstacle distance
         c = centre.T[:, :, None]  # (3, elements, 1)
         e = np.maximum(self._obstacle_lo3 - c, c - self._obstacle_hi3)  # (3, elements, obstacles)
-        bound = np.sqrt(np.square(np.maximum(e, 0.0)).sum(axis=0))  # outside the box
-        bound += np.minimum(e.max(axis=0), 0.0)  # inside it
-        bound += offsets[subset]
-        rows, obstacles = np.nonzero(bound < query_m)
+        # the largest per-axis gap is at most the bound below (exactly so in floating point:
+        # sqrt(x * x) == x), so only the pairs it leaves under query_m need the bound itself
+        top = e.max(axis=0)
+        offset = offsets[subset]
+        rows, obstacles = np.nonzero(top + offset < query_m)
         best = query_m
         if len(rows):
-            bound = bound[rows, obstacles]
+            bound = np.sqrt(np.square(np.maximum(e[:, rows, obstacles], 0.0)).sum(axis=0))  # outside the box
+            bound += np.minimum(top[rows, obstacles], 0.0)  # inside it
+            bound += offset[rows, obstacles]
+            near = bound < query_m
+            rows, obstacles, bound = rows[near], obstacles[near], bound[near]
             if joint is None:
                 pin.updateGeometryPlacements(self.model, self.data, self.gmodel, self.gdata)
             for n in np.argsort(bound, kind="stable"):

@@ -52,6 +52,37 @@ def test_clearance_matches_pybullet_closest_points(scene):
     ch.close()
 
 
+def test_clearance_is_the_exhaustive_minimum_over_every_pair(scene):
+    """The bounds that spare Coal calls (per-axis gaps, then sphere-to-box; sphere-to-sphere for
+    the robot's own body) never drop a pair that matters: clearance() equals the minimum of
+    every checked pair's Coal distance (obstacles with their slack, the body with SELF_SLACK_M),
+    capped at the query."""
+    import pinocchio as pin
+
+    from control.checker import SELF_SLACK_M
+
+    est, ex, ch = _checker_for_cup_1(scene)
+    ch.target_slack_m = 0.015
+    kin = ex.kin
+    rng = np.random.default_rng(3)
+    near = 0
+    for k in range(120):
+        d = np.concatenate([rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.4, 0.4, 1), rng.uniform(kin.lower[3:], kin.upper[3:])])
+        with_target = k % 3 != 2
+        got = ch.clearance(d, query_m=0.05, with_target=with_target)
+        _forward_kinematics(ch, d)
+        pin.updateGeometryPlacements(ch.model, ch.data, ch.gmodel, ch.gdata)
+        slack = ch._slack(with_target)[0]
+        obstacles = [pin.computeDistance(ch.gmodel, ch.gdata, int(ch._pair[g, o])).min_distance - ch._margin[g] + slack[o]
+                     for g in range(len(ch._margin)) for o in range(len(ch.obstacles)) if ch._has_pair[g, o]]
+        body = [pin.computeDistance(ch.gmodel, ch.gdata, pair).min_distance - ch._margin[i] - ch._margin[j] + SELF_SLACK_M
+                for i, j, pair in ch._self_pairs]
+        assert got == pytest.approx(min([0.05, *obstacles, *body]), abs=2e-6)
+        near += got < 0.05
+    assert near >= 20  # the configurations do come near the table, the cups, the floor or the body
+    ch.close()
+
+
 def _checker_for_cup_1(scene):
     """The perceived cups of scene 1004, an executor and its checker set up for reaching cup 1."""
     est = estimate_cups(scene.reset(1004))
