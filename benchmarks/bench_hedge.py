@@ -73,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
             ep = run_episode(trial, i, mode, cfg, models, hooks=PlanningHooks(plans=[records.append]))
             ex_cfg = ExecutorConfig()
             # this process's planning work (seconds of the reference machine: load-independent)
-            ep["parent_plan_work_s"] = sum(r.collision_queries * ex_cfg.plan_query_cost_s + r.ik_iterations
-                                           * ex_cfg.plan_ik_iteration_cost_s for r in records)
+            ep["parent_plan_work_s"] = sum(r.collision_queries * ex_cfg.budget.query_cost_s + r.ik_iterations
+                                           * ex_cfg.budget.ik_iteration_cost_s for r in records)
             ep["parent_plans"] = [f"{r.stage} {r.cup} {r.affordance}{'' if r.success else ' (failed)'}" for r in records]
             episodes.append(ep)
             d = decisions(ep)

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from benchmarks.bench_estimators import BenchConfig, make_trials
-from control.config import ExecutorConfig
+from control.config import ExecutorConfig, MotionMargins
 from scenarios.config import PickupConfig
 from scenarios.episode import run_episode
 from scenarios.pickup import load_models
@@ -28,7 +28,7 @@ from scenarios.pickup import load_models
 def run_margin(files: list[Path], mode: str, margin: float, cfg: PickupConfig, models) -> list[dict]:
     from sim.recording import load_trial
 
-    ex_cfg = ExecutorConfig(velocity_margin=margin, acceleration_margin=margin)
+    ex_cfg = ExecutorConfig(motion=MotionMargins(velocity_margin=margin, acceleration_margin=margin))
     out = []
     for f in files:
         i = int(f.stem.split("_")[-1])  # (the trial's index in its seed: the channel's jitter seed)

@@ -44,7 +44,7 @@ def reach_of_trial(trial: dict, models, cfg) -> dict:
         start, targets = executor.current_dofs(), plan.reach_targets()
         checker = executor.reach_checker(percept.estimates, cup)
         ticks, _ = executor.reach.preview_clear(checker, start, None, None, targets, plan.blend_rad,
-                                                executor.cfg.min_plan_clearance_m)
+                                                executor.cfg.clearance.plan_m)
         return row | {"reach_s": ticks * CONTROL_DT_S, "straight_s": executor.reach.path_duration_s([start, targets[-1]]),
                       "vias": len(plan.dofs_via), "blend_rad": list(plan.blend_rad), "affordance": plan.affordance}
 

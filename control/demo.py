@@ -96,7 +96,7 @@ class VideoRecorder:
 
 
 def run(cfg: DemoConfig) -> dict:
-    from control.config import ExecutorConfig
+    from control.config import ExecutorConfig, HandConfig
     from control.executor import PickExecutor
     from sim.scene import SceneConfig, TableScene
 
@@ -108,7 +108,7 @@ def run(cfg: DemoConfig) -> dict:
             raise ValueError(f"--retarget-cup {cfg.retarget_cup}: the scene has cups 0..{len(scene.cups) - 1}")
         recorder = VideoRecorder(cfg.video) if cfg.video is not None else None
         try:
-            ex = PickExecutor(scene, config=ExecutorConfig(grasp_helper=cfg.grasp_helper))
+            ex = PickExecutor(scene, config=ExecutorConfig(hand=HandConfig(grasp_helper=cfg.grasp_helper)))
             report = ex.run(cfg.cup, cfg.affordance, retarget_at_s=cfg.retarget_at,
                             retarget_cup=cfg.retarget_cup, frame_callback=recorder, frame_every=8)
         finally:

@@ -47,14 +47,14 @@ class PickExecutor:
         self.cfg = config or ExecutorConfig()
         self.grasp_cfg = grasp_config or GraspConfig()
         self.base_cfg = base_config or BasePlacementConfig(table_front_x_m=scene.config.table_front_x_m)
-        self.limits = MotionLimits.from_kinematics(self.kin, self.cfg.velocity_margin, self.cfg.acceleration_margin)
+        self.limits = MotionLimits.from_kinematics(self.kin, self.cfg.motion.velocity_margin, self.cfg.motion.acceleration_margin)
         self.hooks = hooks or PlanningHooks()
         if hooks is not None:
             self.kin.solve_observers = hooks.ik_solves
-        self.library = library if library is not None else ViaLibrary.shipped(self.cfg.via_library_size)
+        self.library = library if library is not None else ViaLibrary.shipped(self.cfg.reach.via_library_size)
         self.reach = ReachPlanner(self.kin, self.limits, self.cfg, self.library)
         self.grasps = GraspSearch(self.kin, self.cfg, self.grasp_cfg, self.base_cfg, self.reach)
-        self.hand = Hand(scene, self.cfg)
+        self.hand = Hand(scene, self.cfg.hand)
         self._checker: ClearanceChecker | None = None
         self._checker_estimates = None
 
@@ -103,10 +103,10 @@ class PickExecutor:
 
     def reach_checker(self, estimates: list[CupEstimate | None], cup_index: int) -> ClearanceChecker:
         """The collision model set up for reaching cup ``cup_index``: keep
-        ``min_reach_clearance_m`` from everything, but only ``target_clearance_m`` from the target."""
+        ``ClearanceConfig.reach_m`` from everything, but only ``target_m`` from the target."""
         checker = self.checker_for(estimates)
         checker.set_target(cup_index)
-        checker.target_slack_m = max(0.0, self.cfg.min_reach_clearance_m - self.cfg.target_clearance_m)
+        checker.target_slack_m = max(0.0, self.cfg.clearance.reach_m - self.cfg.clearance.target_m)
         return checker
 
     def plan_pick(self, est: CupEstimate | None, affordance: str, start_dofs: np.ndarray, cup_index: int,
@@ -146,9 +146,9 @@ class PickExecutor:
     def plan_regrasp(self, plan: PickPlan, estimates: list[CupEstimate | None], cup_body: int) -> PickPlan | None:
         """After a wrap-grasp closed without a finger on the body: a new grasp from the old
         pre-grasp, for a handle placed where the fingers felt it (touch, not ground truth).
-        Approaches within ``regrasp_exclude_rad`` of the failed one are not tried again, nor
+        Approaches within ``RegraspConfig.exclude_rad`` of the failed one are not tried again, nor
         wraps with the felt handle in the fingers' way; with no other wrap reachable, the felt
-        handle is hooked instead (``regrasp_hook_felt_handle``)."""
+        handle is hooked instead (``RegraspConfig.hook_felt_handle``)."""
         est = estimates[plan.cup_index]
         if est is None:
             return None
@@ -160,8 +160,8 @@ class PickExecutor:
             if np.linalg.norm(d) > 1e-3:
                 u = d / np.linalg.norm(d)
                 # the touched point lies on the handle's tube, maybe where the arc meets the wall:
-                # the outer bar is taken at least felt_handle_min_reach_m out from the perceived wall
-                reach = max(float(np.linalg.norm(d)), est.radius_m + self.cfg.felt_handle_min_reach_m)
+                # the outer bar is taken at least RegraspConfig.felt_handle_min_reach_m out from the perceived wall
+                reach = max(float(np.linalg.norm(d)), est.radius_m + self.cfg.regrasp.felt_handle_min_reach_m)
                 centre = np.array([*(est.position_m[:2] + reach * u), c[2]])
                 hinted = dataclasses.replace(est, has_handle=True, handle_yaw_rad=float(np.arctan2(d[1], d[0])),
                                              handle_center_m=centre)
@@ -169,7 +169,7 @@ class PickExecutor:
         felt = hinted is not est
         new = self.plan_pick(hinted, "wrap", plan.dofs_pregrasp, plan.cup_index, new_estimates,
                              exclude_approach=[plan.grasp.approach_dir], skip_handle_in_the_way=felt)
-        if not new.success and felt and self.cfg.regrasp_hook_felt_handle:
+        if not new.success and felt and self.cfg.regrasp.hook_felt_handle:
             new = self.plan_pick(hinted, "handle", plan.dofs_pregrasp, plan.cup_index, new_estimates)
         return new if new.success else None
 
@@ -213,7 +213,7 @@ class PickExecutor:
         else:
             session.message = session.message or f"pick did not finish ({session.phase})"
         if session.phase == "held":
-            for _ in range(int(self.cfg.hold_s / CONTROL_DT_S)):
+            for _ in range(int(self.cfg.lift.hold_s / CONTROL_DT_S)):
                 session.tick()
                 lift.update(t_start)
         return self._finish(report, session, lift, t_start)
@@ -241,13 +241,13 @@ class PickExecutor:
             report["cup_touching_hand"] = touching
             report["finger_links_on_part"] = len(self.hand.fingers_on_part(body, plan.affordance)) if body is not None else 0
             report["grasp_used"] = plan.affordance
-            ok = session.phase == "held" and (z1 - lift.z0) >= self.cfg.lift_success_m and (touching or session.helper is not None)
+            ok = session.phase == "held" and (z1 - lift.z0) >= self.cfg.lift.success_m and (touching or session.helper is not None)
             report["success"] = bool(ok)
             if ok:
                 report["t_complete_s"] = sc.t_s - t_start
                 report["message"] = "picked"
             elif session.phase == "held":
-                report["message"] = (f"cup rose {100 * (z1 - lift.z0):.1f} cm (needs {100 * self.cfg.lift_success_m:.0f} "
+                report["message"] = (f"cup rose {100 * (z1 - lift.z0):.1f} cm (needs {100 * self.cfg.lift.success_m:.0f} "
                                      f"cm); fingers on the {plan.affordance} part: {report['finger_links_on_part']}")
         if not report["success"] and not report["message"]:
             report["message"] = session.message

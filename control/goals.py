@@ -32,7 +32,7 @@ class GoalPlanner:
         self.join_rest_plans = join_rest_plans
         self.replan_retargets = replan_retargets
         # the planning limit of a re-target's plan from the moving state (work-counted, as
-        # ExecutorConfig.max_plan_work_s): the join is there already, so only a short search is worth it
+        # PlanningBudget.max_work_s): the join is there already, so only a short search is worth it
         self.replan_work_s = replan_work_s
         self.rest_dofs = traj.position.copy()  # where the session started, at rest
         self.rest_plans: dict[tuple[int, str], PickPlan] = {}
@@ -41,7 +41,7 @@ class GoalPlanner:
         self._ahead: PlanAhead | None = None
         self.fallbacks = 0  # handle goals planned as wraps
         self.wrap_to_handle_fallbacks = 0  # wrap goals planned as handle hooks
-        self.wide_plans = 0  # rest plans found only by the wider search (ExecutorConfig.wide_search)
+        self.wide_plans = 0  # rest plans found only by the wider search (control.config.WideSearchConfig)
         self.n_plans = 0
         self.plan_wall_s = 0.0
         self.joined_plans = 0  # goals served by joining a rest plan's path
@@ -92,7 +92,7 @@ class GoalPlanner:
                 plan = hook
             else:
                 self._handle_unplannable[cup] = hook.message
-        if not plan.success and from_rest and est is not None and self.ex.cfg.wide_search:
+        if not plan.success and from_rest and est is not None and self.ex.cfg.wide.enabled:
             plan = self._wide(est, cup, affordance, start, plan)
         self.n_plans += 1
         self.plan_wall_s += time.perf_counter() - t0
@@ -203,7 +203,7 @@ class GoalPlanner:
         """``sp`` entered from ``pos`` (moving with ``v0``, ``a0``, or at rest) at its best clear corner."""
         ex = self.ex
         checker = ex.reach_checker(self.estimates, sp.cup_index)
-        m = ex.cfg.min_reach_clearance_m
+        m = ex.cfg.clearance.reach_m
         chain = [self.rest_dofs, *sp.reach_targets()]
         clear = [j for j in range(len(chain)) if checker.segment_free(pos, chain[j], m)]
         clear.sort(key=lambda j: ex.reach.path_duration_s([pos, *chain[j:]], v0, a0))
@@ -264,7 +264,7 @@ class GoalPlanner:
         ex = self.ex
         v0, a0 = self.preview_state()
         ticks, _ = ex.reach.preview_clear(ex.reach_checker(self.estimates, plan.cup_index), self.traj.position,
-                                          v0, a0, plan.reach_targets(), plan.blend_rad, ex.cfg.min_plan_clearance_m)
+                                          v0, a0, plan.reach_targets(), plan.blend_rad, ex.cfg.clearance.plan_m)
         return ticks
 
     def plan_for_goal(self, cup: int, affordance: str, beside_a_cup: bool, rest_grasp_only: bool = False) -> PickPlan:

@@ -65,16 +65,16 @@ class GraspSearch:
                   exclude_hooks: tuple[str, ...] = (), max_work_s: float | None = None,
                   polish_reach: bool = True, only_grasp: GraspPlan | None = None, wide: bool = False) -> PickPlan:
         """Grasp, base placement, IK and a collision-checked joint path for one cup, within
-        ``max_work_s`` of planning work (default and upper bound ``ExecutorConfig.max_plan_work_s``).
+        ``max_work_s`` of planning work (default and upper bound ``PlanningBudget.max_work_s``).
         ``checker``: the collision model set up for reaching this cup. ``polish_reach=False``: the
         vias are returned as found, without :meth:`ReachPlanner.polish` (which the caller may apply
         later: the same plan). ``only_grasp``: that grasp pose only (another plan's), from new bases
         and arm postures. ``wide``: only the placements of the wider grid the standard search does
-        not try (``ExecutorConfig.wide_search``), within ``wide_plan_work_s``."""
+        not try (``WideSearchConfig``), within its ``plan_work_s``."""
         t_plan0 = time.perf_counter()
-        work_limit_s = self.cfg.max_plan_work_s if max_work_s is None else min(max_work_s, self.cfg.max_plan_work_s)
+        work_limit_s = self.cfg.budget.max_work_s if max_work_s is None else min(max_work_s, self.cfg.budget.max_work_s)
         if wide:
-            work_limit_s = self.cfg.wide_plan_work_s if max_work_s is None else min(max_work_s, self.cfg.wide_plan_work_s)
+            work_limit_s = self.cfg.wide.plan_work_s if max_work_s is None else min(max_work_s, self.cfg.wide.plan_work_s)
         if affordance not in AFFORDANCES:
             return PickPlan(False, f"affordance must be one of {AFFORDANCES}", cup_index, affordance)
         if est is None:
@@ -101,7 +101,7 @@ class GraspSearch:
                     exclude_hooks) -> list[GraspPlan]:
         cands = grasp_candidates(est, affordance, start[:2], self.grasp_cfg, others=estimates)
         if exclude_approach:  # approaches that already failed (see PickExecutor.plan_regrasp)
-            cos = np.cos(self.cfg.regrasp_exclude_rad)
+            cos = np.cos(self.cfg.regrasp.exclude_rad)
             cands = [g for g in cands if all(float(g.approach_dir @ np.asarray(a)) < cos for a in exclude_approach)]
         if skip_handle_in_the_way and affordance == "wrap":  # (the handle was felt or failed)
             cands = [g for g in cands if not handle_in_the_way(est, g, start[:2])]
@@ -114,20 +114,20 @@ class GraspSearch:
         x_max = bc.table_front_x_m - bc.base_radius_m - bc.table_margin_m
         grid = [b for b in base_candidates(est.position_m[:2], start[:3], bc) if not np.allclose(b, start[:3])]
         if affordance == "handle":  # a handle the arm cannot come to from nearby is left (fall back to wrap)
-            grid = grid[:cfg.handle_grid_bases]
-        free = grid[:cfg.handle_torso_free_bases] if affordance == "handle" else grid
+            grid = grid[:cfg.search.handle_grid_bases]
+        free = grid[:cfg.search.handle_torso_free_bases] if affordance == "handle" else grid
         if wide:
-            wide_bc = dataclasses.replace(bc, lateral_offsets_m=cfg.wide_lateral_offsets_m,
-                                          yaw_offsets_rad=cfg.wide_yaw_offsets_rad)
+            wide_bc = dataclasses.replace(bc, lateral_offsets_m=cfg.wide.lateral_offsets_m,
+                                          yaw_offsets_rad=cfg.wide.yaw_offsets_rad)
             every = [b for b in base_candidates(est.position_m[:2], start[:3], wide_bc) if not np.allclose(b, start[:3])]
             kept = [b for b in every if not _among(b, grid)]
-            return [(kept, cfg.keep_torso)] + ([([b for b in every if not _among(b, free)], False)]
-                                               if cfg.keep_torso else [])
+            return [(kept, cfg.search.keep_torso)] + ([([b for b in every if not _among(b, free)], False)]
+                                               if cfg.search.keep_torso else [])
         tiers = []
         if start[0] <= x_max + 1e-9:
-            tiers.append(([start[:3].copy()], cfg.keep_torso))
-        tiers.append((grid, cfg.keep_torso))
-        if cfg.keep_torso:
+            tiers.append(([start[:3].copy()], cfg.search.keep_torso))
+        tiers.append((grid, cfg.search.keep_torso))
+        if cfg.search.keep_torso:
             tiers.append(([start[:3].copy()] + free if start[0] <= x_max + 1e-9 else free, False))
         return tiers
 
@@ -140,12 +140,12 @@ class GraspSearch:
         rest = [g for g in cands if g not in clean]
         stages = [(clean, tiers)]
         if affordance == "handle":
-            late_rad = self.cfg.handle_late_yaw_offset_rad
+            late_rad = self.cfg.search.handle_late_yaw_offset_rad
             late = [g for g in cands if abs(g.yaw_offset_rad) > late_rad]
             first = [g for g in cands if abs(g.yaw_offset_rad) <= late_rad]
             stages = [(first, tiers)] + ([(late, tiers)] if late else [])
         if rest:  # near bases for the clean grasps, then for the others, then the far bases
-            k = self.cfg.preferred_grid_bases
+            k = self.cfg.search.preferred_grid_bases
             near = [(b if len(b) == 1 else b[:k], t) for b, t in tiers]
             far = [(b[k:], t) for b, t in tiers if len(b) > 1]
             stages = [(clean, near), (rest, near), (clean, far), (rest, far)]
@@ -167,19 +167,19 @@ class _Search:
         self._hand_blocked: dict[int, bool] = {}
         self.causes: collections.Counter = collections.Counter()  # (grasp, base) attempts per CAUSES key
         self.blocked: list[GraspPlan] = []  # grasps whose hand or forearm touches an obstacle wherever the base is
-        m = owner.cfg.min_plan_clearance_m
+        m = owner.cfg.clearance.plan_m
         self.m = m
 
     def work_s(self) -> float:
         """This plan's work so far, in seconds of the reference machine (machine-independent)."""
         cfg = self.o.cfg
-        return ((self.checker.n_queries - self.work0[0]) * cfg.plan_query_cost_s
-                + (self.o.kin.n_iterations - self.work0[1]) * cfg.plan_ik_iteration_cost_s)
+        return ((self.checker.n_queries - self.work0[0]) * cfg.budget.query_cost_s
+                + (self.o.kin.n_iterations - self.work0[1]) * cfg.budget.ik_iteration_cost_s)
 
     def accept(self, sols) -> bool:
         d_grasp, d_pre, d_lift = sols
         c, m = self.checker, self.m
-        return (c.clearance(d_pre) >= self.o.cfg.min_reach_clearance_m
+        return (c.clearance(d_pre) >= self.o.cfg.clearance.reach_m
                 and c.segment_free(d_pre, d_grasp, m, with_target=False)
                 and c.segment_free(d_grasp, d_lift, m, with_target=False))
 
@@ -196,18 +196,18 @@ class _Search:
         return self._hand_blocked[id(g)]
 
     def out_of_limits(self) -> bool:
-        return self.work_s() > self.work_limit_s or time.perf_counter() - self.t_plan0 > self.o.cfg.max_plan_wall_s
+        return self.work_s() > self.work_limit_s or time.perf_counter() - self.t_plan0 > self.o.cfg.budget.max_wall_s
 
     def pruned(self, g: GraspPlan, base: np.ndarray) -> bool:
         """``g`` cannot be reached from ``base`` (too far, or the wrist beyond the cup)."""
         cfg = self.o.cfg
-        if np.linalg.norm(g.grasp_pose.translation[:2] - base[:2]) > cfg.max_reach_m:
+        if np.linalg.norm(g.grasp_pose.translation[:2] - base[:2]) > cfg.search.max_reach_m:
             self.causes["beyond_reach"] += 1
             self.msg = self.msg or (f"target at {np.round(g.grasp_pose.translation, 3).tolist()} unreachable: "
-                                    f"out of reach (> {cfg.max_reach_m} m from the base placements)")
+                                    f"out of reach (> {cfg.search.max_reach_m} m from the base placements)")
             return True
         to_base = base[:2] - g.grasp_pose.translation[:2]
-        min_cos = cfg.handle_min_forearm_cos if g.affordance == "handle" else cfg.wrap_min_forearm_cos
+        min_cos = cfg.search.handle_min_forearm_cos if g.affordance == "handle" else cfg.search.wrap_min_forearm_cos
         if -g.grasp_pose.rotation[:2, 0] @ to_base < min_cos * np.linalg.norm(to_base):
             self.causes["wrist_beyond_cup"] += 1
             self.msg = self.msg or (f"every {g.affordance} grasp would need the wrist beyond the cup "
@@ -260,7 +260,7 @@ class _Search:
         rp = place_base(o.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], o.base_cfg,
                         start_xyyaw=start[:3], accept=self.accept, accept_first=self.grasp_clear, bases=[base],
                         torso_m=float(start[3]) if keep_torso else None,
-                        seeds=seeds if single_base else seeds[:o.cfg.grid_seeds])
+                        seeds=seeds if single_base else seeds[:o.cfg.search.grid_seeds])
         o.ik_calls += rp.ik_calls
         if not rp.success:
             self.causes["arm_blocked" if "rejected" in rp.message else
@@ -272,7 +272,7 @@ class _Search:
         d_grasp, d_pre, d_lift = (d.copy() for d in rp.dofs)
         for d in (d_grasp, d_pre, d_lift):  # keep the yaw targets on the branch of the current yaw
             d[2] = start[2] + np.arctan2(np.sin(d[2] - start[2]), np.cos(d[2] - start[2]))
-        via = o.reach.via_path(self.checker, g, start, d_pre, o.cfg.min_reach_clearance_m)
+        via = o.reach.via_path(self.checker, g, start, d_pre, o.cfg.clearance.reach_m)
         if via is None:
             self.causes["no_path"] += 1
             self.msg = "no collision-free joint path to the pre-grasp found (direct, raised via, RRT-Connect)"
@@ -282,8 +282,8 @@ class _Search:
         reach_s = o.reach.path_duration_s([start, *via, d_pre])
         if self.slow is not None and self.slow[0] < reach_s:
             reach_s, plan = self.slow
-        if self.affordance == "wrap" and self.n_slow < o.cfg.slow_reach_more_candidates \
-                and reach_s > o.reach.path_duration_s([start, d_pre]) + o.cfg.library_rrt_extra_s:
+        if self.affordance == "wrap" and self.n_slow < o.cfg.search.slow_reach_more_candidates \
+                and reach_s > o.reach.path_duration_s([start, d_pre]) + o.cfg.reach.library_rrt_extra_s:
             self.slow, self.n_slow = (reach_s, plan), self.n_slow + 1
             return None
         return plan

@@ -13,7 +13,7 @@ from types import MappingProxyType
 import numpy as np
 import pybullet as p
 
-from control.config import ExecutorConfig
+from control.config import HandConfig
 from control.motion import CONTROL_DT_S
 from control.perception import CupEstimate
 
@@ -23,7 +23,7 @@ PART_LINK = MappingProxyType({"handle": 1, "wrap": -1})  # cup multibody link of
 class Hand:
     """The finger joints and links of ``robot`` (a :class:`sim.robot.Tiago`) in ``scene``."""
 
-    def __init__(self, scene, cfg: ExecutorConfig):
+    def __init__(self, scene, cfg: HandConfig):
         r = scene.robot
         self.scene, self.robot, self.client, self.cfg = scene, r, scene.client, cfg
         self.finger_names = list(r.hand_joint_names)
@@ -69,7 +69,7 @@ class Hand:
             if self._joint_finger[n] in touching:
                 self._last_touch[n] = self._close_tick
             elif self._close_tick - self._last_touch.setdefault(n, self._close_tick) > slip_ticks:
-                rate = (self.finger_closed[n] - self.finger_open[n]) * CONTROL_DT_S / self.cfg.hand_close_s
+                rate = (self.finger_closed[n] - self.finger_open[n]) * CONTROL_DT_S / self.cfg.close_s
                 self._held[n] = min(self.finger_closed[n], self._held[n] + rate)
         out = {}
         for n in self.finger_names:

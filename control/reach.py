@@ -59,12 +59,12 @@ class ReachPlanner:
         Returns (the reach's duration in control ticks, 0 if not even stopping at every via
         stays clear from this motion state; the blends). Each via gets what its own corner
         allows (one blend for all lost ~0.1-0.5 s per reach where one corner was tight)."""
-        levels = (*self.cfg.blend_candidates_rad, 0.0)
+        levels = (*self.cfg.reach.blend_candidates_rad, 0.0)
         step = [0] * (len(targets) - 1)
         while True:
             blends = tuple(levels[k] for k in step)
             ticks, passing = self.preview_clear(checker, start, velocity, acceleration, targets, blends,
-                                                 self.cfg.min_plan_clearance_m)
+                                                 self.cfg.clearance.plan_m)
             if ticks or passing is None or step[passing] == len(levels) - 1:
                 return ticks, (blends if ticks else tuple(0.0 for _ in step))
             step[passing] += 1
@@ -91,10 +91,10 @@ class ReachPlanner:
     def _preview_ticks(self, start, velocity, acceleration, targets, blend: float | None = None) -> float:
         """Control ticks of the reach through ``targets`` as it would be executed with every via
         at ``blend`` (default: the largest blend), without clearance checks (no queries); inf if
-        Ruckig cannot run it. Stepped at ``straighten_preview_dt_s`` (it only ranks candidates:
+        Ruckig cannot run it. Stepped at ``StraightenConfig.preview_dt_s`` (it only ranks candidates:
         the path that is used is previewed at the control rate)."""
-        blend = self.cfg.blend_rad if blend is None else blend
-        dt = self.cfg.straighten_preview_dt_s
+        blend = self.cfg.reach.blend_rad if blend is None else blend
+        dt = self.cfg.straighten.preview_dt_s
         try:
             ticks, _ = self.preview_clear(None, start, velocity, acceleration, targets,
                                            tuple([blend] * (len(targets) - 1)), 0.0, dt_s=dt)
@@ -105,33 +105,33 @@ class ReachPlanner:
     def _straighten_reach(self, checker: ClearanceChecker, start, velocity, acceleration,
                           vias: list[np.ndarray], d_pre: np.ndarray) -> list[np.ndarray]:
         """Local optimisation of a reach path's vias (start and pre-grasp kept): each dof that
-        travels more than it has to (by ``straighten_min_excess``; most excess first), then the
-        base as a group, is moved ``straighten_fractions`` of the way toward its monotone
+        travels more than it has to (by ``StraightenConfig.min_excess``; most excess first), then the
+        base as a group, is moved ``fractions`` of the way toward its monotone
         start -> goal profile (:func:`control.motion.straighten_dofs`); a change is kept when the
         unchecked preview (:meth:`_preview_ticks`) gets shorter and every changed segment clears
-        ``min_reach_clearance_m`` (:meth:`_segments_free`); up to ``straighten_passes`` rounds
-        (another only after one that changed something). At most ``straighten_max_queries``
+        ``ClearanceConfig.reach_m`` (:meth:`_segments_free`); up to ``passes`` rounds
+        (another only after one that changed something). At most ``max_queries``
         clearance queries (a hard bound: the candidate being checked when they are used up is
         rejected). Returns ``vias`` itself when nothing was changed. New values lie between old ones and the straight profile's, so
         within the joint limits."""
         cfg = self.cfg
-        if not vias or cfg.straighten_max_queries <= 0:
+        if not vias or cfg.straighten.max_queries <= 0:
             return vias
-        m = cfg.min_reach_clearance_m
+        m = cfg.clearance.reach_m
         q0 = checker.n_queries
         path = [np.asarray(start, float), *vias, np.asarray(d_pre, float)]
         best = self._preview_ticks(start, velocity, acceleration, path[1:])
         changed = False
-        for _ in range(cfg.straighten_passes):
+        for _ in range(cfg.straighten.passes):
             a = np.asarray(path)
             excess = np.abs(np.diff(a, axis=0)).sum(axis=0) - np.abs(a[-1] - a[0])  # travel beyond |goal - start|
-            groups = [[int(d)] for d in 3 + np.argsort(-excess[3:], kind="stable") if excess[d] > cfg.straighten_min_excess]
+            groups = [[int(d)] for d in 3 + np.argsort(-excess[3:], kind="stable") if excess[d] > cfg.straighten.min_excess]
             if np.any(np.abs(a[-1, :3] - a[0, :3]) > 1e-6):
                 groups.append([0, 1, 2])  # the base: its travel spread over the reach
-            moves = [(dofs, f) for dofs in groups for f in cfg.straighten_fractions]
+            moves = [(dofs, f) for dofs in groups for f in cfg.straighten.fractions]
             improved = False
             for dofs, f in moves:
-                if checker.n_queries - q0 >= cfg.straighten_max_queries:
+                if checker.n_queries - q0 >= cfg.straighten.max_queries:
                     return path[1:-1] if changed else vias
                 cand = straighten_dofs(path, dofs, f)
                 segments = [(c0, c1) for c0, c1, p0, p1 in zip(cand[:-1], cand[1:], path[:-1], path[1:])
@@ -139,7 +139,7 @@ class ReachPlanner:
                 t = self._preview_ticks(start, velocity, acceleration, cand[1:])
                 if not t < best - 1:
                     continue
-                if self._segments_free(checker, segments, m, q0 + cfg.straighten_max_queries,
+                if self._segments_free(checker, segments, m, q0 + cfg.straighten.max_queries,
                                        known_clear=(path[0], path[-1])):
                     path, best, changed, improved = cand, t, True, True
             if not improved:
@@ -175,7 +175,7 @@ class ReachPlanner:
                        blend_rad: tuple[float, ...], m: float, dt_s: float = CONTROL_DT_S) -> tuple[int, int | None]:
         """Run the reach as it will be executed (same Ruckig loop, via target k switched
         ``blend_rad[k]`` early) and check the clearance wherever it leaves the checked straight
-        segments (every ``blend_check_every`` ticks). Returns (the reach's duration in control
+        segments (every ``ReachConfig.blend_check_every`` ticks). Returns (the reach's duration in control
         ticks if it stays clear, else 0; the via whose blend was being passed where it did not,
         None when none was: a curve from the start's motion). ``checker`` None: no checks
         (the duration only). ``dt_s``: the update loop's step (ticks counted in it)."""
@@ -190,7 +190,7 @@ class ReachPlanner:
         for _ in range(int(3 * self.cfg.max_phase_s / dt_s)):
             s = traj.step()
             k += 1
-            if checker is not None and traj.mode == "free" and k % self.cfg.blend_check_every == 0 and checker.clearance(
+            if checker is not None and traj.mode == "free" and k % self.cfg.reach.blend_check_every == 0 and checker.clearance(
                     s.position, query_m=m + 0.01) < m:
                 return 0, passing
             if queue and blend_due(traj, blend_rad[current]):
@@ -209,7 +209,7 @@ class ReachPlanner:
         pre-grasp clears the known obstacles by ``m``; ``[]`` when the direct segment is clear.
 
         Cheapest first: the direct segment; then one via configuration, the pre-grasp raised
-        by ``via_raise_m`` (same base, IK from the pre-grasp: the hand comes down onto the
+        by ``ReachConfig.via_raise_m`` (same base, IK from the pre-grasp: the hand comes down onto the
         pre-grasp from above the cups); only then RRT-Connect with random shortcutting
         (seeded, reproducible) as the fallback."""
         self.stats["direct_checks"] += 1
@@ -224,7 +224,7 @@ class ReachPlanner:
             out[:3] = d[:3]
             return out
 
-        ups = [raised(d_pre, g.pregrasp_pose, dz) for dz in self.cfg.via_raise_m]
+        ups = [raised(d_pre, g.pregrasp_pose, dz) for dz in self.cfg.reach.via_raise_m]
         ups = [u for u in ups if u is not None and checker.segment_free(u, d_pre, m)]
         for up in ups:  # one via: above the pre-grasp
             if checker.segment_free(start, up, m):
@@ -233,7 +233,7 @@ class ReachPlanner:
         if ups:  # two vias: the start posture's hand lifted (base moved to the goal), then above the pre-grasp
             s_base = start.copy()
             s_base[:3] = d_pre[:3]
-            for dz in self.cfg.via_raise_m:
+            for dz in self.cfg.reach.via_raise_m:
                 lift0 = raised(s_base, self.kin.hand_pose(s_base), dz)
                 if lift0 is None or not checker.segment_free(start, lift0, m):
                     continue
@@ -261,7 +261,7 @@ class ReachPlanner:
                     if t < best_s:
                         best, best_s = path[1:-1], t
                     break
-        if best is not None and best_s <= self.path_duration_s([start, d_pre]) + self.cfg.library_rrt_extra_s:
+        if best is not None and best_s <= self.path_duration_s([start, d_pre]) + self.cfg.reach.library_rrt_extra_s:
             self.stats["library_paths"] += 1
             return best
         rrt = self._rrt_via(checker, start, d_pre, m)
@@ -286,13 +286,13 @@ class ReachPlanner:
             def free(a, b):
                 return checker.segment_free(a, b, m, resolution=resolution)
 
-            return rrt_connect(start, d_pre, free, lo, hi, np.random.default_rng(self.cfg.planner_seed),
-                               max_iterations=self.cfg.planner_iterations, step=0.5)
+            return rrt_connect(start, d_pre, free, lo, hi, np.random.default_rng(self.cfg.reach.rrt_seed),
+                               max_iterations=self.cfg.reach.rrt_iterations, step=0.5)
 
         def fine_ok(path) -> bool:  # every segment re-checked with samples <= 0.015 rad apart
             return all(checker.segment_free(a, b, m, resolution=0.015) for a, b in zip(path[:-1], path[1:]))
 
-        path = planner(self.cfg.rrt_resolution)
+        path = planner(self.cfg.reach.rrt_resolution)
         if path is not None and not fine_ok(path):
             path = planner(0.04)
             if path is not None and not fine_ok(path):

@@ -345,14 +345,14 @@ class PickSession:
 
     def _tick_close(self) -> None:
         ex = self.ex
-        n_close = max(1, int(ex.cfg.hand_close_s / CONTROL_DT_S))
+        n_close = max(1, int(ex.cfg.hand.close_s / CONTROL_DT_S))
         self._close_ticks += 1
         cup_body = ex.hand.cup_body_near(self.estimates[self.plan.cup_index])
         self.fingers = ex.hand.close_fingers(min(1.0, self._close_ticks / n_close), cup_body)
-        if self._close_ticks < n_close + int(ex.cfg.hand_settle_s / CONTROL_DT_S):
+        if self._close_ticks < n_close + int(ex.cfg.hand.settle_s / CONTROL_DT_S):
             return
         self._try_attach()
-        if self.helper is None and self.plan.affordance == "wrap" and self.regrasps < ex.cfg.max_regrasps:
+        if self.helper is None and self.plan.affordance == "wrap" and self.regrasps < ex.cfg.regrasp.max_regrasps:
             t0 = time.perf_counter()
             new = ex.plan_regrasp(self.plan, self.estimates, cup_body)
             self.goals.plan_wall_s += time.perf_counter() - t0
@@ -364,7 +364,7 @@ class PickSession:
         self.phase = "lift"
 
     def _tick_regrasp(self, s) -> None:
-        n_open = max(1, int(self.ex.cfg.hand_open_s / CONTROL_DT_S))
+        n_open = max(1, int(self.ex.cfg.hand.open_s / CONTROL_DT_S))
         self._open_ticks += 1
         self.fingers = self.ex.hand.opening(self._closed_refs, min(1.0, self._open_ticks / n_open))
         if s.finished and self._open_ticks >= n_open:
@@ -374,7 +374,7 @@ class PickSession:
     def _tick_lift(self, s) -> None:
         self._try_attach()
         if s.finished and self.helper is None and self.plan.affordance == "handle" \
-                and self.regrasps < self.ex.cfg.max_regrasps:
+                and self.regrasps < self.ex.cfg.regrasp.max_regrasps:
             new = self._plan_after_empty_hook()
             if new is not None and new.success:
                 self.goals.fallbacks += new.affordance == "wrap"
@@ -402,12 +402,12 @@ class PickSession:
         by contact, the one nearest the perceived position if several are touched: if perception
         was wrong, that is the wrong cup, and the scenario's ground-truth check counts it)."""
         ex = self.ex
-        if not ex.cfg.grasp_helper or self.helper is not None or self.plan is None:
+        if not ex.cfg.hand.grasp_helper or self.helper is not None or self.plan is None:
             return
         est = self.estimates[self.plan.cup_index]
         touched = [(float(np.linalg.norm(cup.position_m[:2] - est.position_m[:2])), cup.body_id)
                    for cup in ex.scene.cups
-                   if len(ex.hand.fingers_on_part(cup.body_id, self.plan.affordance)) >= ex.cfg.min_finger_contacts]
+                   if len(ex.hand.fingers_on_part(cup.body_id, self.plan.affordance)) >= ex.cfg.hand.min_finger_contacts]
         if touched:
             self.helper = ex.hand.attach(min(touched)[1])
 

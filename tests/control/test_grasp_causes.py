@@ -53,6 +53,6 @@ def test_the_wide_search_tries_only_the_placements_the_standard_grid_left_out(se
     wide = ex.grasps._tiers(est[0], "handle", start, wide=True)
     assert [keep for _, keep in wide] == [True, False]
     kept = wide[0][0]
-    assert kept and not any(np.allclose(b, s) for b in kept for s in std[:1 + ex.cfg.handle_grid_bases])
-    assert max(abs(b[1] - est[0].position_m[1]) for b in kept) == pytest.approx(max(ex.cfg.wide_lateral_offsets_m))
-    assert dataclasses.replace(ex.cfg).wide_search
+    assert kept and not any(np.allclose(b, s) for b in kept for s in std[:1 + ex.cfg.search.handle_grid_bases])
+    assert max(abs(b[1] - est[0].position_m[1]) for b in kept) == pytest.approx(max(ex.cfg.wide.lateral_offsets_m))
+    assert dataclasses.replace(ex.cfg).wide.enabled

@@ -1,5 +1,5 @@
 """Plans inside the hardware limits with a margin (issue 26): Ruckig plans the torso and arm at
-``ExecutorConfig.velocity_margin`` / ``acceleration_margin`` of their URDF / documented limits,
+``MotionMargins.velocity_margin`` / ``acceleration_margin`` of their URDF / documented limits,
 every executed reference stays there, the motors follow, and the monitor counts a reference
 that breaks the margin."""
 
@@ -18,10 +18,10 @@ TOL = 1e-6
 
 def test_the_limits_carry_the_margin_on_the_motor_dofs_only(kin):
     cfg = ExecutorConfig()
-    assert 0.9 <= cfg.velocity_margin < 1.0 and 0.9 <= cfg.acceleration_margin < 1.0
-    L = MotionLimits.from_kinematics(kin, cfg.velocity_margin, cfg.acceleration_margin)
-    np.testing.assert_allclose(L.max_velocity[MOTOR_DOFS], cfg.velocity_margin * kin.max_velocity[MOTOR_DOFS])
-    np.testing.assert_allclose(L.max_acceleration[MOTOR_DOFS], cfg.acceleration_margin * kin.max_acceleration[MOTOR_DOFS])
+    assert 0.9 <= cfg.motion.velocity_margin < 1.0 and 0.9 <= cfg.motion.acceleration_margin < 1.0
+    L = MotionLimits.from_kinematics(kin, cfg.motion.velocity_margin, cfg.motion.acceleration_margin)
+    np.testing.assert_allclose(L.max_velocity[MOTOR_DOFS], cfg.motion.velocity_margin * kin.max_velocity[MOTOR_DOFS])
+    np.testing.assert_allclose(L.max_acceleration[MOTOR_DOFS], cfg.motion.acceleration_margin * kin.max_acceleration[MOTOR_DOFS])
     np.testing.assert_array_equal(L.max_velocity[:3], kin.max_velocity[:3])  # the base: kinematic, unchanged
     np.testing.assert_array_equal(L.max_jerk, kin.max_jerk)
     with pytest.raises(ValueError, match="velocity_margin"):
@@ -30,7 +30,7 @@ def test_the_limits_carry_the_margin_on_the_motor_dofs_only(kin):
 
 def test_a_rest_to_rest_plan_stays_inside_the_margin_sample_by_sample(kin):
     cfg = ExecutorConfig()
-    L = MotionLimits.from_kinematics(kin, cfg.velocity_margin, cfg.acceleration_margin)
+    L = MotionLimits.from_kinematics(kin, cfg.motion.velocity_margin, cfg.motion.acceleration_margin)
     start = kin.lower + 0.3 * (kin.upper - kin.lower)
     goal = start.copy()
     goal[4:] = kin.lower[4:] + 0.7 * (kin.upper[4:] - kin.lower[4:])  # the arm only (the base and torso stay)
@@ -40,8 +40,8 @@ def test_a_rest_to_rest_plan_stays_inside_the_margin_sample_by_sample(kin):
         _, v, a = tr.sample(t)
         vmax = max(vmax, float(np.max(np.abs(v[MOTOR_DOFS]) / kin.max_velocity[MOTOR_DOFS])))
         acc_max = max(acc_max, float(np.max(np.abs(a[MOTOR_DOFS]) / kin.max_acceleration[MOTOR_DOFS])))
-    assert vmax <= cfg.velocity_margin + TOL and acc_max <= cfg.acceleration_margin + TOL
-    assert vmax > cfg.velocity_margin - 0.02  # the plan uses what the margin leaves (a long move cruises)
+    assert vmax <= cfg.motion.velocity_margin + TOL and acc_max <= cfg.motion.acceleration_margin + TOL
+    assert vmax > cfg.motion.velocity_margin - 0.02  # the plan uses what the margin leaves (a long move cruises)
     slower = plan(MotionLimits.from_kinematics(kin), start, goal)
     assert tr.duration_s > slower.duration_s  # the margin costs time
 
@@ -68,8 +68,8 @@ def test_an_executed_pick_keeps_every_reference_inside_the_margin_and_the_motors
     v = np.array([s[0] for s in samples])[:, MOTOR_DOFS]
     a = np.array([s[1] for s in samples])[:, MOTOR_DOFS]
     kin, cfg = ex.kin, ex.cfg
-    assert np.all(np.abs(v) <= cfg.velocity_margin * kin.max_velocity[MOTOR_DOFS] * (1 + TOL) + TOL)
-    assert np.all(np.abs(a) <= cfg.acceleration_margin * kin.max_acceleration[MOTOR_DOFS] * (1 + TOL) + TOL)
+    assert np.all(np.abs(v) <= cfg.motion.velocity_margin * kin.max_velocity[MOTOR_DOFS] * (1 + TOL) + TOL)
+    assert np.all(np.abs(a) <= cfg.motion.acceleration_margin * kin.max_acceleration[MOTOR_DOFS] * (1 + TOL) + TOL)
     s = r["safety"]
     assert (s["limit_violations"], s["collisions"]) == (0, 0), s["events"]
     assert s["max_velocity_ratio"] < 1.0 and s["max_tracking_error_rad"] < 0.1

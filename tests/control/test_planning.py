@@ -249,15 +249,15 @@ def test_excluded_approach_is_not_planned_again(scene):
     first = ex.plan_pick(est[1], "wrap", start, 1, est)
     assert first.success
     again = ex.plan_pick(est[1], "wrap", start, 1, est, exclude_approach=[first.grasp.approach_dir])
-    assert again.success  # this cup has another reachable approach, at least regrasp_exclude_rad away
+    assert again.success  # this cup has another reachable approach, at least RegraspConfig.exclude_rad away
     cos = float(again.grasp.approach_dir @ first.grasp.approach_dir)
-    assert cos < np.cos(ex.cfg.regrasp_exclude_rad) + 1e-9
+    assert cos < np.cos(ex.cfg.regrasp.exclude_rad) + 1e-9
     every = [g.approach_dir for g in [first.grasp, again.grasp]]
     for _ in range(40):  # excluding each found approach in turn runs out of approaches: a clear failure
         last = ex.plan_pick(est[1], "wrap", start, 1, est, exclude_approach=every)
         if not last.success:
             break
-        assert all(float(last.grasp.approach_dir @ a) < np.cos(ex.cfg.regrasp_exclude_rad) + 1e-9 for a in every)
+        assert all(float(last.grasp.approach_dir @ a) < np.cos(ex.cfg.regrasp.exclude_rad) + 1e-9 for a in every)
         every.append(last.grasp.approach_dir)
     assert not last.success and "no reachable" in last.message
 
@@ -289,10 +289,10 @@ def test_a_held_finger_whose_contact_is_gone_closes_on(scene):
     for _ in range(slip + 1):
         refs = hand.close_fingers(1.0, None)
     assert refs[name] == pytest.approx(0.1)
-    rate = (hand.finger_closed[name] - hand.finger_open[name]) * CONTROL_DT_S / hand.cfg.hand_close_s
+    rate = (hand.finger_closed[name] - hand.finger_open[name]) * CONTROL_DT_S / hand.cfg.close_s
     refs = hand.close_fingers(1.0, None)
     assert refs[name] == pytest.approx(0.1 + rate)
-    for _ in range(int(2 * hand.cfg.hand_close_s / CONTROL_DT_S)):
+    for _ in range(int(2 * hand.cfg.close_s / CONTROL_DT_S)):
         refs = hand.close_fingers(0.8, None)
     goal = 0.2 * hand.finger_open[name] + 0.8 * hand.finger_closed[name]
     assert refs[name] == pytest.approx(goal)

@@ -114,16 +114,16 @@ def test_each_via_gets_its_own_blend_and_the_previewed_reach_stays_clear(scene):
     plan = session.rest_plan(1, "wrap")
     assert plan.success and len(plan.blend_rad) == len(plan.dofs_via) >= 1
     ex = session.ex
-    levels = (*ex.cfg.blend_candidates_rad, 0.0)
+    levels = (*ex.cfg.reach.blend_candidates_rad, 0.0)
     assert all(b in levels for b in plan.blend_rad)
     checker = ex.reach_checker(est, 1)
     start, targets = session.goals.rest_dofs, plan.reach_targets()
-    ticks, _ = ex.reach.preview_clear(checker, start, None, None, targets, plan.blend_rad, ex.cfg.min_plan_clearance_m)
+    ticks, _ = ex.reach.preview_clear(checker, start, None, None, targets, plan.blend_rad, ex.cfg.clearance.plan_m)
     assert ticks > 0
     # no slower than one blend for every via (the largest that stays clear)
     for b in levels:
         uniform, _ = ex.reach.preview_clear(checker, start, None, None, targets, (b,) * len(plan.dofs_via),
-                                            ex.cfg.min_plan_clearance_m)
+                                            ex.cfg.clearance.plan_m)
         if uniform or b == 0.0:
             assert ticks <= uniform
             break
@@ -144,11 +144,11 @@ def test_the_planning_limit_counts_work_so_the_same_scene_plans_the_same(scene):
     assert first[0].success and second[0].success
     assert first[1:] == second[1:] and first[1] > 0 and first[2] > 0  # deterministic work counters
     np.testing.assert_allclose(first[0].dofs_pregrasp, second[0].dofs_pregrasp)
-    ex.cfg.max_plan_work_s = -1.0  # no budget at all: a clear failure, whatever the wall clock says
+    ex.cfg.budget.max_work_s = -1.0  # no budget at all: a clear failure, whatever the wall clock says
     try:
         plan, _, _ = work_of_a_plan()
     finally:
-        ex.cfg.max_plan_work_s = 15.0
+        ex.cfg.budget.max_work_s = 15.0
     assert not plan.success and "planning limit" in plan.message
 
 
@@ -157,20 +157,20 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
     them must keep every segment clear (checked here more finely than the planner samples),
     every via within the joint limits, the work within its query bound, and the previewed
     execution clear and shorter -- and plan_pick must use it."""
-    from control.config import ExecutorConfig
+    from control.config import ExecutorConfig, StraightenConfig
 
     est = estimate_cups(scene.reset(1002))
-    ex = PickExecutor(scene, config=ExecutorConfig(straighten_max_queries=0))
+    ex = PickExecutor(scene, config=ExecutorConfig(straighten=StraightenConfig(max_queries=0)))
     start = ex.current_dofs()
     found = ex.plan_pick(est[1], "wrap", start, 1, est)
     assert found.success and found.dofs_via
-    ex.cfg.straighten_max_queries = budget = 300
+    ex.cfg.straighten.max_queries = budget = 300
     checker = ex.reach_checker(est, 1)
     q0 = checker.n_queries
     vias = ex.reach._straighten_reach(checker, start, None, None, found.dofs_via, found.dofs_pregrasp)
     assert vias is not found.dofs_via and len(vias) == len(found.dofs_via)  # this scene is changed
     assert checker.n_queries - q0 <= budget
-    m = ex.cfg.min_reach_clearance_m
+    m = ex.cfg.clearance.reach_m
     path = [start, *vias, found.dofs_pregrasp]
     for v in vias:
         assert np.all(v[3:] >= ex.kin.lower[3:]) and np.all(v[3:] <= ex.kin.upper[3:])
@@ -182,7 +182,7 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
     # (< 0.9 with the plans at the limits themselves; 762 / 845 ticks = 0.90 with them at 0.9 of
     # the limits, issue 26: the blended reach gains a little less)
     assert 0 < t_new < 0.92 * t_found
-    ex.cfg.straighten_max_queries = budget
+    ex.cfg.straighten.max_queries = budget
     ex.library.restore(ViaLibrary.shipped().chains)
     plan = ex.plan_pick(est[1], "wrap", start, 1, est)
     assert len(plan.dofs_via) == len(vias) and all(np.allclose(a, b) for a, b in zip(plan.dofs_via, vias))
@@ -212,6 +212,6 @@ def test_straightening_keeps_the_path_where_a_straighter_one_is_blocked():
             np.array([0, 0, 0, 0.2, 0.52, 0.25, -1.88, 0.79, -1.05, 0.35, 0.05])]
     checker = Blocked()
     assert reach._straighten_reach(checker, start, None, None, vias, goal) is vias
-    assert 0 < checker.n_queries <= len(reach.cfg.straighten_fractions) * 12  # each variant rejected at its first sample
-    reach.cfg.straighten_max_queries, n = 0, checker.n_queries
+    assert 0 < checker.n_queries <= len(reach.cfg.straighten.fractions) * 12  # each variant rejected at its first sample
+    reach.cfg.straighten.max_queries, n = 0, checker.n_queries
     assert reach._straighten_reach(checker, start, None, None, vias, goal) is vias and checker.n_queries == n
