@@ -59,7 +59,7 @@ def bench_timing(cfg: BenchConfig) -> dict:
         if s.new_calculation:
             update_us.append(s.calculation_us)
     # IK: grasp-like poses (hand z up) in the cup region from a ready posture, base fixed
-    from control.kinematics import READY_POSTURES
+    from control.base_placement import READY_POSTURES
 
     ik_ms, ik_ok, iters = [], 0, []
     seed = np.concatenate([[0.0, 0.0, 0.0], READY_POSTURES[0]])

@@ -18,13 +18,14 @@ import time
 import numpy as np
 import pybullet as p
 
+from control.base_placement import BasePlacementConfig
 from control.checker import ClearanceChecker
 from control.config import ExecutorConfig
 from control.grasp_search import GraspSearch
 from control.grasps import GraspConfig
 from control.hand import Hand
 from control.hooks import PlanningHooks, PlanRecord
-from control.kinematics import ARM_JOINT_NAMES, BasePlacementConfig, TiagoKinematics
+from control.kinematics import ARM_JOINT_NAMES, TiagoKinematics
 from control.motion import CONTROL_DT_S, MotionLimits
 from control.perception import CupEstimate, estimate_cups, estimation_errors
 from control.pick_plan import PickPlan

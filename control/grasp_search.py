@@ -17,17 +17,17 @@ import types
 
 import numpy as np
 
-from control.checker import HAND_POSE_TOLERANCE_M, ClearanceChecker
-from control.config import ExecutorConfig
-from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, grasp_candidates, handle_in_the_way
-from control.kinematics import (
+from control.base_placement import (
     INVERTED_HAND_READY_POSTURES,
     READY_POSTURES,
     BasePlacementConfig,
-    TiagoKinematics,
     base_candidates,
     place_base,
 )
+from control.checker import HAND_POSE_TOLERANCE_M, ClearanceChecker
+from control.config import ExecutorConfig
+from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, grasp_candidates, handle_in_the_way
+from control.kinematics import TiagoKinematics
 from control.perception import CupEstimate
 from control.pick_plan import PickPlan
 from control.reach import ReachPlanner

@@ -15,18 +15,9 @@ from control.checker import ClearanceChecker, bisection_order
 from control.config import ExecutorConfig
 from control.grasps import GraspPlan
 from control.kinematics import DOF_NAMES, TiagoKinematics
-from control.motion import (
-    CONTROL_DT_S,
-    MotionLimits,
-    OnlineTrajectory,
-    PlanningError,
-    blend_due,
-    greedy_shortcut,
-    rrt_connect,
-    straighten_dof,
-    straighten_dofs,
-)
+from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, blend_due
 from control.motion import plan as ruckig_plan
+from control.paths import greedy_shortcut, rrt_connect, straighten_dof, straighten_dofs
 from control.pick_plan import PickPlan
 from control.via_library import ViaLibrary
 
@@ -107,7 +98,7 @@ class ReachPlanner:
         """Local optimisation of a reach path's vias (start and pre-grasp kept): each dof that
         travels more than it has to (by ``StraightenConfig.min_excess``; most excess first), then the
         base as a group, is moved ``fractions`` of the way toward its monotone
-        start -> goal profile (:func:`control.motion.straighten_dofs`); a change is kept when the
+        start -> goal profile (:func:`control.paths.straighten_dofs`); a change is kept when the
         unchecked preview (:meth:`_preview_ticks`) gets shorter and every changed segment clears
         ``ClearanceConfig.reach_m`` (:meth:`_segments_free`); up to ``passes`` rounds
         (another only after one that changed something). At most ``max_queries``
@@ -308,7 +299,7 @@ class ReachPlanner:
 
     def _fastest_variant(self, path: list[np.ndarray], free=None, fine_ok=None) -> list[np.ndarray]:
         """The faster of a valid joint path and its torso-straightened variant
-        (:func:`control.motion.straighten_dof`), each with the corners it does not need dropped
+        (:func:`control.paths.straighten_dof`), each with the corners it does not need dropped
         (a chain found elsewhere often has some; each one saves a stop or a blend). The variant
         is used only if every segment clears: ``free(a, b)`` per segment (then shortcut with it)
         or ``fine_ok(path)`` for the whole path (kept as it is)."""

@@ -6,8 +6,9 @@ import pybullet as p
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from control.base_placement import BasePlacementConfig, place_base
 from control.grasps import hand_rotation
-from control.kinematics import ARM_JOINT_NAMES, DOF_NAMES, HAND_FRAME, BasePlacementConfig, place_base
+from control.kinematics import ARM_JOINT_NAMES, DOF_NAMES, HAND_FRAME
 
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -147,8 +148,8 @@ def test_place_base_tests_the_first_solution_before_solving_the_others(kin):
     """accept_first (a necessary condition of accept on the first pose's solution) and the first
     solution's joint margin reject a candidate before its other poses are solved: the same base
     and solutions win, with fewer IK solves; and a search that finds nothing still says why."""
+    from control.base_placement import base_candidates
     from control.grasps import hand_rotation
-    from control.kinematics import base_candidates
 
     R = hand_rotation(np.array([1.0, 0, 0]))
     g = pin.SE3(R, np.array([0.62, -0.05, 0.9]))
@@ -181,8 +182,9 @@ def test_wrist_beyond_reach_never_rejects_a_reachable_pose_and_prunes_only_doome
     """The reach bound holds for every configuration's own hand pose (torso fixed there or
     free), comes within 1 cm of the arm's real stretch, and place_base with it finds the same
     bases, solutions and messages as without it, with fewer IK solves."""
+    from control.base_placement import base_candidates
     from control.grasps import hand_rotation
-    from control.kinematics import TiagoKinematics, base_candidates
+    from control.kinematics import TiagoKinematics
 
     rng = np.random.default_rng(7)
     axis_xy, radius, height, stretch, joint_in_hand = kin._reach
@@ -222,8 +224,8 @@ def test_inverted_hook_is_reachable_and_its_thumb_clears_the_table(kin, pb_robot
     """The inverted handle hook (hand upside down) is reachable from the start pose with joint
     margin via INVERTED_HAND_READY_POSTURES, and its lowest point -- the open thumb -- lies
     hand_high_extent_m below the frame (measured with a plane in PyBullet, within 4 mm)."""
+    from control.base_placement import INVERTED_HAND_READY_POSTURES
     from control.grasps import GraspConfig, handle_grasp
-    from control.kinematics import INVERTED_HAND_READY_POSTURES
     from control.perception import CupEstimate
 
     cfg = GraspConfig(handle_hook="inverted")

@@ -5,7 +5,8 @@ from hypothesis import strategies as st
 from ruckig import InputParameter
 
 from control.kinematics import N_DOF
-from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, _fill_input, plan, rrt_connect
+from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, _fill_input, plan
+from control.paths import rrt_connect
 
 FAST = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 unit = st.lists(st.floats(0.0, 1.0), min_size=N_DOF, max_size=N_DOF)
@@ -162,7 +163,7 @@ def test_chained_segments_follow_straight_joint_lines(kin, u0, u1, u2):
 
 
 def test_straighten_dof_moves_one_dof_monotonically_and_keeps_the_others():
-    from control.motion import straighten_dof
+    from control.paths import straighten_dof
 
     path = [np.array([0.0, 0.3, 0.0]), np.array([1.0, 0.1, 0.0]), np.array([1.0, 0.4, 2.0]), np.array([3.0, 0.3, 2.0])]
     out = straighten_dof(path, 1)
@@ -191,7 +192,7 @@ def test_rest_to_rest_plans_never_leave_the_position_limits(kin):
 
 
 def test_straighten_dofs_moves_a_group_part_way_and_stays_within_the_path_values():
-    from control.motion import straighten_dof, straighten_dofs
+    from control.paths import straighten_dof, straighten_dofs
 
     rng = np.random.default_rng(5)
     path = [rng.uniform(-2, 2, 5) for _ in range(6)]

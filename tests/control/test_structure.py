@@ -1,11 +1,11 @@
-"""control/ stays a set of modules a reader can hold in mind: no module over 600 lines, no function
+"""control/ stays a set of modules a reader can hold in mind: no module over 500 lines, no function
 over 80, no import circle between its modules, and no module-level state that others write."""
 
 import ast
 from pathlib import Path
 
 CONTROL = Path(__file__).resolve().parents[2] / "control"
-MAX_MODULE_LINES = 600
+MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 80
 
 
