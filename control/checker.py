@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import dataclasses
 from collections.abc import Callable
 
 import coal
@@ -10,6 +11,7 @@ import numpy as np
 import pinocchio as pin
 
 from control.kinematics import ARM_JOINT_NAMES, HAND_FRAME
+from control.obstacles import known_obstacles
 from control.perception import CupEstimate
 
 MAX_REMEMBERED_ANSWERS = 200_000  # clearance answers a checker keeps (~60 MB at most; an episode asks < 100k)
@@ -23,6 +25,28 @@ HAND_POSE_TOLERANCE_M = 0.001
 # (2.5 from obstacles), an approach or lift 5 mm (PyBullet loads TIAGo without self-collision,
 # so nothing else would stop the arm passing through its own torso)
 SELF_SLACK_M = 0.01
+
+
+@dataclasses.dataclass(frozen=True)
+class Wrist:
+    """The forearm's last links with the hand frame held at a pose (``ClearanceChecker.forearm_blocked``):
+    arm_6 turns with arm_7 only, arm_5 with arm_6 and arm_7, both about axes through the wrist
+    centre (the two joints' common origin)."""
+
+    joints: tuple[int, int, int]  # Pinocchio joint ids of arm_5, arm_6, arm_7
+    placements: tuple[pin.SE3, pin.SE3]  # arm_6's and arm_7's joint placements in their parent joints
+    limits_rad: tuple[tuple[float, float], ...]  # (lower, upper) of arm_6 and arm_7
+    reach_m: dict[str, float]  # per link ("arm_5", "arm_6"): how far its points lie from the wrist centre
+
+    def arm6_joint(self, joint7: pin.SE3, q7: float) -> pin.SE3:
+        """World placement of the arm_6 joint (the arm_6 link's frame) when the arm_7 joint's
+        frame is ``joint7`` and arm_7 is at ``q7``."""
+        return joint7 * (self.placements[1] * pin.SE3(pin.utils.rotate("z", q7), np.zeros(3))).inverse()
+
+    def arm5_joint(self, joint6: pin.SE3, q6: float) -> pin.SE3:
+        """World placement of the arm_5 joint (the arm_5 link's frame) when the arm_6 joint's
+        frame is ``joint6`` and arm_6 is at ``q6``."""
+        return joint6 * (self.placements[0] * pin.SE3(pin.utils.rotate("z", q6), np.zeros(3))).inverse()
 
 
 class ClearanceChecker:
@@ -55,7 +79,7 @@ class ClearanceChecker:
     def __init__(self, table_front_x_m: float, table_size_m, table_top_z_m: float,
                  cups: list[CupEstimate | None], target: int | None):
         self._build_robot()
-        obstacles = _obstacles(table_front_x_m, table_size_m, table_top_z_m, cups)
+        obstacles = known_obstacles(table_front_x_m, table_size_m, table_top_z_m, cups)
         self._floor = len(obstacles) - 1
         self.obstacles = obstacles  # (Coal geometry, world placement, role) per obstacle
         self.roles = [role for _, _, role in obstacles]
@@ -172,18 +196,18 @@ class ClearanceChecker:
         j5, j6, j7 = (m.getJointId(f"arm_{k}_joint") for k in (5, 6, 7))
         if hand.parentJoint != j7 or np.linalg.norm(m.jointPlacements[j7].translation) > 1e-12:
             raise ValueError("the checker expects the hand frame on arm_7_joint, at the wrist centre")
-        self._wrist_joints = (j5, j6, j7)
-        self._wrist_placements = (m.jointPlacements[j6].copy(), m.jointPlacements[j7].copy())
-        self._wrist_limits = [(float(m.lowerPositionLimit[m.joints[j].idx_q]), float(m.upperPositionLimit[m.joints[j].idx_q]))
-                              for j in (j6, j7)]
         self._subset_elements = {"hand": self._hand_elements, "arm_5": np.flatnonzero(self._element_joint == j5),
                                  "arm_6": np.flatnonzero(self._element_joint == j6)}
         # how far each of those links' points can lie from the wrist centre (its bounding spheres' reach)
         wrist_in_j5 = m.jointPlacements[j6].translation
-        self._wrist_reach_m = {
-            name: float(max((np.linalg.norm(self._centre_h[g, :3] - w) + self._radius_margin[g, 0]
-                             for g in self._subset_elements[name]), default=0.0))
-            for name, w in (("arm_5", wrist_in_j5), ("arm_6", np.zeros(3)))}
+        reach_m = {name: float(max((np.linalg.norm(self._centre_h[g, :3] - w) + self._radius_margin[g, 0]
+                                    for g in self._subset_elements[name]), default=0.0))
+                   for name, w in (("arm_5", wrist_in_j5), ("arm_6", np.zeros(3)))}
+        self._wrist = Wrist(
+            joints=(j5, j6, j7), placements=(m.jointPlacements[j6].copy(), m.jointPlacements[j7].copy()),
+            limits_rad=tuple((float(m.lowerPositionLimit[m.joints[j].idx_q]), float(m.upperPositionLimit[m.joints[j].idx_q]))
+                             for j in (j6, j7)),
+            reach_m=reach_m)
         self._element_rows = np.arange(len(joints))
         self._element_placement = [go.placement.copy() for go in self.gmodel.geometryObjects]  # in the parent joint
         self._placements = np.zeros((m.njoints, 3, 4))  # each joint's world placement (rows 0-2), per query
@@ -258,10 +282,7 @@ class ClearanceChecker:
             if bound[n] >= best:
                 break
             i, j, pair = self._self_pairs[n]
-            request = self._requests[pair]
-            request.cached_support_func_guess, request.cached_gjk_guess = self._support_guess0, self._gjk_guess0
-            d = pin.computeDistance(self.gmodel, self.gdata, pair).min_distance
-            best = min(best, d - self._margin[i] - self._margin[j] + SELF_SLACK_M)
+            best = min(best, self._exact_distance(pair) - self._margin[i] - self._margin[j] + SELF_SLACK_M)
         return float(best)
 
     def _nearest(self, key: tuple | None, centre: np.ndarray, subset: str | None, query_m: float,
@@ -298,30 +319,23 @@ class ClearanceChecker:
                 g, k = (rows[n] if elements is None else int(elements[rows[n]])), obstacles[n]
                 if joint is not None:
                     self.gdata.oMg[g] = joint * self._element_placement[g]
-                pair = int(self._pair[g, k])
-                request = self._requests[pair]  # Coal starts from its default guess (see __init__)
-                request.cached_support_func_guess, request.cached_gjk_guess = self._support_guess0, self._gjk_guess0
-                d = pin.computeDistance(self.gmodel, self.gdata, pair).min_distance
-                best = min(best, d - self._margin[g] + slack[k])
+                best = min(best, self._exact_distance(int(self._pair[g, k])) - self._margin[g] + slack[k])
         if key is not None:
             self._remember(key, best)
         return float(best)
+
+    def _exact_distance(self, pair: int) -> float:
+        """Coal's distance of collision pair ``pair`` (elements as last placed), started from
+        Coal's default guess (see __init__)."""
+        request = self._requests[pair]
+        request.cached_support_func_guess, request.cached_gjk_guess = self._support_guess0, self._gjk_guess0
+        return pin.computeDistance(self.gmodel, self.gdata, pair).min_distance
 
     def _remember(self, key: tuple, answer: float) -> None:
         """Keeps ``answer`` under ``key`` (the memory is emptied when it is full)."""
         if len(self._answers) >= MAX_REMEMBERED_ANSWERS:
             self._answers.clear()
         self._answers[key] = float(answer)
-
-    def _arm6_joint(self, joint7: pin.SE3, q7: float) -> pin.SE3:
-        """World placement of the arm_6 joint (the arm_6 link's frame) when the arm_7 joint's
-        frame is ``joint7`` and arm_7 is at ``q7``."""
-        return joint7 * (self._wrist_placements[1] * pin.SE3(pin.utils.rotate("z", q7), np.zeros(3))).inverse()
-
-    def _arm5_joint(self, joint6: pin.SE3, q6: float) -> pin.SE3:
-        """World placement of the arm_5 joint (the arm_5 link's frame) when the arm_6 joint's
-        frame is ``joint6`` and arm_6 is at ``q6``."""
-        return joint6 * (self._wrist_placements[0] * pin.SE3(pin.utils.rotate("z", q6), np.zeros(3))).inverse()
 
     def _link_distance(self, link: str, joint: pin.SE3, query_m: float, with_target: bool) -> float:
         """:meth:`_nearest` of one link's elements (``"arm_5"``, ``"arm_6"``) with its frame at ``joint``
@@ -352,10 +366,7 @@ class ClearanceChecker:
         for g in (int(i) for i in self._hand_elements):
             self.gdata.oMg[g] = joint * self._element_placement[g]
             for k in np.flatnonzero(self._has_pair[g] & np.isfinite(slack)):
-                pair = int(self._pair[g, k])
-                request = self._requests[pair]
-                request.cached_support_func_guess, request.cached_gjk_guess = self._support_guess0, self._gjk_guess0
-                d = pin.computeDistance(self.gmodel, self.gdata, pair).min_distance - self._margin[g] + slack[k]
+                d = self._exact_distance(int(self._pair[g, k])) - self._margin[g] + slack[k]
                 if d < best:
                     best, role = d, self.roles[k]
         return role
@@ -381,17 +392,18 @@ class ClearanceChecker:
         known = self._answers.get(key)
         if known is not None:
             return bool(known)
-        (lo6, hi6), (lo7, hi7) = self._wrist_limits
-        reach5, reach6 = self._wrist_reach_m["arm_5"], self._wrist_reach_m["arm_6"]
+        wrist = self._wrist
+        (lo6, hi6), (lo7, hi7) = wrist.limits_rad
+        reach5, reach6 = wrist.reach_m["arm_5"], wrist.reach_m["arm_6"]
         joint7 = hand_pose * self._joint_in_hand
         arm6_at: dict[float, tuple[float, pin.SE3]] = {}  # arm_6 link distance and joint placement, per arm_7 angle
 
         def distances(q6: float, q7: float) -> tuple[float, float]:
             if q7 not in arm6_at:
-                joint6 = self._arm6_joint(joint7, q7)
+                joint6 = wrist.arm6_joint(joint7, q7)
                 arm6_at[q7] = (self._link_distance("arm_6", joint6, query_m, with_target), joint6)
             d6, joint6 = arm6_at[q7]
-            return self._link_distance("arm_5", self._arm5_joint(joint6, q6), query_m, with_target), d6
+            return self._link_distance("arm_5", wrist.arm5_joint(joint6, q6), query_m, with_target), d6
 
         n6, n7 = 4, 6  # the first cells: about 0.7 rad square
         h6, h7 = (hi6 - lo6) / (2 * n6), (hi7 - lo7) / (2 * n7)
@@ -444,39 +456,6 @@ class ClearanceChecker:
     def close(self) -> None:
         """Frees the remembered answers (the model itself holds no external resource)."""
         self._answers.clear()
-
-
-def _obstacles(table_front_x_m: float, table_size_m, table_top_z_m: float,
-               cups: list[CupEstimate | None]) -> list[tuple[coal.CollisionGeometry, pin.SE3, str]]:
-    """(Coal geometry, world placement, role) of what the robot knows: the table (top and legs,
-    from the map), per perceived cup a cylinder and its handle, and the floor (last)."""
-    obstacles: list[tuple[coal.CollisionGeometry, pin.SE3, str]] = []
-    depth, width = table_size_m
-    cx = table_front_x_m + depth / 2
-    level = np.eye(3)
-    obstacles.append((coal.Box(depth, width, 0.04), pin.SE3(level, np.array([cx, 0.0, table_top_z_m - 0.02])), "table"))
-    leg_h = (table_top_z_m - 0.04) / 2
-    for sx in (-1, 1):  # the table's legs (same layout as sim.scene)
-        for sy in (-1, 1):
-            at = np.array([cx + sx * (depth / 2 - 0.04), sy * (width / 2 - 0.04), leg_h])
-            obstacles.append((coal.Box(0.04, 0.04, 2 * leg_h), pin.SE3(level, at), "table"))
-    for est in cups:
-        if est is None:
-            continue
-        h = est.height_m
-        obstacles.append((coal.Cylinder(est.radius_m + 0.005, h),
-                          pin.SE3(level, np.array([*est.position_m[:2], est.position_m[2] + h / 2])), f"cup{est.index}"))
-        # the handle: a box from the wall to the perceived outer arc (a ring of boxes
-        # around the body when no handle was seen, since it may hide behind the cup)
-        yaws = [est.handle_yaw_rad] if est.has_handle else list(np.linspace(-np.pi, np.pi, 8, endpoint=False))
-        for yaw in yaws:
-            reach = 0.035
-            u = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-            pos = est.position_m + u * (est.radius_m + reach / 2) + np.array([0, 0, 0.55 * h])
-            obstacles.append((coal.Box(reach, 0.024, 0.07), pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw), pos),
-                              f"cup{est.index}"))
-    obstacles.append((coal.Box(6.0, 6.0, 0.02), pin.SE3(level, np.array([0.0, 0.0, -0.01])), "floor"))
-    return obstacles
 
 
 def bisection_order(n: int) -> list[int]:

@@ -144,13 +144,13 @@ def test_forearm_blocked_only_where_every_wrist_posture_collides(scene):
     est, ex, ch = _checker_for_cup_1(scene)
     kin = ex.kin
     rng = np.random.default_rng(5)
-    j5, j6, j7 = ch._wrist_joints
-    (lo6, hi6), (lo7, hi7) = ch._wrist_limits
+    j5, j6, j7 = ch._wrist.joints
+    (lo6, hi6), (lo7, hi7) = ch._wrist.limits_rad
     hand_id = ch.model.getFrameId("hand_grasping_frame")
 
     def wrist_links(hand, q6, q7):  # the placements forearm_blocked uses
-        joint6 = ch._arm6_joint(hand * ch._joint_in_hand, q7)
-        return ch._arm5_joint(joint6, q6), joint6
+        joint6 = ch._wrist.arm6_joint(hand * ch._joint_in_hand, q7)
+        return ch._wrist.arm5_joint(joint6, q6), joint6
 
     for _ in range(20):  # the placement formula is the forward kinematics'
         d = np.concatenate([rng.uniform(-0.2, 0.2, 3), rng.uniform(kin.lower[3:], kin.upper[3:])])
