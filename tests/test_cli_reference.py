@@ -38,7 +38,8 @@ def test_a_changed_flag_is_caught(reference):
     assert flags != reference["flags"]["scenarios.pickup"]
 
 
-@pytest.mark.parametrize("path", ["scenarios.config:PickupConfig", "intent.train_config:TrainConfig"])
+@pytest.mark.parametrize("path", ["scenarios.config:PickupConfig", "intent.train_config:TrainConfig",
+                                  "control.config:ExecutorConfig"])
 def test_each_group_is_small(path):
     """Configs in groups: no group (nor the config itself) over 15 fields."""
     import dataclasses
