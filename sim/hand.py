@@ -66,9 +66,9 @@ class HandModel:
 
     def __init__(self, client: int, style: UserStyle):
         self.client, self.style = client, style
-        s = style.hand_scale
-        skin = [*style.skin_rgb, 1.0]
-        sleeve = [*style.sleeve_rgb, 1.0]
+        s = style.body.hand_scale
+        skin = [*style.appearance.skin_rgb, 1.0]
+        sleeve = [*style.appearance.sleeve_rgb, 1.0]
         c = client
 
         def capsule(radius, length, rgba, along_x=True):
@@ -113,7 +113,7 @@ class HandModel:
         # arm: forearm skin near the wrist, sleeve toward the elbow, upper arm in the sleeve
         self.upper_len = ARM_UPPER_M * s
         self.fore_len = ARM_FOREARM_M * s
-        skin_len = max(0.02, (1 - style.sleeve_fraction) * self.fore_len)
+        skin_len = max(0.02, (1 - style.appearance.sleeve_fraction) * self.fore_len)
         sleeve_len = self.fore_len - skin_len
         self.forearm_skin_len, self.forearm_sleeve_len = skin_len, sleeve_len
         self.forearm_skin = p.createMultiBody(0, -1, capsule(0.024 * s, skin_len, skin, along_x=False), [0, 0, 1],

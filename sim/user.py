@@ -13,9 +13,11 @@ See docs/user-model.md for the model and its calibration against human data.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from sim.config_groups import from_settings, settings, settings_of
 
 # ----------------------------------------------------------------------------- room geometry
 EYE_HEIGHT_M = 1.20  # HMD eye centre above the floor (seated adult)
@@ -25,51 +27,86 @@ ARM_FOREARM_M = 0.26  # elbow -> wrist for hand_scale 1
 
 
 @dataclass(frozen=True)
-class UserStyle:
-    """One simulated person. Distances in metres, times in seconds, angles in radians."""
+class ReachTiming:
+    """When the reach happens and how long it takes: minimum jerk (Flash & Hogan) in two
+    overlapping parts, see reach_trajectory."""
 
-    name: str = "default"
-    # transport: minimum jerk (Flash & Hogan) in two overlapping parts, see reach_trajectory
     movement_time_s: float = 1.60  # onset -> end (speed < 5 % of peak) for a 0.45 m reach
-    tail_exponent: float = 5.1  # time warp of the long homing component (1 = plain minimum jerk)
-    tail_share: float = 0.79  # share of the distance covered by the homing component
-    path_curvature: float = 0.22  # max deviation from the straight line / reach length
-    curvature_angle_rad: float = 0.0  # bow direction, rotated about the reach axis from "up"
     # from the start of the recording to movement onset: the recording is motion-triggered (it
     # starts when the hand starts moving), so this is only the recorder's small pre-trigger lead
     onset_delay_s: float = 0.025
     speed_variation: float = 0.08  # trial-to-trial sd of log movement time
+    tail_exponent: float = 5.1  # time warp of the long homing component (1 = plain minimum jerk)
+    tail_share: float = 0.79  # share of the distance covered by the homing component
+
+
+@dataclass(frozen=True)
+class ReachPath:
+    """Where the grip centre goes: the bow off the straight line and where it ends."""
+
+    path_curvature: float = 0.22  # max deviation from the straight line / reach length
+    curvature_angle_rad: float = 0.0  # bow direction, rotated about the reach axis from "up"
     endpoint_scatter_m: float = 0.010  # sd of the endpoint per axis
+    handedness_offset_m: float = 0.0  # lateral bias of the endpoint (room y, + = left)
     tremor_m: float = 0.0007  # physiological tremor amplitude (8-12 Hz)
-    # preshape
+
+
+@dataclass(frozen=True)
+class Preshape:
+    """The hand's shape on the way: grip aperture (its maximum, MGA, and when) and wrist roll."""
+
     mga_time_fraction: float = 0.55  # time of maximum grip aperture / movement time
     mga_time_sd: float = 0.12  # trial-to-trial sd of that fraction
     aperture_intercept_m: float = 0.063  # MGA = intercept + slope * size of the part to grasp
     aperture_slope: float = 0.5
     handle_roll_rad: float = math.radians(35)  # wrist roll at a handle pinch (0 = palm down)
     wrap_roll_rad: float = math.radians(80)  # wrist roll at a wrap grasp (90 = thumb up)
-    # posture and body
+
+
+@dataclass(frozen=True)
+class Body:
+    """The seated person: where the head looks, how far away the robot's cups seem, where the
+    hand rests and how big it is."""
+
     head_pitch_rad: float = math.radians(45)  # HMD eye axis below the horizontal
     reach_gain: float = 0.92  # perceived distance / robot-camera distance (see perceived_target_m)
     rest_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # start posture offset (room)
-    handedness_offset_m: float = 0.0  # lateral bias of the endpoint (room y, + = left)
     hand_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class Appearance:
+    """What the hand camera sees of the person: skin and sleeve (sRGB in [0, 1])."""
+
     skin_rgb: tuple[float, float, float] = (0.80, 0.60, 0.47)
     sleeve_rgb: tuple[float, float, float] = (0.20, 0.25, 0.45)
     sleeve_fraction: float = 0.5  # share of the forearm covered by the sleeve
 
+
+@dataclass(frozen=True)
+class UserStyle:
+    """One simulated person, in groups (``sim.config_groups``): ``style.timing.movement_time_s``.
+    Recordings store it flat, one key per setting (``to_json``). Distances in metres, times in
+    seconds, angles in radians."""
+
+    name: str = "default"
+    timing: ReachTiming = field(default_factory=ReachTiming)
+    path: ReachPath = field(default_factory=ReachPath)
+    preshape: Preshape = field(default_factory=Preshape)
+    body: Body = field(default_factory=Body)
+    appearance: Appearance = field(default_factory=Appearance)
+
     def to_json(self) -> dict:
-        d = asdict(self)
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+        """The flat dict a recording's ``user_style`` holds (tuples as lists)."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings(self).items()}
 
     @staticmethod
     def from_json(d: dict) -> UserStyle:
-        names = {f.name for f in fields(UserStyle)}
+        names = {s.name for s in settings_of(UserStyle)}
         unknown = set(d) - names
         if unknown:
             raise ValueError(f"user_style has unknown fields {sorted(unknown)}")
-        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
-        return UserStyle(**kw)
+        return from_settings(UserStyle, {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 
 SKIN_TONES = (  # sRGB in [0, 1], light to dark
@@ -89,7 +126,8 @@ def sample_user_style(seed: int, name: str | None = None) -> UserStyle:
         sleeve_hue += 0.2
     sleeve = colorsys.hsv_to_rgb(sleeve_hue, rng.uniform(0.3, 0.9), rng.uniform(0.15, 0.85))
     skin = np.array(SKIN_TONES[int(rng.integers(len(SKIN_TONES)))]) * rng.uniform(0.95, 1.05, 3)
-    return UserStyle(
+    # the draws in this order (the named users are these numbers), given by flat name
+    return from_settings(UserStyle, dict(
         name=name or f"user-seed-{seed}",
         movement_time_s=float(rng.uniform(1.35, 1.95)),
         tail_exponent=float(rng.uniform(4.4, 5.8)),
@@ -114,7 +152,7 @@ def sample_user_style(seed: int, name: str | None = None) -> UserStyle:
         skin_rgb=tuple(float(v) for v in np.clip(skin, 0, 1)),
         sleeve_rgb=tuple(float(v) for v in sleeve),
         sleeve_fraction=float(rng.uniform(0.2, 0.8)),
-    )
+    ))
 
 
 # Named people. Training data is drawn from TRAIN_USERS; HELD_OUT_USERS never appear in it.
@@ -154,7 +192,7 @@ def room_T_eye(style: UserStyle) -> np.ndarray:
     # optical axes for a level, forward-looking eye: x_opt = -y_room, y_opt = -z_room, z_opt = +x_room
     level = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)
     T = np.eye(4)
-    T[:3, :3] = level @ _rot_x(-style.head_pitch_rad)  # pitch down about the optical x axis
+    T[:3, :3] = level @ _rot_x(-style.body.head_pitch_rad)  # pitch down about the optical x axis
     T[:3, 3] = [0.0, 0.0, EYE_HEIGHT_M]
     return T
 
@@ -175,7 +213,7 @@ def shoulder_m(style: UserStyle) -> np.ndarray:
 
 def rest_grip_m(style: UserStyle) -> np.ndarray:
     """Grip centre (thumb-index midpoint) at rest: right hand resting on the desk."""
-    return np.array([0.22, -0.13, DESK_HEIGHT_M + 0.035]) + np.array(style.rest_offset_m)
+    return np.array([0.22, -0.13, DESK_HEIGHT_M + 0.035]) + np.array(style.body.rest_offset_m)
 
 
 # ----------------------------------------------------------------------------- the mapping
@@ -198,10 +236,10 @@ def perceived_target_m(point_world: np.ndarray, world_T_camera: np.ndarray, styl
         raise ValueError("the point is behind the robot camera; the user cannot see it")
     ray = pc / dist
     T = room_T_eye(style)
-    p_room = T[:3, :3] @ (style.reach_gain * dist * ray) + T[:3, 3]
+    p_room = T[:3, :3] @ (style.body.reach_gain * dist * ray) + T[:3, 3]
     # keep it within the arm's reach (grip centre ~8 cm beyond the wrist)
     s = shoulder_m(style)
-    reach = 0.95 * (ARM_UPPER_M + ARM_FOREARM_M + 0.08) * style.hand_scale
+    reach = 0.95 * (ARM_UPPER_M + ARM_FOREARM_M + 0.08) * style.body.hand_scale
     v = p_room - s
     if np.linalg.norm(v) > reach:
         p_room = s + v * (reach / np.linalg.norm(v))
@@ -289,14 +327,14 @@ class ReachSample:
 
 def sample_reach(style: UserStyle, goal: ReachGoal, start_m: np.ndarray, rng: np.random.Generator) -> ReachSample:
     dist = float(np.linalg.norm(goal.target_m - start_m))
-    mt = style.movement_time_s * (max(dist, 0.05) / 0.45) ** 0.25 * math.exp(rng.normal(0, style.speed_variation))
-    endpoint = goal.target_m + rng.normal(0, style.endpoint_scatter_m, 3) + np.array([0, style.handedness_offset_m, 0])
+    mt = style.timing.movement_time_s * (max(dist, 0.05) / 0.45) ** 0.25 * math.exp(rng.normal(0, style.timing.speed_variation))
+    endpoint = goal.target_m + rng.normal(0, style.path.endpoint_scatter_m, 3) + np.array([0, style.path.handedness_offset_m, 0])
     return ReachSample(
-        onset_s=float(max(0.0, style.onset_delay_s * math.exp(rng.normal(0, 0.25)))),
+        onset_s=float(max(0.0, style.timing.onset_delay_s * math.exp(rng.normal(0, 0.25)))),
         movement_time_s=float(mt),
-        mga_time_fraction=float(np.clip(style.mga_time_fraction + rng.normal(0, style.mga_time_sd), 0.3, 0.85)),
+        mga_time_fraction=float(np.clip(style.preshape.mga_time_fraction + rng.normal(0, style.preshape.mga_time_sd), 0.3, 0.85)),
         mga_offset_m=float(rng.normal(0, 0.009)),
-        curvature=float(max(0.0, style.path_curvature + rng.normal(0, 0.04))),
+        curvature=float(max(0.0, style.path.path_curvature + rng.normal(0, 0.04))),
         endpoint_m=endpoint,
         tremor_phase=rng.uniform(0, 2 * math.pi, (3, 2)),
         tremor_hz=rng.uniform(8.0, 12.0, 2),
@@ -319,8 +357,8 @@ def reach_trajectory(style: UserStyle, goal: ReachGoal, start_m: np.ndarray, sam
     # of the human data (peak speed early, long low-speed approach); scaled so the 5 %-of-peak
     # speed rule measures a duration of ~mt.
     tau1 = np.clip((t - t0) / (1.87 * mt), 0.0, 1.0)
-    a1 = style.tail_share
-    s = a1 * minimum_jerk(1 - (1 - tau1) ** style.tail_exponent) + (1 - a1) * minimum_jerk((t - t0 - 0.16 * mt) / (1.04 * mt))
+    a1 = style.timing.tail_share
+    s = a1 * minimum_jerk(1 - (1 - tau1) ** style.timing.tail_exponent) + (1 - a1) * minimum_jerk((t - t0 - 0.16 * mt) / (1.04 * mt))
     p0, p1 = np.asarray(start_m, float), sample.endpoint_m
     axis = p1 - p0
     length = float(np.linalg.norm(axis))
@@ -329,18 +367,18 @@ def reach_trajectory(style: UserStyle, goal: ReachGoal, start_m: np.ndarray, sam
     n = up - (up @ u) * u
     n = n / max(np.linalg.norm(n), 1e-9)
     b = np.cross(u, n)
-    ca = style.curvature_angle_rad
+    ca = style.path.curvature_angle_rad
     bow_dir = math.cos(ca) * n + math.sin(ca) * b
     bow = sample.curvature * length * 4 * s * (1 - s)
     pos = p0[None] + s[:, None] * axis[None] + bow[:, None] * bow_dir[None]
     tremor = np.zeros_like(pos)
     for k in range(2):
         tremor += np.sin(2 * math.pi * sample.tremor_hz[k] * t[:, None] + sample.tremor_phase[None, :, k])
-    pos += 0.5 * style.tremor_m * tremor
+    pos += 0.5 * style.path.tremor_m * tremor
 
     # grip aperture: opens from rest to the maximum (MGA) at mga_time_fraction, closes onto the part
-    mga = style.aperture_intercept_m + style.aperture_slope * goal.part_size_m + sample.mga_offset_m
-    mga = float(min(mga, 0.125 * style.hand_scale))
+    mga = style.preshape.aperture_intercept_m + style.preshape.aperture_slope * goal.part_size_m + sample.mga_offset_m
+    mga = float(min(mga, 0.125 * style.body.hand_scale))
     final = goal.part_size_m + 0.010
     t_mga = t0 + sample.mga_time_fraction * mt
     open_phase = minimum_jerk((t - t0) / max(t_mga - t0, 1e-3))
@@ -365,12 +403,12 @@ def hand_orientation_params(style: UserStyle, goal: ReachGoal, start_m: np.ndarr
     bearing = math.atan2(to_target[1], to_target[0])
     if goal.grasp_type == "handle":
         yaw_goal = bearing - 0.6 * float(np.clip(goal.handle_angle_rad, -math.radians(80), math.radians(80)))
-        roll_goal = style.handle_roll_rad + 0.25 * goal.handle_angle_rad
+        roll_goal = style.preshape.handle_roll_rad + 0.25 * goal.handle_angle_rad
         pitch_goal = math.radians(-15)
         curl_goal = 1.0
     else:
         yaw_goal = bearing + math.radians(15)
-        roll_goal = style.wrap_roll_rad
+        roll_goal = style.preshape.wrap_roll_rad
         pitch_goal = math.radians(-5)
         curl_goal = 0.0
     yaw_rest, pitch_rest, roll_rest = math.radians(20), math.radians(0), math.radians(10)
@@ -444,4 +482,5 @@ def _frame_aligning(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def with_overrides(style: UserStyle, **kw) -> UserStyle:
-    return replace(style, **kw)
+    """``style`` with some settings changed, given by flat name (``tremor_m=0.0``)."""
+    return from_settings(UserStyle, {**settings(style), **kw})

@@ -55,7 +55,7 @@ def test_reach_is_deterministic_and_goes_from_rest_to_target():
     assert a["grip_center_m"].shape == (60, 3) and np.allclose(a["t_s"], np.arange(60) / 30)
     assert np.linalg.norm(a["grip_center_m"][0] - rest_grip_m(style)) < 0.005
     # ends within a few endpoint-scatter sds of the target
-    assert np.linalg.norm(a["grip_center_m"][-1] - goal.target_m) < 5 * style.endpoint_scatter_m + 0.02
+    assert np.linalg.norm(a["grip_center_m"][-1] - goal.target_m) < 5 * style.path.endpoint_scatter_m + 0.02
 
 
 def test_preshape_depends_on_grasp_and_part_size():
@@ -89,7 +89,7 @@ def _onset_end_s(style, goal, rng):
 def test_recordings_are_motion_triggered_and_hold_the_whole_reach(name):
     # frame 0 is (about) the movement onset: a short pre-trigger lead only (docs/user-model.md)
     style = user_style(name)
-    assert 0.0 <= style.onset_delay_s <= 0.05
+    assert 0.0 <= style.timing.onset_delay_s <= 0.05
     goal = _goal(style)
     rng = np.random.default_rng(7)
     for _ in range(10):
@@ -102,9 +102,9 @@ def test_recordings_are_motion_triggered_and_hold_the_whole_reach(name):
 
 
 def test_population_onset_is_a_short_pre_trigger_lead():
-    delays = [sample_user_style(k).onset_delay_s for k in range(200)]
+    delays = [sample_user_style(k).timing.onset_delay_s for k in range(200)]
     assert 0.0 <= min(delays) and max(delays) <= 0.05
-    assert UserStyle().onset_delay_s <= 0.05
+    assert UserStyle().timing.onset_delay_s <= 0.05
 
 
 def test_styles_round_trip_and_train_test_users_differ():
@@ -113,7 +113,7 @@ def test_styles_round_trip_and_train_test_users_differ():
     with pytest.raises(ValueError, match="unknown fields"):
         UserStyle.from_json({**s.to_json(), "bogus": 1})
     assert not set(TRAIN_USERS) & set(HELD_OUT_USERS)
-    params = {n: (u.movement_time_s, u.skin_rgb, u.path_curvature) for n, u in NAMED_USERS.items()}
+    params = {n: (u.timing.movement_time_s, u.appearance.skin_rgb, u.path.path_curvature) for n, u in NAMED_USERS.items()}
     assert len(set(params.values())) == len(params)
     with pytest.raises(ValueError, match="unknown user"):
         user_style("nobody")
@@ -134,7 +134,7 @@ def test_perceived_target_keeps_the_ray_and_scales_depth():
     eye = room_T_eye(style)
     p_eye = eye[:3, :3].T @ (room - eye[:3, 3])
     np.testing.assert_allclose(p_eye / np.linalg.norm(p_eye), p_cam / np.linalg.norm(p_cam), atol=1e-9)
-    assert np.linalg.norm(p_eye) == pytest.approx(style.reach_gain * np.linalg.norm(p_cam))
+    assert np.linalg.norm(p_eye) == pytest.approx(style.body.reach_gain * np.linalg.norm(p_cam))
     with pytest.raises(ValueError, match="behind"):
         perceived_target_m(world_T_camera[:3, 3] - world_T_camera[:3, 2], world_T_camera, style)
 
