@@ -84,10 +84,10 @@ def streaming_step_ms(cfg: BenchAdaptConfig, n_frames: int = 60) -> dict:
     c = est.adapter.model.config
     rng = np.random.default_rng(0)
     boxes = np.array([[30, 40, 59, 79], [100, 40, 129, 79]])
-    est.reset(Perception(np.zeros((c.robot_height, c.robot_width), np.uint8), boxes, (None, None), np.zeros(2)))
+    est.reset(Perception(np.zeros((c.input.robot_height, c.input.robot_width), np.uint8), boxes, (None, None), np.zeros(2)))
     wall, cpu = [], []
     for _ in range(n_frames):
-        frame = rng.integers(250, 1500, (c.hand_height, c.hand_width)).astype(np.uint16)
+        frame = rng.integers(250, 1500, (c.input.hand_height, c.input.hand_width)).astype(np.uint16)
         t0, c0 = time.perf_counter(), time.thread_time()
         est.step(frame)
         wall.append((time.perf_counter() - t0) * 1e3)

@@ -21,20 +21,20 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from intent.ien import IEN, IENConfig, kl_loss  # noqa: E402
+from intent.ien import IEN, IENConfig, InputConfig, kl_loss  # noqa: E402
 from intent.streaming import StreamingEstimator  # noqa: E402
 
 TARGET_MS = 5.0
 
 
 def synthetic_frames(cfg: IENConfig, n: int, rng) -> tuple[list, list]:
-    if cfg.modality == "depth":
-        frames = [rng.integers(250, 1500, (cfg.hand_height, cfg.hand_width)).astype(np.uint16)
+    if cfg.input.modality == "depth":
+        frames = [rng.integers(250, 1500, (cfg.input.hand_height, cfg.input.hand_width)).astype(np.uint16)
                   for _ in range(n)]
     else:
-        frames = [rng.integers(0, 256, (cfg.hand_height, cfg.hand_width, 3)).astype(np.uint8)
+        frames = [rng.integers(0, 256, (cfg.input.hand_height, cfg.input.hand_width, 3)).astype(np.uint8)
                   for _ in range(n)]
-    masks = [rng.random((cfg.hand_height, cfg.hand_width)) < 0.1 for _ in range(n)]
+    masks = [rng.random((cfg.input.hand_height, cfg.input.hand_width)) < 0.1 for _ in range(n)]
     return frames, masks
 
 
@@ -42,20 +42,20 @@ def bench_stream(model: IEN, n_frames: int, horizon_frames: int | None = None) -
     cfg = model.config
     rng = np.random.default_rng(0)
     frames, masks = synthetic_frames(cfg, n_frames, rng)
-    aff = np.zeros((cfg.robot_height, cfg.robot_width), np.uint8)
+    aff = np.zeros((cfg.input.robot_height, cfg.input.robot_width), np.uint8)
     aff[40:80, 30:60] = 2
     aff[40:80, 100:130] = 2
     boxes = np.array([[30, 40, 59, 79], [100, 40, 129, 79]])
     est = StreamingEstimator(model, horizon_frames=horizon_frames)
     est.reset(affordance=aff, cup_bboxes_px=boxes)
     for f, m in zip(frames[:10], masks[:10]):  # warm-up
-        est.step(f, m if cfg.modality == "rgb-hand" else None)
+        est.step(f, m if cfg.input.modality == "rgb-hand" else None)
     times = []
     for i, (f, m) in enumerate(zip(frames, masks)):
         if i % 60 == 0:  # a 60-frame reach
             est.reset(affordance=aff, cup_bboxes_px=boxes)
         t0 = time.perf_counter()
-        hm = est.step(f, m if cfg.modality == "rgb-hand" else None)
+        hm = est.step(f, m if cfg.input.modality == "rgb-hand" else None)
         est.probabilities(hm)
         times.append((time.perf_counter() - t0) * 1000)
     return {"median_ms": statistics.median(times), "p90_ms": float(np.percentile(times, 90))}
@@ -65,11 +65,11 @@ def bench_train_step(model: IEN, batch: int = 32, steps: int = 3) -> float:
     cfg = model.config
     model.train()
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
-    hand = torch.rand(batch, 10, cfg.hand_channels, cfg.hand_height, cfg.hand_width)
-    scene = torch.rand(batch, cfg.scene_channels, cfg.robot_height, cfg.robot_width)
-    target = torch.softmax(torch.rand(batch, 3, cfg.robot_height // cfg.scene_downsample,
-                                      cfg.robot_width // cfg.scene_downsample).flatten(2), -1)
-    target = target.view(batch, 3, cfg.robot_height // cfg.scene_downsample, -1)
+    hand = torch.rand(batch, 10, cfg.hand_channels, cfg.input.hand_height, cfg.input.hand_width)
+    scene = torch.rand(batch, cfg.scene_channels, cfg.input.robot_height, cfg.input.robot_width)
+    target = torch.softmax(torch.rand(batch, 3, cfg.input.robot_height // cfg.unet.scene_downsample,
+                                      cfg.input.robot_width // cfg.unet.scene_downsample).flatten(2), -1)
+    target = target.view(batch, 3, cfg.input.robot_height // cfg.unet.scene_downsample, -1)
     times = []
     for _ in range(steps + 1):
         t0 = time.perf_counter()
@@ -103,7 +103,7 @@ def main(argv=None) -> int:
             folder = root
         modality, scene = case.rsplit("-", 1)
         model = (IEN.from_pretrained(folder) if folder is not None
-                 else IEN(IENConfig(modality=modality, scene=scene)).eval())
+                 else IEN(IENConfig(input=InputConfig(modality=modality, scene=scene))).eval())
         if model.config.case != case:
             continue
         r = bench_stream(model, args.frames)

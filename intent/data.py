@@ -121,15 +121,15 @@ def validate_trial(trial: dict, config: IENConfig, name: str) -> None:
     """Check the keys, shapes, dtypes and ranges the IEN relies on; DataError naming the
     problem otherwise."""
     need = ["cup_bboxes_px", "target_index", "affordance"]
-    need.append("hand_depth_mm" if config.modality == "depth" else "hand_rgb")
+    need.append("hand_depth_mm" if config.input.modality == "depth" else "hand_rgb")
     missing = [k for k in need if k not in trial]
     if missing:
         raise DataError(f"trial {name} lacks {missing}")
-    key = "hand_depth_mm" if config.modality == "depth" else "hand_rgb"
+    key = "hand_depth_mm" if config.input.modality == "depth" else "hand_rgb"
     hand = np.asarray(trial[key])
-    want = ((config.hand_height, config.hand_width) if config.modality == "depth"
-            else (config.hand_height, config.hand_width, 3))
-    dtype = np.uint16 if config.modality == "depth" else np.uint8
+    want = ((config.input.hand_height, config.input.hand_width) if config.input.modality == "depth"
+            else (config.input.hand_height, config.input.hand_width, 3))
+    dtype = np.uint16 if config.input.modality == "depth" else np.uint8
     if hand.ndim != len(want) + 1 or hand.shape[1:] != want or hand.dtype != dtype:
         raise DataError(f"trial {name}: {key} must be (T, {', '.join(map(str, want))}) "
                         f"{np.dtype(dtype).name}, got {hand.shape} {hand.dtype} "
@@ -145,9 +145,9 @@ def validate_trial(trial: dict, config: IENConfig, name: str) -> None:
     if boxes[t, 0] < 0:
         raise DataError(f"trial {name}: the target cup {t} is not visible in the robot image")
     aff = np.asarray(trial["affordance"])
-    if aff.shape != (config.robot_height, config.robot_width):
+    if aff.shape != (config.input.robot_height, config.input.robot_width):
         raise DataError(f"trial {name}: affordance is {aff.shape}, the model expects "
-                        f"({config.robot_height}, {config.robot_width})")
+                        f"({config.input.robot_height}, {config.input.robot_width})")
 
 
 def load_trials(data_dir: str | Path, config: IENConfig, *, target_sigma_px: float = 5.0,
@@ -158,7 +158,7 @@ def load_trials(data_dir: str | Path, config: IENConfig, *, target_sigma_px: flo
 
     if hand_mask_source not in HAND_MASK_SOURCES:
         raise ValueError(f"hand_mask_source must be one of {HAND_MASK_SOURCES}")
-    extract = _extractor() if (config.modality == "rgb-hand"
+    extract = _extractor() if (config.input.modality == "rgb-hand"
                                and hand_mask_source == "extractor") else None
     trials = []
     for path in trial_files(data_dir):
@@ -167,12 +167,12 @@ def load_trials(data_dir: str | Path, config: IENConfig, *, target_sigma_px: flo
         except Exception as e:  # the loader's own validation error, re-raised with the file
             raise DataError(f"cannot load trial {path}: {e}") from e
         validate_trial(raw, config, path.name)
-        key = "hand_depth_mm" if config.modality == "depth" else "hand_rgb"
+        key = "hand_depth_mm" if config.input.modality == "depth" else "hand_rgb"
         hand = np.asarray(raw[key])
         if max_frames is not None:
             hand = hand[:max_frames]
         mask = None
-        if config.modality == "rgb-hand":
+        if config.input.modality == "rgb-hand":
             if extract is not None:
                 mask = np.stack([np.asarray(extract(f), dtype=bool) for f in hand])
             else:

@@ -113,7 +113,7 @@ class IENEstimator:
 
     def __init__(self, streaming: StreamingEstimator):
         self.streaming = streaming
-        self.modality = streaming.config.modality
+        self.modality = streaming.config.input.modality
         self.last_heatmap: np.ndarray | None = None
 
     @classmethod
@@ -153,7 +153,7 @@ class AdaptiveIENEstimator:
         self._streams = {id(m): StreamingEstimator(m, horizon_frames=horizon_frames)
                          for m in (adapter.model, adapter.shipped)}
         self.streaming = self._streams[id(adapter.active_model)]
-        self.modality = adapter.model.config.modality
+        self.modality = adapter.model.config.input.modality
         self.last_heatmap: np.ndarray | None = None
         self.update_s: list[float] = []
         self._frames: list[np.ndarray] = []

@@ -365,7 +365,7 @@ def evaluate_ien_checkpoints(cfg: EvaluateConfig, aff_net) -> list[dict]:
             baseline = SceneOnlyBaseline.load(d)
         except CheckpointError as e:
             raise EvaluateError(e) from None
-        key = (model.config.modality, model.config.hand_height, model.config.hand_width)
+        key = (model.config.input.modality, model.config.input.hand_height, model.config.input.hand_width)
         if key not in trials_cache:
             try:
                 trials_cache[key] = load_trials(cfg.data, model.config, keep_robot_images=cfg.affordance == "learned")

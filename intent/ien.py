@@ -20,7 +20,6 @@ Model files are ``config.json`` + ``model.safetensors``; nothing is ever unpickl
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +31,7 @@ from safetensors.torch import save_file
 from torch import nn
 
 from sim.checkpoint import CONFIG_NAME, WEIGHTS_NAME, CheckpointError, CheckpointFolder
+from sim.config_groups import SETTING, from_settings, settings, settings_of
 
 MODALITIES = ("depth", "rgb", "rgb-hand")
 SCENES = ("ao", "o")
@@ -40,15 +40,13 @@ MODEL_TYPE = "teleop-intent/ien"
 
 
 @dataclass
-class IENConfig:
-    modality: str = field(
-        default="depth",
-        metadata={"help": "hand image input: depth | rgb | rgb-hand (paper's three cases)"},
-    )
-    scene: str = field(
-        default="ao",
-        metadata={"help": "scene input: ao = 4 affordance masks + bbox mask, o = bbox mask only"},
-    )
+class InputConfig:
+    """What the IEN is fed: the hand camera's frames and the robot camera's scene masks."""
+
+    modality: str = field(default="depth", metadata={
+        "help": "hand image input: depth | rgb | rgb-hand (paper's three cases)"})
+    scene: str = field(default="ao", metadata={
+        "help": "scene input: ao = 4 affordance masks + bbox mask, o = bbox mask only"})
     hand_height: int = field(
         default=60, metadata={"help": "hand camera rows (D435 geometry / 8); frames are checked"}
     )
@@ -65,6 +63,13 @@ class IENConfig:
         default=250.0,
         metadata={"help": "nearest hand depth; nearness = clip((max - d) / (max - near), 0, 1)"},
     )
+
+
+@dataclass
+class EncoderConfig:
+    """The hand stream's encoder: a per-frame stem, the ConvLSTM, and what of its state reaches
+    the U-Net (a pooled summary and a few spatial channels)."""
+
     stem_channels: tuple = field(
         default=(8, 16, 16),
         metadata={"help": "per-frame stem: one stride-2 conv per entry (80x60 -> 10x8 grid)"},
@@ -89,60 +94,82 @@ class IENConfig:
         default=4,
         metadata={"help": "channels of the ConvLSTM state concatenated with the scene (paper)"},
     )
-    scene_downsample: int = field(
-        default=4, metadata={"help": "U-Net runs at robot size / this (cups stay >= 4 px wide)"}
-    )
-    unet_channels: tuple = field(
-        default=(8, 16, 24),
-        metadata={"help": "U-Net widths per level (2 poolings: 40x30 -> 20x15 -> 10x7)"},
-    )
-    groups: int = field(default=4, metadata={"help": "GroupNorm groups (batch-size independent)"})
 
     def __post_init__(self) -> None:
         self.summary_pool = tuple(int(v) for v in self.summary_pool)
         self.stem_channels = tuple(int(v) for v in self.stem_channels)
-        self.unet_channels = tuple(int(v) for v in self.unet_channels)
-        if self.modality not in MODALITIES:
-            raise ValueError(f"modality must be one of {MODALITIES}, got {self.modality!r}")
-        if self.scene not in SCENES:
-            raise ValueError(f"scene must be one of {SCENES}, got {self.scene!r}")
-        if not self.max_depth_mm > self.depth_near_mm >= 0:
+
+
+@dataclass
+class UNetConfig:
+    """The decoder: a U-Net on the robot image's grid, whose cells are the heatmap's."""
+
+    scene_downsample: int = field(
+        default=4, metadata={"help": "U-Net runs at robot size / this (cups stay >= 4 px wide)"}
+    )
+    channels: tuple = field(
+        default=(8, 16, 24),
+        metadata={SETTING: "unet_channels",
+                  "help": "U-Net widths per level (2 poolings: 40x30 -> 20x15 -> 10x7)"},
+    )
+    groups: int = field(default=4, metadata={"help": "GroupNorm groups (batch-size independent)"})
+
+    def __post_init__(self) -> None:
+        self.channels = tuple(int(v) for v in self.channels)
+
+
+@dataclass
+class IENConfig:
+    """The IEN's architecture and inputs in groups (``sim.config_groups``): ``cfg.input.modality``.
+    ``config.json`` holds it flat, one key per setting (``to_dict``), as it always has."""
+
+    input: InputConfig = field(default_factory=InputConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    unet: UNetConfig = field(default_factory=UNetConfig)
+
+    def __post_init__(self) -> None:
+        inp = self.input
+        if inp.modality not in MODALITIES:
+            raise ValueError(f"modality must be one of {MODALITIES}, got {inp.modality!r}")
+        if inp.scene not in SCENES:
+            raise ValueError(f"scene must be one of {SCENES}, got {inp.scene!r}")
+        if not inp.max_depth_mm > inp.depth_near_mm >= 0:
             raise ValueError("need max_depth_mm > depth_near_mm >= 0")
-        if self.robot_height % self.scene_downsample or self.robot_width % self.scene_downsample:
+        down = self.unet.scene_downsample
+        if inp.robot_height % down or inp.robot_width % down:
             raise ValueError("robot image size must be divisible by scene_downsample")
-        for name in ("hand_height", "hand_width", "robot_height", "robot_width", "lstm_hidden",
-                     "hand_summary"):
-            if int(getattr(self, name)) <= 0:
+        for group, name in (("input", "hand_height"), ("input", "hand_width"), ("input", "robot_height"),
+                            ("input", "robot_width"), ("encoder", "lstm_hidden"),
+                            ("encoder", "hand_summary")):
+            if int(getattr(getattr(self, group), name)) <= 0:
                 raise ValueError(f"{name} must be positive")
-        if len(self.unet_channels) != 3:
+        if len(self.unet.channels) != 3:
             raise ValueError("unet_channels must have 3 entries")
 
     @property
     def hand_channels(self) -> int:
-        return {"depth": 1, "rgb": 3, "rgb-hand": 4}[self.modality]
+        return {"depth": 1, "rgb": 3, "rgb-hand": 4}[self.input.modality]
 
     @property
     def scene_channels(self) -> int:
-        return N_AFFORDANCE_CLASSES + 1 if self.scene == "ao" else 1
+        return N_AFFORDANCE_CLASSES + 1 if self.input.scene == "ao" else 1
 
     @property
     def case(self) -> str:
-        return f"{self.modality}-{self.scene}"
+        return f"{self.input.modality}-{self.input.scene}"
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["summary_pool"] = list(self.summary_pool)
-        d["unet_channels"] = list(self.unet_channels)
-        d["stem_channels"] = list(self.stem_channels)
-        return d
+        """The flat dict ``config.json`` holds (tuples as lists), in the order it always had."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings(self).items()}
 
     @classmethod
     def from_dict(cls, d: dict) -> IENConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
+        """An IENConfig of a flat dict (a ``config.json``'s keys less ``model_type``)."""
+        known = {s.name for s in settings_of(cls)}
         unknown = set(d) - known
         if unknown:
             raise CheckpointError(f"config.json has unknown IEN fields: {sorted(unknown)}")
-        return cls(**d)
+        return from_settings(cls, d)
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -157,8 +184,8 @@ def hand_inputs(frames: np.ndarray, config: IENConfig, hand_mask: np.ndarray | N
     (T, H, W) bool zeroed, plus the mask as a 4th channel.
     """
     frames = np.asarray(frames)
-    h, w = config.hand_height, config.hand_width
-    if config.modality == "depth":
+    h, w = config.input.hand_height, config.input.hand_width
+    if config.input.modality == "depth":
         if frames.dtype != np.uint16:
             raise ValueError(f"depth frames must be uint16 millimetres, got dtype {frames.dtype}")
         if frames.ndim == 2:
@@ -166,8 +193,8 @@ def hand_inputs(frames: np.ndarray, config: IENConfig, hand_mask: np.ndarray | N
         if frames.ndim != 3 or frames.shape[1:] != (h, w):
             raise ValueError(f"depth frames must have shape (T, {h}, {w}), got {frames.shape}")
         d = torch.from_numpy(frames.astype(np.float32))
-        span = config.max_depth_mm - config.depth_near_mm
-        near = torch.where(d > 0, ((config.max_depth_mm - d) / span).clamp(0.0, 1.0),
+        span = config.input.max_depth_mm - config.input.depth_near_mm
+        near = torch.where(d > 0, ((config.input.max_depth_mm - d) / span).clamp(0.0, 1.0),
                            torch.zeros((), dtype=torch.float32))
         return near[:, None]
     if frames.dtype != np.uint8:
@@ -177,7 +204,7 @@ def hand_inputs(frames: np.ndarray, config: IENConfig, hand_mask: np.ndarray | N
     if frames.ndim != 4 or frames.shape[1:] != (h, w, 3):
         raise ValueError(f"rgb frames must have shape (T, {h}, {w}, 3), got {frames.shape}")
     rgb = torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255.0
-    if config.modality == "rgb":
+    if config.input.modality == "rgb":
         return rgb
     if hand_mask is None:
         raise ValueError("modality rgb-hand needs hand_mask (from sim.hand_extraction.extract_hand)")
@@ -196,7 +223,7 @@ def scene_inputs(affordance: np.ndarray | None, cup_bboxes_px: np.ndarray, confi
     """Scene input (C, Hr, Wr): for ``ao`` 4 one-hot affordance masks then the box mask;
     for ``o`` the box mask alone. Boxes are [x0, y0, x1, y1] inclusive; -1 rows (unseen
     cups) are skipped."""
-    h, w = config.robot_height, config.robot_width
+    h, w = config.input.robot_height, config.input.robot_width
     boxes = np.asarray(cup_bboxes_px)
     if boxes.ndim != 2 or boxes.shape[1] != 4:
         raise ValueError(f"cup_bboxes_px must have shape (N, 4), got {boxes.shape}")
@@ -209,7 +236,7 @@ def scene_inputs(affordance: np.ndarray | None, cup_bboxes_px: np.ndarray, confi
         if not (0 <= x0 <= x1 < w and 0 <= y0 <= y1 < h):
             raise ValueError(f"cup box {[x0, y0, x1, y1]} outside the {w}x{h} robot image")
         box_mask[y0:y1 + 1, x0:x1 + 1] = 1.0
-    if config.scene == "o":
+    if config.input.scene == "o":
         return box_mask[None]
     if affordance is None:
         raise ValueError("scene 'ao' needs the affordance label image")
@@ -287,30 +314,31 @@ class IEN(nn.Module):
     def __init__(self, config: IENConfig):
         super().__init__()
         self.config = cfg = config
-        layers, cin = [], cfg.hand_channels * (2 if cfg.motion_channels else 1)
-        for cout in cfg.stem_channels:
+        enc, unet = cfg.encoder, cfg.unet
+        layers, cin = [], cfg.hand_channels * (2 if enc.motion_channels else 1)
+        for cout in enc.stem_channels:
             layers += [nn.Conv2d(cin, cout, 3, stride=2, padding=1), nn.ReLU(inplace=True)]
             cin = cout
         self.stem = nn.Sequential(*layers)
-        self.lstm = ConvLSTMCell(cin, cfg.lstm_hidden, cfg.lstm_kernel)
-        ph, pw = cfg.summary_pool
+        self.lstm = ConvLSTMCell(cin, enc.lstm_hidden, enc.lstm_kernel)
+        ph, pw = enc.summary_pool
         self.summary = nn.Sequential(
-            nn.Linear(cfg.lstm_hidden * ph * pw, cfg.hand_summary), nn.ReLU(inplace=True))
-        c1, c2, c3 = cfg.unet_channels
-        self.hand_proj = nn.Conv2d(cfg.lstm_hidden, cfg.hand_spatial, 1)
-        cin = cfg.scene_channels + 2 + cfg.hand_spatial
-        self.enc1 = _block(cin, c1, cfg.groups)
-        self.film1 = nn.Linear(cfg.hand_summary, 2 * c1)
-        self.enc2 = _block(c1, c2, cfg.groups)
-        self.mid = _block(c2, c3, cfg.groups)
-        self.film3 = nn.Linear(cfg.hand_summary, 2 * c3)
-        self.dec2 = _block(c3 + c2, c2, cfg.groups)
-        self.dec1 = _block(c2 + c1, c1, cfg.groups)
+            nn.Linear(enc.lstm_hidden * ph * pw, enc.hand_summary), nn.ReLU(inplace=True))
+        c1, c2, c3 = unet.channels
+        self.hand_proj = nn.Conv2d(enc.lstm_hidden, enc.hand_spatial, 1)
+        cin = cfg.scene_channels + 2 + enc.hand_spatial
+        self.enc1 = _block(cin, c1, unet.groups)
+        self.film1 = nn.Linear(enc.hand_summary, 2 * c1)
+        self.enc2 = _block(c1, c2, unet.groups)
+        self.mid = _block(c2, c3, unet.groups)
+        self.film3 = nn.Linear(enc.hand_summary, 2 * c3)
+        self.dec2 = _block(c3 + c2, c2, unet.groups)
+        self.dec1 = _block(c2 + c1, c1, unet.groups)
         self.head = nn.Conv2d(c1, 1, 1, bias=False)  # softmax ignores a constant
         for film in (self.film1, self.film3):  # start as identity modulation
             nn.init.zeros_(film.weight)
             nn.init.zeros_(film.bias)
-        gh, gw = cfg.robot_height // cfg.scene_downsample, cfg.robot_width // cfg.scene_downsample
+        gh, gw = cfg.input.robot_height // unet.scene_downsample, cfg.input.robot_width // unet.scene_downsample
         ys = torch.linspace(-1.0, 1.0, gh)[:, None].expand(gh, gw)
         xs = torch.linspace(-1.0, 1.0, gw)[None, :].expand(gh, gw)
         self.register_buffer("coords", torch.stack([xs, ys])[None].contiguous(), persistent=False)
@@ -319,28 +347,28 @@ class IEN(nn.Module):
     def initial_state(self, batch: int):
         cfg = self.config
         hh, ww = self._lstm_grid()
-        z = torch.zeros(batch, cfg.lstm_hidden, hh, ww, device=self.coords.device)
+        z = torch.zeros(batch, cfg.encoder.lstm_hidden, hh, ww, device=self.coords.device)
         return z, z.clone(), None  # (h, c, first frame of the sequence)
 
     def _lstm_grid(self):
-        h, w = self.config.hand_height, self.config.hand_width
-        for _ in self.config.stem_channels:
+        h, w = self.config.input.hand_height, self.config.input.hand_width
+        for _ in self.config.encoder.stem_channels:
             h, w = (h + 1) // 2, (w + 1) // 2
         return h, w
 
     def encode_scene(self, scene: torch.Tensor) -> torch.Tensor:
         """(B, Cs, Hr, Wr) robot-resolution masks -> (B, Cs + 2, Hg, Wg) U-Net grid input."""
         cfg = self.config
-        if scene.ndim != 4 or scene.shape[1:] != (cfg.scene_channels, cfg.robot_height,
-                                                   cfg.robot_width):
-            raise ValueError(f"scene input must be (B, {cfg.scene_channels}, {cfg.robot_height}, "
-                             f"{cfg.robot_width}), got {tuple(scene.shape)}")
-        grid = F.avg_pool2d(scene, cfg.scene_downsample)
+        if scene.ndim != 4 or scene.shape[1:] != (cfg.scene_channels, cfg.input.robot_height,
+                                                   cfg.input.robot_width):
+            raise ValueError(f"scene input must be (B, {cfg.scene_channels}, {cfg.input.robot_height}, "
+                             f"{cfg.input.robot_width}), got {tuple(scene.shape)}")
+        grid = F.avg_pool2d(scene, cfg.unet.scene_downsample)
         return torch.cat([grid, self.coords.expand(scene.shape[0], -1, -1, -1)], dim=1)
 
     # -- core --------------------------------------------------------------------------
     def _stem_input(self, frames: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-        if not self.config.motion_channels:
+        if not self.config.encoder.motion_channels:
             return frames
         return torch.cat([frames, frames - ref], dim=1)
 
@@ -357,7 +385,7 @@ class IEN(nn.Module):
         heatmap logits on the U-Net grid (N, Hg, Wg)."""
         cfg = self.config
         gh, gw = scene_grid.shape[2:]
-        vec = self.summary(F.adaptive_avg_pool2d(h, cfg.summary_pool).flatten(1))
+        vec = self.summary(F.adaptive_avg_pool2d(h, cfg.encoder.summary_pool).flatten(1))
         spatial = F.interpolate(self.hand_proj(h), size=(gh, gw), mode="bilinear",
                                 align_corners=False)
         e1 = _film(self.enc1(torch.cat([scene_grid, spatial], 1)), self.film1(vec))
@@ -375,10 +403,10 @@ class IEN(nn.Module):
         at the steps ``decode_steps`` (0-based; all T steps by default) and the final
         state (h, c, first frame). Training decodes a subset of steps to save compute."""
         cfg = self.config
-        if hand.ndim != 5 or hand.shape[2:] != (cfg.hand_channels, cfg.hand_height,
-                                                 cfg.hand_width):
-            raise ValueError(f"hand input must be (B, T, {cfg.hand_channels}, {cfg.hand_height}, "
-                             f"{cfg.hand_width}), got {tuple(hand.shape)}")
+        if hand.ndim != 5 or hand.shape[2:] != (cfg.hand_channels, cfg.input.hand_height,
+                                                 cfg.input.hand_width):
+            raise ValueError(f"hand input must be (B, T, {cfg.hand_channels}, {cfg.input.hand_height}, "
+                             f"{cfg.input.hand_width}), got {tuple(hand.shape)}")
         b, t = hand.shape[:2]
         steps = list(range(t)) if decode_steps is None else [int(k) for k in decode_steps]
         if not steps or min(steps) < 0 or max(steps) >= t:
@@ -403,7 +431,7 @@ class IEN(nn.Module):
         Softmax over all grid cells, then each cell's mass is spread evenly over the
         ``scene_downsample`` x ``scene_downsample`` robot pixels it covers, so box masses
         on the robot image are exact."""
-        f = self.config.scene_downsample
+        f = self.config.unet.scene_downsample
         p = torch.softmax(logits.flatten(-2), dim=-1).view_as(logits)
         hm = p.repeat_interleave(f, dim=-2).repeat_interleave(f, dim=-1) / float(f * f)
         if not torch.isfinite(hm).all():
@@ -412,7 +440,7 @@ class IEN(nn.Module):
 
     def grid_target(self, target: torch.Tensor) -> torch.Tensor:
         """Robot-image target heatmap(s) (..., Hr, Wr) -> grid masses (..., Hg, Wg)."""
-        f = self.config.scene_downsample
+        f = self.config.unet.scene_downsample
         lead = target.shape[:-2]
         t = target.reshape(-1, 1, *target.shape[-2:])
         return (F.avg_pool2d(t, f) * float(f * f)).reshape(*lead, *t.shape[-2:][:0],
@@ -452,7 +480,7 @@ def gaussian_target(cup_bbox_px: np.ndarray, config: IENConfig, sigma_px: float)
     if x0 < 0:
         raise ValueError("the target cup is not visible in the robot image (box row is -1)")
     cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
-    ys, xs = np.mgrid[0:config.robot_height, 0:config.robot_width].astype(np.float64)
+    ys, xs = np.mgrid[0:config.input.robot_height, 0:config.input.robot_width].astype(np.float64)
     g = np.exp(-((xs - cx) ** 2 + (ys - cy) ** 2) / (2.0 * sigma_px ** 2))
     g /= g.sum()
     return g.astype(np.float32)

@@ -155,7 +155,7 @@ def evaluate_model(model: IEN, trials: list[Trial], affordance: str = "oracle", 
             row["declared"][f"{th}"] = d.tolist()
         row["box_to_cup"] = to_gt.tolist()
         if baseline is not None and len(boxes):
-            bp = baseline.probabilities(labels, boxes, cfg.robot_width, cfg.robot_height)
+            bp = baseline.probabilities(labels, boxes, cfg.input.robot_width, cfg.input.robot_height)
             base_top1.append(int(to_gt[int(bp.argmax())]) == tr.target_index)
             for th in TH_TARGETS:
                 d = int(declare(bp, th))

@@ -84,7 +84,7 @@ class StreamingEstimator:
         frame = np.asarray(frame)
         if frame.ndim not in (2, 3):
             raise ValueError(f"step takes one frame, got shape {frame.shape}")
-        if self.config.modality == "rgb-hand" and hand_mask is None:
+        if self.config.input.modality == "rgb-hand" and hand_mask is None:
             if self._extract is None:
                 from sim.hand_extraction import HandExtractor
                 self._extract = HandExtractor()

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from intent.data import attach_learned_scenes, dataset_info, load_trials, split_trials
 from intent.evaluate import TRAINING_NAME, SceneOnlyBaseline, evaluate_model
-from intent.ien import IEN, CheckpointError, IENConfig, kl_loss
+from intent.ien import IEN, CheckpointError, IENConfig, InputConfig, kl_loss
 from intent.train_config import TrainConfig
 from intent.windows import WindowDataset
 from sim.cli import OneLineArgumentParser, fail
@@ -266,8 +266,9 @@ def run(cfg: TrainConfig) -> dict:
         raise TrainError(f"{out} already holds checkpoints; pass --resume or a new --out")
     if master:
         out.mkdir(parents=True, exist_ok=True)
-    model_config = IENConfig(modality=cfg.model.modality, scene=cfg.model.scene,
-                             max_depth_mm=cfg.model.max_depth_mm, depth_near_mm=cfg.model.depth_near_mm)
+    model_config = IENConfig(input=InputConfig(
+        modality=cfg.model.modality, scene=cfg.model.scene,
+        max_depth_mm=cfg.model.max_depth_mm, depth_near_mm=cfg.model.depth_near_mm))
     data = _load_data(cfg, model_config)
     early = data.windows.early_ids(cfg.data.early_max_start)
     steps_per_epoch = max(len(data.windows) // cfg.optim.batch_size, 1)
@@ -276,8 +277,8 @@ def run(cfg: TrainConfig) -> dict:
         total_steps = min(total_steps, cfg.optim.max_steps)
     model, opt, step, best = _model(cfg, model_config, out)
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    baseline = SceneOnlyBaseline.fit(data.train_trials, cfg.model.scene, model_config.robot_width,
-                                     model_config.robot_height)
+    baseline = SceneOnlyBaseline.fit(data.train_trials, cfg.model.scene, model_config.input.robot_width,
+                                     model_config.input.robot_height)
     checkpoints = _Checkpoints(cfg, out, model, opt, baseline, data, total_steps, world, best)
     log(f"IEN {model_config.case}: {model.n_parameters():,} parameters | "
         f"{len(data.train_trials)} train trials -> {len(data.windows)} windows | {len(data.val_trials)} val "

@@ -189,8 +189,8 @@ class WindowDataset:
             if self.label_noise > 0 and rng is not None:
                 aff = jitter_labels(aff, rng, self.label_noise)
             if self.box_jitter_px > 0 and rng is not None:
-                boxes = jitter_boxes(boxes, rng, self.box_jitter_px, self.config.robot_width,
-                                     self.config.robot_height)
+                boxes = jitter_boxes(boxes, rng, self.box_jitter_px, self.config.input.robot_width,
+                                     self.config.input.robot_height)
             scenes.append(scene_inputs(aff, boxes, self.config))
             targets.append(tr.target)
         return torch.stack(hands), torch.stack(scenes), torch.stack(targets)

@@ -16,7 +16,7 @@ from intent.evaluate import (
     match_boxes,
     prf,
 )
-from intent.ien import IEN, IENConfig
+from intent.ien import IEN, IENConfig, InputConfig
 from tests.helpers import MPL_BLUE, color_mask, line_rows, read_rgb, value_row, write_trials
 
 
@@ -148,7 +148,7 @@ def refused(capsys, argv) -> str:
 
 def test_bad_checkpoints_and_data(tmp_path, trial_dir, capsys):
     assert "not an IEN checkpoint" in refused(capsys, ["--checkpoint", str(tmp_path), "--data", str(trial_dir)])
-    IEN(IENConfig(modality="rgb", hand_height=48, hand_width=64)).save_pretrained(tmp_path / "ck")
+    IEN(IENConfig(input=InputConfig(modality="rgb", hand_height=48, hand_width=64))).save_pretrained(tmp_path / "ck")
     assert "hand_rgb" in refused(capsys, ["--checkpoint", str(tmp_path / "ck"), "--data", str(trial_dir)])
     (tmp_path / "empty").mkdir()
     IEN(IENConfig()).save_pretrained(tmp_path / "ok")

@@ -8,6 +8,7 @@ from intent.ien import (
     IEN,
     CheckpointError,
     IENConfig,
+    InputConfig,
     cup_probabilities,
     gaussian_target,
     hand_inputs,
@@ -19,12 +20,12 @@ from tests.helpers import make_trial
 
 def _model(modality="depth", scene="ao", seed=0):
     torch.manual_seed(seed)
-    return IEN(IENConfig(modality=modality, scene=scene)).eval()
+    return IEN(IENConfig(input=InputConfig(modality=modality, scene=scene))).eval()
 
 
 def _inputs(model, trial, k=5):
     cfg = model.config
-    key = "hand_depth_mm" if cfg.modality == "depth" else "hand_rgb"
+    key = "hand_depth_mm" if cfg.input.modality == "depth" else "hand_rgb"
     hand = hand_inputs(trial[key][:k], cfg, trial["hand_mask"][:k])[None]
     scene = scene_inputs(trial["affordance"], trial["cup_bboxes_px"], cfg)[None]
     return hand, scene
@@ -32,15 +33,15 @@ def _inputs(model, trial, k=5):
 
 def test_config_rejects_unknown_modality_and_scene():
     with pytest.raises(ValueError, match="modality"):
-        IENConfig(modality="thermal")
+        IENConfig(input=InputConfig(modality="thermal"))
     with pytest.raises(ValueError, match="scene"):
-        IENConfig(scene="x")
+        IENConfig(input=InputConfig(scene="x"))
 
 
 def test_every_config_field_has_a_reason():
-    import dataclasses
-    for f in dataclasses.fields(IENConfig):
-        assert len(f.metadata.get("help", "")) > 10, f.name
+    from sim.config_groups import settings_of
+    for s in settings_of(IENConfig):
+        assert len(s.field.metadata.get("help", "")) > 10, s.name
 
 
 @pytest.mark.parametrize("modality", ["depth", "rgb", "rgb-hand"])
@@ -147,7 +148,7 @@ def test_nan_weights_are_rejected(saved):
 
 
 def test_hand_input_validation():
-    cfg = IENConfig(modality="depth")
+    cfg = IENConfig(input=InputConfig(modality="depth"))
     t = make_trial(0)
     x = hand_inputs(t["hand_depth_mm"], cfg)
     assert x.shape == (16, 1, 60, 80) and 0 <= float(x.min()) and float(x.max()) <= 1
@@ -155,7 +156,7 @@ def test_hand_input_validation():
         hand_inputs(t["hand_depth_mm"].astype(np.float32), cfg)
     with pytest.raises(ValueError, match="shape"):
         hand_inputs(t["hand_depth_mm"][:, :30], cfg)
-    rgb_cfg = IENConfig(modality="rgb-hand")
+    rgb_cfg = IENConfig(input=InputConfig(modality="rgb-hand"))
     with pytest.raises(ValueError, match="hand_mask"):
         hand_inputs(t["hand_rgb"], rgb_cfg)
     with pytest.raises(ValueError, match="uint8"):
@@ -168,7 +169,7 @@ def test_hand_input_validation():
 
 def test_scene_inputs_one_hot_and_box_mask():
     t = make_trial(5)
-    cfg = IENConfig(scene="ao")
+    cfg = IENConfig(input=InputConfig(scene="ao"))
     s = scene_inputs(t["affordance"], t["cup_bboxes_px"], cfg)
     assert s.shape == (5, 120, 160)
     np.testing.assert_array_equal(s[:4].argmax(0).numpy(), t["affordance"])
@@ -177,7 +178,7 @@ def test_scene_inputs_one_hot_and_box_mask():
         boxes[y0:y1 + 1, x0:x1 + 1] = 1.0
     assert boxes.sum() > 0
     np.testing.assert_array_equal(s[4].numpy(), boxes)
-    so = scene_inputs(None, t["cup_bboxes_px"], IENConfig(scene="o"))
+    so = scene_inputs(None, t["cup_bboxes_px"], IENConfig(input=InputConfig(scene="o")))
     torch.testing.assert_close(so[0], s[4])
     bad = t["affordance"].copy()
     bad[0, 0] = 7
@@ -217,5 +218,5 @@ def test_gaussian_target_and_grid_target():
 
 def test_model_is_small():
     for modality in ("depth", "rgb", "rgb-hand"):
-        n = IEN(IENConfig(modality=modality)).n_parameters()
+        n = IEN(IENConfig(input=InputConfig(modality=modality))).n_parameters()
         assert n * 4 < 3_000_000 / 2, n  # weights well under the 3 MB budget

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from intent.data import DataError, load_trials, split_trials, trial_files
-from intent.ien import IENConfig, scene_inputs
+from intent.ien import IENConfig, InputConfig, scene_inputs
 from intent.windows import WindowDataset
 from tests.helpers import make_trial, write_trials
 
@@ -29,7 +29,7 @@ def test_windows_follow_the_paper(trial_dir):
 
 
 def test_split_is_by_trial_and_deterministic(trial_dir):
-    trials = load_trials(trial_dir, IENConfig(scene="o"))
+    trials = load_trials(trial_dir, IENConfig(input=InputConfig(scene="o")))
     a_train, a_val = split_trials(trials, 0.34, seed=1)
     b_train, b_val = split_trials(trials, 0.34, seed=1)
     assert [t.name for t in a_val] == [t.name for t in b_val] and len(a_val) == 2
@@ -51,9 +51,9 @@ def test_index_json_and_empty_folders(tmp_path):
 
 def test_data_that_does_not_match_the_model(trial_dir):
     with pytest.raises(DataError, match="hand_depth_mm"):
-        load_trials(trial_dir, IENConfig(hand_height=48, hand_width=64))
+        load_trials(trial_dir, IENConfig(input=InputConfig(hand_height=48, hand_width=64)))
     with pytest.raises(DataError, match="affordance"):
-        load_trials(trial_dir, IENConfig(robot_height=96, robot_width=128))
+        load_trials(trial_dir, IENConfig(input=InputConfig(robot_height=96, robot_width=128)))
 
 
 def test_bad_trials_are_named(tmp_path):
@@ -69,7 +69,7 @@ def test_bad_trials_are_named(tmp_path):
 
 
 def test_rgb_hand_with_recorded_masks(trial_dir):
-    cfg = IENConfig(modality="rgb-hand")
+    cfg = IENConfig(input=InputConfig(modality="rgb-hand"))
     trials = load_trials(trial_dir, cfg, hand_mask_source="recorded")
     ds = WindowDataset(trials, cfg)
     hand, _, _ = ds.batch([0])

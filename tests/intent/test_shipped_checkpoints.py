@@ -68,7 +68,7 @@ def test_loads_and_streams_frames_of_its_modality(case):
     torch.manual_seed(0)
     model = IEN.from_pretrained(CHECKPOINTS / case)
     modality, scene = _name(case)
-    assert (model.config.modality, model.config.scene) == (modality, scene) and not model.training
+    assert (model.config.input.modality, model.config.input.scene) == (modality, scene) and not model.training
     t = make_trial(7, n_frames=3, n_cups=3)  # a hand blob reaching for one of three cups
     frames = t["hand_depth_mm"] if modality == "depth" else t["hand_rgb"]
     assert frames.dtype == (np.uint16 if modality == "depth" else np.uint8)
@@ -91,3 +91,10 @@ def test_loads_and_streams_frames_of_its_modality(case):
     est.reset(affordance=t["affordance"], cup_bboxes_px=t["cup_bboxes_px"])
     np.testing.assert_array_equal(est.step(frames[0], t["hand_mask"][0] if modality == "rgb-hand" else None),
                                   heatmaps[0])
+
+
+@pytest.mark.parametrize("case", (DEFAULT, *NON_DEFAULT))
+def test_saved_again_it_writes_the_same_config_json(case, tmp_path):
+    """IENConfig is in groups; its config.json stays flat, the same keys in the same order."""
+    IEN.from_pretrained(CHECKPOINTS / case).save_pretrained(tmp_path / case)
+    assert (tmp_path / case / "config.json").read_bytes() == (CHECKPOINTS / case / "config.json").read_bytes()

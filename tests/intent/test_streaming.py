@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from intent.ien import IEN, IENConfig, hand_inputs, scene_inputs
+from intent.ien import IEN, IENConfig, InputConfig, hand_inputs, scene_inputs
 from intent.streaming import StreamingEstimator
 from tests.helpers import make_trial
 
@@ -10,7 +10,7 @@ from tests.helpers import make_trial
 @pytest.mark.parametrize("modality", ["depth", "rgb-hand"])
 def test_frame_by_frame_equals_first_k_frames_at_once(modality):
     torch.manual_seed(0)
-    model = IEN(IENConfig(modality=modality)).eval()
+    model = IEN(IENConfig(input=InputConfig(modality=modality))).eval()
     t = make_trial(3, n_frames=8, n_cups=3)
     key = "hand_depth_mm" if modality == "depth" else "hand_rgb"
     est = StreamingEstimator(model)
@@ -63,7 +63,7 @@ def test_rgb_hand_uses_the_extractor_when_no_mask_is_given():
         calls.append(rgb.shape)
         return rgb[..., 0] > 100
 
-    est = StreamingEstimator(IEN(IENConfig(modality="rgb-hand")), hand_extractor=extractor)
+    est = StreamingEstimator(IEN(IENConfig(input=InputConfig(modality="rgb-hand"))), hand_extractor=extractor)
     t = make_trial(6)
     est.reset(affordance=t["affordance"], cup_bboxes_px=t["cup_bboxes_px"])
     hm = est.step(t["hand_rgb"][0])
