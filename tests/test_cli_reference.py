@@ -39,7 +39,8 @@ def test_a_changed_flag_is_caught(reference):
 
 
 @pytest.mark.parametrize("path", ["scenarios.config:PickupConfig", "intent.train_config:TrainConfig",
-                                  "control.config:ExecutorConfig"])
+                                  "control.config:ExecutorConfig", "sim.user:UserStyle",
+                                  "intent.ien:IENConfig"])
 def test_each_group_is_small(path):
     """Configs in groups: no group (nor the config itself) over 15 fields."""
     import dataclasses

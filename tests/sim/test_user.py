@@ -110,6 +110,9 @@ def test_population_onset_is_a_short_pre_trigger_lead():
 def test_styles_round_trip_and_train_test_users_differ():
     s = sample_user_style(42)
     assert UserStyle.from_json(s.to_json()) == s
+    # in groups in code, one flat key per setting in a recording (as before the groups)
+    assert s.to_json()["movement_time_s"] == s.timing.movement_time_s
+    assert s.to_json()["skin_rgb"] == list(s.appearance.skin_rgb) and len(s.to_json()) == 24
     with pytest.raises(ValueError, match="unknown fields"):
         UserStyle.from_json({**s.to_json(), "bogus": 1})
     assert not set(TRAIN_USERS) & set(HELD_OUT_USERS)
