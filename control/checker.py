@@ -23,7 +23,9 @@ HAND_POSE_TOLERANCE_M = 0.001
 # A distance between the arm (arm_3 outward) or hand and the robot's own base, torso or head
 # counts this much more than one to an obstacle: a reach keeps 1.5 cm from the robot's body
 # (2.5 from obstacles), an approach or lift 5 mm (PyBullet loads TIAGo without self-collision,
-# so nothing else would stop the arm passing through its own torso)
+# so nothing else would stop the arm passing through its own torso). A check whose minimum is
+# under the slack (the session's way back, 5 mm) counts the body as is: with the slack it would
+# let the palm 5 mm into the torso column.
 SELF_SLACK_M = 0.01
 
 
@@ -232,9 +234,11 @@ class ClearanceChecker:
             self._slack_cache[key] = s
         return s
 
-    def clearance(self, dofs: np.ndarray, query_m: float = 0.1, with_target: bool = True) -> float:
+    def clearance(self, dofs: np.ndarray, query_m: float = 0.1, with_target: bool = True,
+                  self_slack_m: float = SELF_SLACK_M) -> float:
         """Smallest robot-obstacle distance, at most ``query_m``; distances to the target cup
-        count ``target_slack_m`` more (the hand must come close to the cup it is about to grasp).
+        count ``target_slack_m`` more (the hand must come close to the cup it is about to grasp),
+        those to the robot's own base, torso and head ``self_slack_m`` more.
 
         The obstacles never move, so an answer is remembered per (configuration, query): a plan
         asks ~45 % of its questions more than once (segment ends shared by chains and grasp
@@ -242,13 +246,13 @@ class ClearanceChecker:
         planning limit, and with it every plan, is the same as without the memory."""
         self.n_queries += 1
         dofs = np.asarray(dofs, float)
-        answer = self._clearance(dofs, query_m, with_target)
+        answer = self._clearance(dofs, query_m, with_target, self_slack_m)
         for observe in self.query_observers:
             observe(self, dofs, query_m, with_target, answer)
         return answer
 
-    def _clearance(self, dofs: np.ndarray, query_m: float, with_target: bool) -> float:
-        key = (dofs.tobytes(), query_m, with_target, self._target_role, self.target_slack_m)
+    def _clearance(self, dofs: np.ndarray, query_m: float, with_target: bool, self_slack_m: float) -> float:
+        key = (dofs.tobytes(), query_m, with_target, self._target_role, self.target_slack_m, self_slack_m)
         known = self._answers.get(key)
         if known is not None:
             return known
@@ -263,17 +267,17 @@ class ClearanceChecker:
         # local centre (all joints x all centres in one product, then each element's own)
         centre = (placements @ self._centre_h.T)[self._element_joint, :, self._element_rows]  # (elements, 3)
         best = self._nearest(None, centre, None, query_m, with_target)
-        best = self._self_nearest(centre, best)
+        best = self._self_nearest(centre, best, self_slack_m)
         self._remember(key, best)
         return best
 
-    def _self_nearest(self, centre: np.ndarray, best: float) -> float:
+    def _self_nearest(self, centre: np.ndarray, best: float, slack_m: float = SELF_SLACK_M) -> float:
         """``best`` or, if smaller, the arm's / hand's distance to the robot's own base, torso
-        and head plus ``SELF_SLACK_M`` (pairs whose bounding spheres cannot beat ``best`` skipped);
+        and head plus ``slack_m`` (pairs whose bounding spheres cannot beat ``best`` skipped);
         the elements placed by the last forward kinematics."""
         apart = centre[self._self_i] - centre[self._self_j]
         gap = np.sqrt((apart * apart).sum(axis=1))  # (np.linalg.norm's own sum, without its wrapper)
-        bound = gap - self._self_radius_i - self._self_radius_j + SELF_SLACK_M
+        bound = gap - self._self_radius_i - self._self_radius_j + slack_m
         order = np.flatnonzero(bound < best)
         if not len(order):
             return best
@@ -282,7 +286,7 @@ class ClearanceChecker:
             if bound[n] >= best:
                 break
             i, j, pair = self._self_pairs[n]
-            best = min(best, self._exact_distance(pair) - self._margin[i] - self._margin[j] + SELF_SLACK_M)
+            best = min(best, self._exact_distance(pair) - self._margin[i] - self._margin[j] + slack_m)
         return float(best)
 
     def _nearest(self, key: tuple | None, centre: np.ndarray, subset: str | None, query_m: float,
@@ -430,8 +434,10 @@ class ClearanceChecker:
         return min(self.clearance(d0 + (d1 - d0) * s) for s in np.linspace(0.0, 1.0, n))
 
     def segment_free(self, d0: np.ndarray, d1: np.ndarray, min_clearance_m: float,
-                     resolution: float = 0.06, with_target: bool = True) -> bool:
-        """True if every sample (at most ``resolution`` rad / m apart) clears the obstacles.
+                     resolution: float = 0.06, with_target: bool = True,
+                     self_slack_m: float = SELF_SLACK_M) -> bool:
+        """True if every sample (at most ``resolution`` rad / m apart) clears the obstacles
+        (the robot's own body counting ``self_slack_m`` more).
 
         Samples are visited coarse-to-fine (end points, then bisection order), so a blocked
         segment is usually rejected after a few queries."""
@@ -440,7 +446,8 @@ class ClearanceChecker:
         q = min_clearance_m + 0.01
         for k in bisection_order(n):
             s = k / (n - 1)
-            if self.clearance(d0 + (d1 - d0) * s, query_m=q, with_target=with_target) < min_clearance_m:
+            if self.clearance(d0 + (d1 - d0) * s, query_m=q, with_target=with_target,
+                              self_slack_m=self_slack_m) < min_clearance_m:
                 return False
         return True
 

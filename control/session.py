@@ -38,6 +38,7 @@ from control.pick_plan import PickPlan
 from control.safety import SafetyConfig, SafetyMonitor
 
 RETREAT_CLEARANCE_M = 0.005  # a leg of the way back re-checked against everything but the cup it came from
+# ... and against the robot's own body, without the checker's self slack (1 cm, more than these 5 mm)
 TRAIL_STEP = 0.05  # rad / m (max over dofs) between the points of the way the robot came
 
 
@@ -167,7 +168,7 @@ class PickSession:
         checker = self.ex.checker_for(self.estimates)
         checker.set_target(None)  # (the brake's curve keeps clear of every cup, the one it headed for too)
         for k, s in enumerate(preview.run_to_end(int(10 / CONTROL_DT_S))):
-            if k % 3 == 0 and checker.clearance(s.position, query_m=0.05) < RETREAT_CLEARANCE_M:
+            if k % 3 == 0 and checker.clearance(s.position, query_m=0.05, self_slack_m=0.0) < RETREAT_CLEARANCE_M:
                 return self.traj.target.copy(), False
         return preview.target.copy(), True
 
@@ -206,7 +207,7 @@ class PickSession:
             # shortcut across the trail keeps clear of that cup too (one cut through it: seed 200 trial 1)
             checker.set_target(cup)
             checker.target_slack_m = 0.0
-            return checker.segment_free(a, b, RETREAT_CLEARANCE_M, with_target=not retraced)
+            return checker.segment_free(a, b, RETREAT_CLEARANCE_M, with_target=not retraced, self_slack_m=0.0)
 
         out, i = [polyline[0]], 0
         while i < len(polyline) - 1:
