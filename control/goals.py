@@ -94,6 +94,8 @@ class GoalPlanner:
                 self._handle_unplannable[cup] = hook.message
         if not plan.success and from_rest and est is not None and self.ex.cfg.wide.enabled:
             plan = self._wide(est, cup, affordance, start, plan)
+        if not plan.success and from_rest and est is not None:
+            plan = self._from_above(cup, affordance, start, plan)
         self.n_plans += 1
         self.plan_wall_s += time.perf_counter() - t0
         return plan
@@ -114,6 +116,17 @@ class GoalPlanner:
             wide = wide or plan
         return PickPlan(False, f"{failed.message}; from the wider grid of base placements: {wide.message}", cup,
                         affordance, search="wide", cause=wide.cause or failed.cause)
+
+    def _from_above(self, cup: int, affordance: str, start: np.ndarray, failed: PickPlan) -> PickPlan:
+        """A rest plan no grasp of which fits (every search above failed): the cup's body by a wrap
+        entered straight down from above, for where a neighbouring cup stands within every
+        grasp's horizontal back-off; a failure says why each search failed."""
+        plan = self.ex.plan_pick(self.estimates[cup], "wrap", start, cup, self.estimates, descend=True)
+        if not plan.success:
+            return PickPlan(False, f"{failed.message}; with the hand coming down from above: {plan.message}", cup,
+                            affordance, search=failed.search, cause=failed.cause or plan.cause)
+        self.fallbacks += affordance == "handle"
+        return plan
 
     # ------------------------------------------------------------------ rest plans
     def rest_plan(self, cup: int, affordance: str) -> PickPlan:

@@ -26,7 +26,15 @@ from control.base_placement import (
 )
 from control.checker import HAND_POSE_TOLERANCE_M, ClearanceChecker
 from control.config import ExecutorConfig
-from control.grasps import AFFORDANCES, GraspConfig, GraspError, GraspPlan, grasp_candidates, handle_in_the_way
+from control.grasps import (
+    AFFORDANCES,
+    GraspConfig,
+    GraspError,
+    GraspPlan,
+    from_above,
+    grasp_candidates,
+    handle_in_the_way,
+)
 from control.kinematics import TiagoKinematics
 from control.perception import CupEstimate
 from control.pick_plan import PickPlan
@@ -63,14 +71,16 @@ class GraspSearch:
                   start_velocity: np.ndarray | None = None, start_acceleration: np.ndarray | None = None,
                   exclude_approach: list[np.ndarray] | None = None, skip_handle_in_the_way: bool = False,
                   exclude_hooks: tuple[str, ...] = (), max_work_s: float | None = None,
-                  polish_reach: bool = True, only_grasp: GraspPlan | None = None, wide: bool = False) -> PickPlan:
+                  polish_reach: bool = True, only_grasp: GraspPlan | None = None, wide: bool = False,
+                  descend: bool = False) -> PickPlan:
         """Grasp, base placement, IK and a collision-checked joint path for one cup, within
         ``max_work_s`` of planning work (default and upper bound ``PlanningBudget.max_work_s``).
         ``checker``: the collision model set up for reaching this cup. ``polish_reach=False``: the
         vias are returned as found, without :meth:`ReachPlanner.polish` (which the caller may apply
         later: the same plan). ``only_grasp``: that grasp pose only (another plan's), from new bases
         and arm postures. ``wide``: only the placements of the wider grid the standard search does
-        not try (``WideSearchConfig``), within its ``plan_work_s``."""
+        not try (``WideSearchConfig``), within its ``plan_work_s``. ``descend``: every grasp entered
+        straight down from above (:func:`control.grasps.from_above`; an ``only_grasp`` entered so is too)."""
         t_plan0 = time.perf_counter()
         work_limit_s = self.cfg.budget.max_work_s if max_work_s is None else min(max_work_s, self.cfg.budget.max_work_s)
         if wide:
@@ -83,6 +93,8 @@ class GraspSearch:
         try:
             cands = self._candidates(est, affordance, start, estimates, exclude_approach, skip_handle_in_the_way,
                                      exclude_hooks)
+            if descend or (only_grasp is not None and only_grasp.descent_m > 0):
+                cands = [from_above(g, self.grasp_cfg.descent_m) for g in cands]
             if only_grasp is not None:
                 cands = [g for g in cands if np.allclose(g.grasp_pose.homogeneous, only_grasp.grasp_pose.homogeneous,
                                                          atol=1e-9)]
@@ -90,7 +102,7 @@ class GraspSearch:
             return PickPlan(False, str(exc), cup_index, affordance)
         search = _Search(self, checker, est, affordance, cup_index, start, work_limit_s, t_plan0)
         plan = search.run(self._stages(est, affordance, cands, start, wide))
-        plan.search = "wide" if wide else "standard"
+        plan.search = "wide" if wide else "above" if descend else "standard"
         if plan.success:
             self.seed_cache = [plan.dofs_grasp[3:].copy()]
             if polish_reach:

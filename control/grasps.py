@@ -63,6 +63,9 @@ class GraspConfig:
     hand_low_extent_m: float = 0.085  # lowest hand point (little fingertip) below the frame (z up)
     hand_high_extent_m: float = 0.115  # highest hand point (open thumb) above the frame (z up; closest-point probe)
     table_clearance_m: float = 0.02  # kept between the lowest hand point and the table
+    # a wrap entered from above (from_above): the pre-grasp this far straight above the grasp, so
+    # the open hand's lowest point (hand_low_extent_m below the frame) passes over the cups' rims
+    descent_m: float = 0.10
 
 
 @dataclasses.dataclass
@@ -75,6 +78,7 @@ class GraspPlan:
     approach_dir: np.ndarray  # unit, horizontal: the hand moves along it from pre-grasp to grasp
     hook: str = ""  # handle grasps: "upright" | "inverted" (HANDLE_HOOKS)
     yaw_offset_rad: float = 0.0  # handle grasps: the hand's turn about the vertical (handle_yaw_offset_rad)
+    descent_m: float = 0.0  # > 0: entered straight down from this far above the grasp (from_above)
 
     def to_json(self) -> dict:
         return {"cup_index": self.cup_index, "affordance": self.affordance,
@@ -136,6 +140,14 @@ def handle_grasp(cup: CupEstimate, cfg: GraspConfig = GraspConfig()) -> GraspPla
     grasp, pre, lift = _poses(cfg, R, p, a)
     return GraspPlan(cup.index, "handle", grasp, pre, lift, a, hook=cfg.handle_hook,
                      yaw_offset_rad=cfg.handle_yaw_offset_rad)
+
+
+def from_above(g: GraspPlan, descent_m: float) -> GraspPlan:
+    """``g`` entered by a vertical descent: its pre-grasp ``descent_m`` straight above the grasp.
+    Where a neighbouring cup stands within the horizontal back-off of the pre-grasp, the column
+    above the grasp is still free."""
+    pre = pin.SE3(g.grasp_pose.rotation, g.grasp_pose.translation + np.array([0.0, 0.0, descent_m]))
+    return dataclasses.replace(g, pregrasp_pose=pre, descent_m=descent_m)
 
 
 def forearm_toward_robot(cup: CupEstimate, hook: str, robot_xy: np.ndarray) -> float:

@@ -26,7 +26,7 @@ class PickPlan:
     dofs_via: list[np.ndarray] = dataclasses.field(default_factory=list)  # before the pre-grasp
     # per via: its target is switched to the next one this far (max-abs, rad/m) before reaching it
     blend_rad: tuple[float, ...] = ()
-    search: str = "standard"  # "standard" (the base grid) or "wide" (control.config.WideSearchConfig)
+    search: str = "standard"  # "standard" (the base grid), "wide" (control.config.WideSearchConfig), "above" (a wrap entered from above)
     cause: str = ""  # a failure's physical cause (control.grasp_search.CAUSES), "" on success
 
     def reach_targets(self) -> list[np.ndarray]:

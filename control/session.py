@@ -386,7 +386,9 @@ class PickSession:
 
     def _plan_after_empty_hook(self) -> PickPlan | None:
         """The handle hook caught nothing, not even while lifting: the same cup's body by a wrap
-        without the handle in the fingers' way (they close on it), or the other hook form."""
+        without the handle in the fingers' way (they close on it), the other hook form, or that
+        wrap entered from above (a hook turned far about the vertical may close on the wall beside
+        the handle, where a neighbouring cup stands within every wrap's horizontal back-off)."""
         ex, plan = self.ex, self.plan
         t0 = time.perf_counter()
         est = self.estimates[plan.cup_index]
@@ -394,6 +396,9 @@ class PickSession:
         if not new.success and plan.grasp.hook:
             new = ex.plan_pick(est, "handle", plan.dofs_pregrasp, plan.cup_index, self.estimates,
                                exclude_hooks=(plan.grasp.hook,))
+        if not new.success:  # a neighbour within every wrap's back-off: come down onto the body from above
+            new = ex.plan_pick(est, "wrap", plan.dofs_pregrasp, plan.cup_index, self.estimates,
+                               skip_handle_in_the_way=True, descend=True)
         self.goals.plan_wall_s += time.perf_counter() - t0
         self.goals.n_plans += 1
         return new
