@@ -135,7 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     print(render_failures(episodes))
     if cfg.json is not None:
         cfg.json.parent.mkdir(parents=True, exist_ok=True)
-        cfg.json.write_text(json.dumps({"config": dataclasses.asdict(cfg), "summary": rows, "episodes": episodes},
+        # the trials are named by their seeds; where this machine kept them and the output are not settings
+        settings = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in ("json", "cache")}
+        cfg.json.write_text(json.dumps({"config": settings, "summary": rows, "episodes": episodes},
                                        indent=1, default=json_default) + "\n")
     return 0
 
