@@ -131,6 +131,12 @@ class PickExecutor:
         self._report("polish", plan, plan.cup_index, plan.affordance, velocity, checker, work0)
         return plan
 
+    def work_s(self, estimates: list[CupEstimate | None]) -> float:
+        """This executor's planning work so far, work-counted (``PlanningBudget``: collision queries
+        x ``query_cost_s`` + IK iterations x ``ik_iteration_cost_s``), as its plans' limit counts it."""
+        b = self.cfg.budget
+        return self.checker_for(estimates).n_queries * b.query_cost_s + self.kin.n_iterations * b.ik_iteration_cost_s
+
     def _work(self, checker: ClearanceChecker) -> tuple:
         return checker.n_queries, self.kin.n_iterations, self.grasps.ik_calls, time.perf_counter()
 

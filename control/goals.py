@@ -21,6 +21,7 @@ from control.motion import CONTROL_DT_S, OnlineTrajectory, min_duration_s
 from control.perception import CupEstimate
 from control.pick_plan import PickPlan
 from control.plan_ahead import PlanAhead
+from control.plan_clock import AheadSchedule
 
 
 def _state_key(checker, pos, v0, a0) -> tuple:
@@ -55,6 +56,13 @@ class GoalPlanner:
         self.plans_ahead = 0  # rest plans of the goals handed to the worker, whoever computed them
         self.plans_ahead_by_worker_wall = 0  # of those, the worker's (timing decides: a wall-clock count)
         self.plan_ahead_wall_s = 0.0
+        # the charged plan clock (control.plan_clock): its "now" while planning (None: another clock),
+        # the plan-ahead worker on that clock, the rest plans computed so far (whoever needed them)
+        self.clock_now_s = None
+        self.schedule: AheadSchedule | None = None
+        self._answers: dict[tuple[int, str], tuple[PickPlan, dict]] = {}
+        self.offline_work_s = 0.0  # work done here in the worker's stead (on the worker's clock, not the session's)
+        self.rest_charge_s = 0.0  # what the rest plans cost the session on its clock (made here, or waited for)
 
     # ------------------------------------------------------------------ state of the motion
     def at_rest(self) -> bool:
@@ -142,8 +150,12 @@ class GoalPlanner:
         key = (cup, affordance)
         if key not in self.rest_plans:
             t0 = time.perf_counter()
-            ahead, answer = self._ahead.take(key) if self._ahead is not None else (False, None)
-            plan, effects = answer if ahead else self.rest_plan_now(key)
+            if self.clock_now_s is not None:
+                plan, effects, ahead = self._rest_plan_charged(key)
+            else:
+                ahead, answer = self._ahead.take(key) if self._ahead is not None else (False, None)
+                plan, effects = answer if ahead else self.rest_plan_now(key)
+                self.offline_work_s -= 0.0 if ahead else effects["work_s"]  # (made here: the session's work)
             self.rest_plans[key] = plan
             for c, why in effects["handle_unplannable"].items():
                 self._handle_unplannable.setdefault(c, why)
@@ -159,6 +171,25 @@ class GoalPlanner:
                 self.plan_ahead_wall_s += effects["wall_s"]
         return self.rest_plans[key]
 
+    def _rest_plan_charged(self, key: tuple[int, str]) -> tuple[PickPlan, dict, bool]:
+        """A rest plan on the charged clock: the worker's, once it has it on that clock (waited
+        for if it is making it), else made by the session; charged to the session accordingly."""
+        now = self.clock_now_s()
+        ready = self.schedule.when(key, now) if self.schedule is not None and self.schedule.has(key) else None
+        plan, effects, by_worker = self._answer(key)
+        self.rest_charge_s += max(0.0, ready - now) if ready is not None else effects["work_s"]
+        return plan, effects, by_worker
+
+    def _answer(self, key: tuple[int, str]) -> tuple[PickPlan, dict, bool]:
+        """``key``'s rest plan and effects, computed once by whichever process gets to it (the same
+        plan either way); made here, its work is counted apart from the session's (``offline_work_s``)."""
+        if key not in self._answers:
+            ahead, answer = self._ahead.take(key) if self._ahead is not None else (False, None)
+            if not ahead:
+                answer = self.rest_plan_now(key)
+            self._answers[key] = (*answer, ahead)
+        return self._answers[key]
+
     def rest_plan_now(self, key: tuple[int, str]) -> tuple[PickPlan, dict]:
         """Plans ``key`` from rest as a pure function of the session's start: with the planner's
         experience of then and no handle marked unplannable yet (the collision checker's answers
@@ -168,13 +199,15 @@ class GoalPlanner:
         counts = (self.fallbacks, self.wrap_to_handle_fallbacks, self.n_plans, self.plan_wall_s, self.wide_plans)
         self.ex.restore_experience(self._rest_experience)
         self._handle_unplannable = {}
-        t0 = time.perf_counter()
+        t0, work0 = time.perf_counter(), self.ex.work_s(self.estimates)
         try:
             plan = self.plan(*key, from_rest=True)
+            work_s = self.ex.work_s(self.estimates) - work0
+            self.offline_work_s += work_s  # (whose clock it is on is up to the caller)
             effects = {"handle_unplannable": self._handle_unplannable, "fallbacks": self.fallbacks - counts[0],
                        "wrap_to_handle_fallbacks": self.wrap_to_handle_fallbacks - counts[1],
                        "plans": self.n_plans - counts[2], "wall_s": time.perf_counter() - t0,
-                       "wide_plans": self.wide_plans - counts[4]}
+                       "wide_plans": self.wide_plans - counts[4], "work_s": work_s}
         finally:
             self.ex.restore_experience(live_experience)
             self._handle_unplannable = live_handles
@@ -184,11 +217,14 @@ class GoalPlanner:
     def plan_ahead(self, goals: list[tuple[int, str]], order: list[int] = ()) -> None:
         """Starts a worker process that computes the rest plans of ``goals`` while this process
         goes on, the cups in ``order`` first (:meth:`prefer`); the same plans, only the wall time
-        changes. Call once, before any goal is planned."""
+        changes. On the charged clock the worker is also a second planner on that clock
+        (:class:`control.plan_clock.AheadSchedule`), from now. Call once, before any goal is planned."""
         if self._ahead is not None or self.rest_plans:
             raise RuntimeError("plan_ahead: call once, before any goal is planned")
         self.ex.checker_for(self.estimates)  # (built here, so the worker inherits it)
         self._ahead = PlanAhead(self.rest_plan_now, goals, order)
+        if self.clock_now_s is not None:
+            self.schedule = AheadSchedule(goals, self.clock_now_s(), order, lambda key: self._answer(key)[1]["work_s"])
 
     @property
     def planning_ahead(self) -> bool:
@@ -197,12 +233,15 @@ class GoalPlanner:
     def prefer(self, order: list[int]) -> None:
         if self._ahead is not None:
             self._ahead.prefer(order)
+        if self.schedule is not None:
+            self.schedule.prefer(self.clock_now_s(), order)
 
     def close(self) -> None:
-        """Stops the plan-ahead worker, if any."""
+        """Stops the plan-ahead worker, if any (on every clock)."""
         if self._ahead is not None:
             self._ahead.close()
             self._ahead = None
+        self.schedule = None
 
     # ------------------------------------------------------------------ joining and re-planning
     def join_rest_plan(self, cup: int, affordance: str) -> PickPlan | None:

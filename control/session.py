@@ -35,17 +35,17 @@ from control.goals import GoalPlanner
 from control.motion import CONTROL_DT_S, OnlineTrajectory, PlanningError, blend_due
 from control.perception import CupEstimate
 from control.pick_plan import PickPlan
+from control.plan_clock import PlanClock, PlanRequests
+from control.retreat import braking, retreat_legs
 from control.safety import SafetyConfig, SafetyMonitor
 
-RETREAT_CLEARANCE_M = 0.005  # a leg of the way back re-checked against everything but the cup it came from
-# ... and against the robot's own body, without the checker's self slack (1 cm, more than these 5 mm)
 TRAIL_STEP = 0.05  # rad / m (max over dofs) between the points of the way the robot came
 
 
 class PickSession:
     def __init__(self, executor, estimates: list[CupEstimate | None], approach_before_confirmation: bool = True,
                  join_rest_plans: bool = True, replan_retargets: bool = True, replan_work_s: float = 6.0,
-                 safety: SafetyConfig | None = None):
+                 safety: SafetyConfig | None = None, plan_clock: PlanClock | None = None):
         self.ex = executor
         self.estimates = estimates
         self.approach_early = approach_before_confirmation
@@ -73,6 +73,37 @@ class PickSession:
         # the way the robot came: (a point it passed, the cup it was heading for), every TRAIL_STEP
         # and wherever a motion toward a new target began
         self.trail: list[tuple[np.ndarray, int | None]] = [(self.traj.position.copy(), None)]
+        self.steps = 0  # control steps so far
+        self.requests = PlanRequests(self, plan_clock or PlanClock())
+        self.goals.clock_now_s = self.requests.now_s if self.requests.clock.mode == "charged" else None
+
+    # ------------------------------------------------------------------ the plan clock (control.plan_clock)
+    _COMMAND = ("goal", "plan", "phase", "_hedge_cup", "recoveries", "confirmed", "confirmed_goal", "message",
+                "cause", "regrasps", "_open_ticks")
+
+    def command_state(self) -> dict:
+        """What a plan changes in the robot's commands (the planner's own memory aside)."""
+        state = {name: getattr(self, name) for name in self._COMMAND}
+        state.update(queue=list(self.queue), blends=list(self._blends), trail=list(self.trail),
+                     grasped=self.monitor.grasped_body, closed_refs=dict(self._closed_refs))
+        return state
+
+    def set_command_state(self, state: dict, replayed: bool = False) -> None:
+        """Puts ``state`` back (``replayed``: a plan applied now, its trail points after the real ones)."""
+        for name in self._COMMAND:
+            setattr(self, name, state[name])
+        self.queue, self._blends, self._closed_refs = list(state["queue"]), list(state["blends"]), dict(state["closed_refs"])
+        self.trail = self.trail + list(state["trail_new"]) if replayed else list(state["trail"])
+        self.monitor.set_grasped(state["grasped"])
+
+    def use_trajectory(self, traj: OnlineTrajectory) -> None:
+        self.traj = self.goals.traj = traj
+
+    def work_s(self) -> float:
+        """The session's planning work so far on its clock (work-counted seconds, the plan-ahead
+        worker's own work aside, the rest plans it waited for at what they cost it)."""
+        g = self.goals
+        return self.ex.work_s(self.estimates) - g.offline_work_s + g.rest_charge_s
 
     # ------------------------------------------------------------------ planning side (GoalPlanner)
     def rest_plan(self, cup: int, affordance: str) -> PickPlan:
@@ -98,6 +129,9 @@ class PickSession:
     def set_goal(self, cup: int, affordance: str, rest_grasp_only: bool = False) -> bool:
         """Head for (cup, affordance); True when a plan was found (a failed plan keeps the
         current motion; it fails the session only for the confirmed goal)."""
+        return self.requests.run("goal", (cup, affordance), lambda: self._set_goal(cup, affordance, rest_grasp_only))
+
+    def _set_goal(self, cup: int, affordance: str, rest_grasp_only: bool = False) -> bool:
         if self.phase in ("close", "lift", "held", "failed"):
             return False  # the hand is closing or holding: too late to change
         if self.goal == (cup, affordance) and self.plan is not None:
@@ -130,15 +164,17 @@ class PickSession:
     def _retreat_to_rest_plan(self, cup: int, affordance: str) -> bool:
         """Brake on the current straight segment (a curved re-target runs on to its previewed
         target), back out along the trail (each leg re-checked) to the first point from which
-        the goal's rest plan can be joined at a standstill, then follow it."""
+        the goal's rest plan can be joined at a standstill, then follow it (``control.retreat``)."""
         sp = self.goals.rest_plan(cup, affordance)
         if not sp.success:
             self.message, self.cause = sp.message, sp.cause
             return False
         moving = not self.traj.finished
-        stop, brake = self._braking() if moving else (self.traj.position.copy(), False)
-        legs = self._retreat_legs(sp, stop)
+        checker = self.ex.checker_for(self.estimates)
+        stop, brake = braking(self.traj, checker) if moving else (self.traj.position.copy(), False)
+        legs, why = retreat_legs(self.goals, checker, self.trail, sp, stop)
         if legs is None:
+            self.message = why
             return False  # (the current motion goes on)
         if brake:
             self.traj.brake()
@@ -156,71 +192,6 @@ class PickSession:
         self.phase = "reach"
         return True
 
-    def _braking(self) -> tuple[np.ndarray | None, bool]:
-        """(where the robot will stop, whether to brake for that). On a straight segment it brakes
-        along it (None: the stop lies on that segment, ahead of the trail's last point); in a
-        re-target every dof brakes if that short curve, previewed, stays clear (that stop), else
-        the motion runs on to its target, as it was previewed when planned (that target)."""
-        if self.traj.mode == "line":
-            return None, True
-        preview = self.traj.copy_state()
-        preview.brake()
-        checker = self.ex.checker_for(self.estimates)
-        checker.set_target(None)  # (the brake's curve keeps clear of every cup, the one it headed for too)
-        for k, s in enumerate(preview.run_to_end(int(10 / CONTROL_DT_S))):
-            if k % 3 == 0 and checker.clearance(s.position, query_m=0.05, self_slack_m=0.0) < RETREAT_CLEARANCE_M:
-                return self.traj.target.copy(), False
-        return preview.target.copy(), True
-
-    def _retreat_legs(self, sp: PickPlan, stop: np.ndarray | None) -> tuple[list[np.ndarray], PickPlan] | None:
-        """The way back from ``stop`` (None: where the current straight segment brakes to, ahead
-        of the trail's last point on that segment) as points to stop at: the trail walked back
-        to the latest point from which ``sp`` can be joined at a standstill (at the latest the
-        session's start), shortcut where a straight leg is clear; and that join."""
-        k, joined = len(self.trail) - 1, None
-        while k >= 0:
-            joined = self.goals.join(sp, self.trail[k][0], None, None, max_options=1)
-            if joined is not None:
-                break
-            k -= 1
-        if joined is None:
-            self.message = "no way back to the rest plan (the session's start does not join it)"
-            return None
-        back = [pos for pos, _ in self.trail[k:]][::-1]  # newest first, ending at the junction
-        if stop is None:
-            return self._shortcut(back, cup=self.trail[-1][1]), joined
-        at_stop = self.goals.join(sp, stop, None, None, max_options=1)
-        if at_stop is not None:
-            return [], at_stop
-        path = self._shortcut([stop, *back], cup=self.trail[-1][1])
-        return (path[1:], joined) if path is not None else None
-
-    def _shortcut(self, polyline: list[np.ndarray], cup: int | None) -> list[np.ndarray] | None:
-        """``polyline`` (the way the robot came, reversed) with the corners a clear straight leg
-        can skip dropped; each leg kept clear of everything but ``cup`` (the cup the hand was
-        heading for) by ``RETREAT_CLEARANCE_M``. None, with a message, if a leg of the trail
-        itself is not clear."""
-        checker = self.ex.checker_for(self.estimates)
-
-        def clear(a, b, retraced: bool) -> bool:
-            # a leg that retraces the trail may pass the cup it came from as close as it came; a
-            # shortcut across the trail keeps clear of that cup too (one cut through it: seed 200 trial 1)
-            checker.set_target(cup)
-            checker.target_slack_m = 0.0
-            return checker.segment_free(a, b, RETREAT_CLEARANCE_M, with_target=not retraced, self_slack_m=0.0)
-
-        out, i = [polyline[0]], 0
-        while i < len(polyline) - 1:
-            j = next(j for j in range(len(polyline) - 1, i, -1)
-                     if j == i + 1 or clear(polyline[i], polyline[j], retraced=False))
-            if j == i + 1 and not clear(polyline[i], polyline[j], retraced=True):
-                self.message = (f"no way back: the trail's leg {i} comes within {RETREAT_CLEARANCE_M * 1e3:.0f} mm "
-                                "of an obstacle")
-                return None
-            out.append(polyline[j])
-            i = j
-        return out
-
     def set_hedge(self, probabilities: dict[int, float]) -> None:
         """Before any commit: move toward what serves the likely cups.
 
@@ -234,6 +205,9 @@ class PickSession:
         The plans are made as the decision needs them (the most probable cup's first, the others
         only for the mean): the same targets as with every candidate planned at once, without
         waiting for plans the via case never reads (issue 26: hedge's wall went there)."""
+        self.requests.run("hedge", (), lambda: self._set_hedge(probabilities))
+
+    def _set_hedge(self, probabilities: dict[int, float]) -> None:
         if self.goal is not None or self.phase not in ("idle", "hedge"):
             return
         best = self._hedge_best(probabilities)
@@ -277,6 +251,9 @@ class PickSession:
         joined after braking and backing out (see the module
         doc). The session fails only if that rest plan itself is not feasible (then a reactive
         robot fails as well); it never grasps an unconfirmed cup."""
+        return self.requests.run("confirm", (cup, affordance, "confirm"), lambda: self._confirm(cup, affordance))
+
+    def _confirm(self, cup: int, affordance: str) -> bool:
         self.confirmed, self.confirmed_goal = True, (cup, affordance)
         try:
             if self._serves(cup, affordance):
@@ -284,7 +261,7 @@ class PickSession:
             if self.phase in ("close", "lift", "held"):
                 self.phase, self.message = "failed", "confirmation came after the hand closed on another goal"
                 return False
-            if self.set_goal(cup, affordance, rest_grasp_only=True) or self._same_grasp_from_here(cup, affordance) \
+            if self._set_goal(cup, affordance, rest_grasp_only=True) or self._same_grasp_from_here(cup, affordance) \
                     or self._retreat_to_rest_plan(cup, affordance):
                 return True
             self.phase = "failed"
@@ -311,12 +288,16 @@ class PickSession:
     # ------------------------------------------------------------------ control tick
     def tick(self) -> str:
         ex = self.ex
+        self.requests.apply_due()
         s = self.traj.step()
+        self.steps += 1
         ex.apply(s.position, s.velocity, self.fingers)
         ex.scene.step(1)
         self.monitor.tick(s, self.phase)
         if np.max(np.abs(s.position - self.trail[-1][0])) > TRAIL_STEP:
             self.trail.append((s.position.copy(), self.plan.cup_index if self.plan is not None else None))
+        if self.requests.pending is not None:
+            return self.phase  # still planning: the robot keeps its current motion, nothing else changes
         if self.phase == "reach":
             self._tick_reach(s)
         elif self.phase == "approach" and s.finished:
@@ -353,6 +334,12 @@ class PickSession:
         if self._close_ticks < n_close + int(ex.cfg.hand.settle_s / CONTROL_DT_S):
             return
         self._try_attach()
+        self.requests.run("regrasp", (), self._after_close)
+
+    def _after_close(self) -> None:
+        """The hand has closed: lift, or (a wrap that holds nothing) plan another grasp."""
+        ex = self.ex
+        cup_body = ex.hand.cup_body_near(self.estimates[self.plan.cup_index])
         if self.helper is None and self.plan.affordance == "wrap" and self.regrasps < ex.cfg.regrasp.max_regrasps:
             t0 = time.perf_counter()
             new = ex.plan_regrasp(self.plan, self.estimates, cup_body)
@@ -374,15 +361,18 @@ class PickSession:
 
     def _tick_lift(self, s) -> None:
         self._try_attach()
-        if s.finished and self.helper is None and self.plan.affordance == "handle" \
-                and self.regrasps < self.ex.cfg.regrasp.max_regrasps:
+        if s.finished:
+            self.requests.run("regrasp", (), self._after_lift)
+
+    def _after_lift(self) -> None:
+        """The lift is over: held, or (a hook that caught nothing) plan a wrap of the body."""
+        if self.helper is None and self.plan.affordance == "handle" and self.regrasps < self.ex.cfg.regrasp.max_regrasps:
             new = self._plan_after_empty_hook()
             if new is not None and new.success:
                 self.goals.fallbacks += new.affordance == "wrap"
                 self._begin_regrasp(new, [self.plan.dofs_grasp, self.plan.dofs_pregrasp])
                 return
-        if s.finished:
-            self.phase = "held"
+        self.phase = "held"
 
     def _plan_after_empty_hook(self) -> PickPlan | None:
         """The handle hook caught nothing, not even while lifting: the same cup's body by a wrap
@@ -456,7 +446,7 @@ class PickSession:
                 "regrasps": self.regrasps, "joined_rest_plans": g.joined_plans,
                 "replanned_retargets": g.replanned_retargets, "recoveries": self.recoveries, "first_close_s": self.first_close_s,
                 "plans_ahead": g.plans_ahead, "plans_ahead_by_worker_wall": g.plans_ahead_by_worker_wall,
-                "plan_ahead_wall_s": round(g.plan_ahead_wall_s, 3),
+                "plan_ahead_wall_s": round(g.plan_ahead_wall_s, 3), **self.requests.summary(),
                 "reach_vias": len(self.plan.dofs_via) if self.plan is not None else None,
                 "blend_rad": list(self.plan.blend_rad) if self.plan is not None else None,
                 "goal": list(self.goal) if self.goal else None, "wide_plans": g.wide_plans,

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from control.plan_clock import PLAN_CLOCKS
 from sim.cli import Range
 from sim.config_groups import SETTING, from_settings, settings
 
@@ -117,6 +118,9 @@ class RobotConfig:
     # proactive / hedge: the rest plans of the perceived cups computed by a second process (the
     # robot's second core) while the episode runs (control.plan_ahead): the same plans
     serial_planning: bool = False
+    # planning on the simulated clock (control.plan_clock): "charged" its planning work, "free" the
+    # paused clock of earlier studies, "wall" its measured wall time
+    plan_clock: str = "charged"
 
 
 @dataclass
@@ -170,6 +174,8 @@ class PickupConfig:
             raise PickupError(f"--ien-horizon-frames must be 0 (unbounded) or >= 2, got {est.ien_horizon_frames}")
         if self.affordance.labels not in ("learned", "oracle"):
             raise PickupError("--affordance must be learned or oracle")
+        if self.robot.plan_clock not in PLAN_CLOCKS:
+            raise PickupError(f"--plan-clock {self.robot.plan_clock}: give one of {', '.join(PLAN_CLOCKS)}")
         if sum(getattr(self.choice, m) for m in MODES) > 1 and not self.choice.compare:
             raise PickupError("several modes given: add --compare to run them side by side")
         self._validate_adaptation()

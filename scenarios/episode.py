@@ -236,6 +236,7 @@ class PickupEpisode:
         """Perceive, open the channel, reset the estimator, start the session; False if there
         is nothing to pick (the episode is then over)."""
         from control.executor import PickExecutor
+        from control.plan_clock import PlanClock
         from control.session import PickSession
 
         cfg, ep, trial = self.cfg, self.ep, self.trial
@@ -256,7 +257,7 @@ class PickupEpisode:
         if self.mode in ("proactive", "hedge"):
             self._reset_estimator()
         executor = PickExecutor(self.scene, config=self.executor_config, hooks=self.hooks)
-        self.session = PickSession(executor, self.percept.estimates)
+        self.session = PickSession(executor, self.percept.estimates, plan_clock=PlanClock(cfg.robot.plan_clock))
         # with an estimator, a second process plans each perceived cup's predicted grasp from rest
         # from the first estimate on (PickSession.plan_ahead), the likely re-targets first. Not
         # for reactive / oracle runs: their one goal is planned here at once, and a worker

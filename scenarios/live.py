@@ -92,7 +92,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[PickupConfig, LiveOptions
                     help="realsense, webcam[:N], or a recording FILE.npz / DIR played as if live")
     ap.add_argument("--mode", choices=LIVE_MODES, default="proactive")
     add_setting_flags(ap)  # scenarios.pickup's settings (--estimator, --latency-ms, --th-target, ...)
-    ap.set_defaults(trials=None)
+    ap.set_defaults(trials=None, plan_clock="wall")  # (live: planning costs the wall time it takes)
     ap.add_argument("--save", type=Path, default=None, metavar="DIR", help="write each trial as a recording here")
     # --port, --linger-s: the types' names are those tests/data/cli_reference.json records for them
     ap.add_argument("--port", type=PORT.argtype("non_negative_int"), default=8765,

@@ -35,6 +35,7 @@ import json
 import sys
 from pathlib import Path
 
+from control.plan_clock import PLAN_CLOCKS
 from scenarios.config import ADAPTIVE, ESTIMATE_MODES, MODES, PickupConfig, PickupError
 from scenarios.episode import Models, run_episode
 from scenarios.jsonable import json_default
@@ -155,6 +156,9 @@ def add_setting_flags(ap, d: PickupConfig | None = None) -> None:
     ap.add_argument("--commit-frames", type=int, default=d["commit_frames"],
                     help="consecutive frames above th_target before committing or re-targeting")
     ap.add_argument("--max-episode-s", type=float, default=d["max_episode_s"])
+    ap.add_argument("--plan-clock", choices=PLAN_CLOCKS, default=d["plan_clock"],
+                    help="planning on the simulated clock: charged (its planning work, the default), free (the paused "
+                         "clock: planning takes no simulated time) or wall (its measured wall time; machine-dependent)")
     ap.add_argument("--serial-planning", action="store_true",
                     help="plan in this process only (default with the IEN: a second process plans the cups ahead; same plans)")
     ap.add_argument("--json", type=Path, default=None)

@@ -36,6 +36,7 @@ import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+from control.plan_clock import PLAN_CLOCKS
 from scenarios import pickup
 from scenarios.config import ADAPTIVE, MODES, PickupError
 from scenarios.report import format_blocks, format_table, summary_of
@@ -256,6 +257,8 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
                     help="IEN checkpoint folders (a grid axis of --estimator ien and ien-adaptive only)")
     ap.add_argument("--modes", nargs="+", default=d.modes, metavar="M",
                     help=f"some of {' '.join(MODES)} (saving needs reactive; default reactive proactive)")
+    ap.add_argument("--plan-clock", choices=PLAN_CLOCKS, default=d.plan_clock,
+                    help="planning on the simulated clock (pickup --plan-clock): charged, free or wall")
     ap.add_argument("--trials", type=positive_int, default=d.trials, metavar="N", help="trials per cell, the same in every cell")
     ap.add_argument("--seed", type=int, default=d.seed, metavar="S", help="fresh reaches' seed and the channel's jitter seed")
     ap.add_argument("--recordings", type=Path, default=None, metavar="DIR", help="a trial .npz or a folder of them (else fresh reaches)")

@@ -14,7 +14,7 @@ from scenarios.sweep_files import FORMAT_VERSION, GRID_AXES, Cell, SweepError, e
 from sim.cli import check_output_dir
 
 # what fixes a sweep's episodes (sweep.json); --out, --workers and --ray only say where they run
-IDENTITY = (*GRID_AXES, "modes", "trials", "seed", "recordings")
+IDENTITY = (*GRID_AXES, "modes", "trials", "seed", "recordings", "plan_clock")
 RAY_MISSING = '--ray needs Ray, which is not installed: pip install -e ".[cluster]" (or pip install "ray>=2.9")'
 _DEFAULTS = PickupConfig()
 IEN_ESTIMATORS = ("ien", ADAPTIVE)  # the estimators that read --checkpoint (a grid axis for them only)
@@ -46,6 +46,7 @@ class SweepConfig:
     checkpoint: list[Path] = field(default_factory=lambda: [DEFAULT_IEN])
     modes: list[str] = field(default_factory=lambda: ["reactive", "proactive"])
     trials: int = 3  # trials per cell, the same in every cell
+    plan_clock: str = _DEFAULTS.robot.plan_clock  # (control.plan_clock) the same in every cell
     seed: int = 0
     recordings: Path | None = None
     workers: int = 1
@@ -75,7 +76,7 @@ class SweepConfig:
             "estimator": cell.estimator, "checkpoint": Path(cell.checkpoint) if cell.checkpoint else DEFAULT_IEN,
             "adapt": self.adapt and cell.estimator in ADAPTS}
         return PickupConfig.of(**{m: True for m in self.modes}, compare=len(self.modes) > 1, trials=self.trials,
-                               seed=self.seed, recordings=self.recordings, **kw)
+                               seed=self.seed, recordings=self.recordings, plan_clock=self.plan_clock, **kw)
 
     def grid(self) -> dict:
         """What sweep.json holds: every flag that fixes the episodes."""

@@ -7,7 +7,7 @@ ones (any key with ``wall`` in it: ``wall_s``, ``plan_wall_s``, ...), and the ru
 (the JSON's settings) with the repository's paths made relative to it. Regenerate it only on
 purpose, when a change of the timeline is meant (and say so in docs/CHANGELOG.md)::
 
-    python -m tests.golden --write                       # run the episodes in this checkout
+    python -m tests.golden --write [--clock free]        # run the episodes in this checkout
     python -m tests.golden --write --from RESULT.json --repo DIR   # a result made in checkout DIR
 """
 
@@ -21,10 +21,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-REFERENCE = REPO / "tests" / "data" / "golden_episode.json"
+# per plan clock (control.plan_clock), a reference: the default charged clock, and the paused one
+REFERENCES = {"charged": REPO / "tests" / "data" / "golden_episode.json",
+              "free": REPO / "tests" / "data" / "golden_episode_free.json"}
+REFERENCE = REFERENCES["charged"]
 # one fresh trial of the held-out simulated user, every mode: the proactive and hedge episodes of
 # this trial commit early to a wrong cup and re-target, so the reference covers a re-target too
 ARGV = ["--compare", "--seed", "100", "--trials", "1"]
+
+
+def argv_of(clock: str) -> list[str]:
+    """The golden flags on plan clock ``clock``."""
+    return [*ARGV, "--plan-clock", clock]
 PHYSICS_STEP_S = 1 / 240  # the simulation's step (sim.scene): every simulated time is a multiple of it
 
 
@@ -67,13 +75,13 @@ def tolerance_for(key: str | None) -> Tolerance:
     return OTHER
 
 
-def run_pickup(json_path: Path) -> dict:
+def run_pickup(json_path: Path, clock: str = "charged") -> dict:
     """The pickup CLI's JSON on the golden trial, run in this process through its ``main``."""
     from scenarios.pickup import main
 
-    status = main([*ARGV, "--json", str(json_path)])
+    status = main([*argv_of(clock), "--json", str(json_path)])
     if status != 0:
-        raise RuntimeError(f"python -m scenarios.pickup {' '.join(ARGV)} exited {status}")
+        raise RuntimeError(f"python -m scenarios.pickup {' '.join(argv_of(clock))} exited {status}")
     return json.loads(json_path.read_text())
 
 
@@ -102,7 +110,7 @@ def portable_config(config: dict, repo: Path) -> dict:
 
 def decisions_of(result: dict, repo: Path) -> dict:
     """What the reference keeps of a pickup result (see the module's doc)."""
-    return {"argv": ARGV, "config": portable_config(result["config"], repo),
+    return {"argv": argv_of(result["config"]["plan_clock"]), "config": portable_config(result["config"], repo),
             "modes": without_wall(result["modes"]), "episodes": without_wall(result["episodes"])}
 
 
@@ -132,7 +140,8 @@ def differences(reference, new, where: str = "", key: str | None = None) -> list
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.golden", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--write", action="store_true", help=f"write {REFERENCE.relative_to(REPO)}")
+    ap.add_argument("--write", action="store_true", help="write the clock's reference (tests/data/golden_episode*.json)")
+    ap.add_argument("--clock", choices=sorted(REFERENCES), default="charged", help="the plan clock's episodes")
     ap.add_argument("--from", dest="source", type=Path, default=None,
                     help="a pickup result JSON already made with the golden flags (else run them here)")
     ap.add_argument("--repo", type=Path, default=REPO, help="the checkout that made --from (its paths)")
@@ -143,14 +152,15 @@ def main(argv: list[str] | None = None) -> int:
         import tempfile
 
         with tempfile.TemporaryDirectory() as tmp:
-            result = run_pickup(Path(tmp) / "golden.json")
+            result = run_pickup(Path(tmp) / "golden.json", args.clock)
     new = decisions_of(result, args.repo)
+    reference = REFERENCES[new["config"]["plan_clock"]]
     if args.write:
-        REFERENCE.parent.mkdir(parents=True, exist_ok=True)
-        REFERENCE.write_text(json.dumps(new, indent=1) + "\n")
-        print(f"wrote {REFERENCE}")
+        reference.parent.mkdir(parents=True, exist_ok=True)
+        reference.write_text(json.dumps(new, indent=1) + "\n")
+        print(f"wrote {reference}")
         return 0
-    diff = differences(json.loads(REFERENCE.read_text()), new)
+    diff = differences(json.loads(reference.read_text()), new)
     print("\n".join(diff) if diff else "the golden episodes are unchanged")
     return 1 if diff else 0
 

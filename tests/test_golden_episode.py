@@ -10,21 +10,25 @@ import pytest
 from tests import golden
 
 
-def _reference() -> dict:
-    return json.loads(golden.REFERENCE.read_text())
+def _reference(clock: str = "free") -> dict:  # (the comparator's own tests use the paused clock's)
+    return json.loads(golden.REFERENCES[clock].read_text())
 
 
 @pytest.mark.determinism  # (.ci/run runs these again on one busy core, another hash seed)
 @pytest.mark.slow  # four full pickup episodes (about a minute)
-def test_pickup_json_matches_the_golden_episodes(tmp_path):
-    result = golden.run_pickup(tmp_path / "golden.json")
-    diff = golden.differences(_reference(), golden.decisions_of(result, golden.REPO))
+@pytest.mark.parametrize("clock", ["charged", "free"])
+def test_pickup_json_matches_the_golden_episodes(tmp_path, clock):
+    """On the charged clock, and on the paused one (``free``: the reference of every study before
+    the charged clock, its decisions and numbers unchanged, the clock's fields added)."""
+    result = golden.run_pickup(tmp_path / "golden.json", clock)
+    diff = golden.differences(_reference(clock), golden.decisions_of(result, golden.REPO))
     assert not diff, "the pickup episodes changed (regenerate only on purpose: python -m tests.golden " \
-                     "--write):\n" + "\n".join(diff[:40])
+                     f"--write --clock {clock}):\n" + "\n".join(diff[:40])
 
 
-def test_reference_covers_every_mode_and_a_retarget():
-    ref = _reference()
+@pytest.mark.parametrize("clock", ["charged", "free"])
+def test_reference_covers_every_mode_and_a_retarget(clock):
+    ref = _reference(clock)
     assert [e["mode"] for e in ref["episodes"]] == ["reactive", "proactive", "oracle", "hedge"]
     assert all(e["success"] for e in ref["episodes"])
     assert any(e["retargets"] > 0 for e in ref["episodes"])

@@ -223,15 +223,15 @@ def test_the_way_back_keeps_the_palm_out_of_the_torso_column(scene):
     points) whose straight shortcut passes the palm 4.8 mm into the torso column: that leg
     passes the checker's 1 cm self slack at 5 mm, so the way back must count the body as is and
     keep to the trail."""
-    from control.session import RETREAT_CLEARANCE_M
+    from control.retreat import RETREAT_CLEARANCE_M, shortcut
 
     stop = np.array([-0.0355, -0.0776, 0.2155, 0.3226, 2.1201, -0.1050, 1.0000, 2.1889, 0.0995, -0.4278, 1.3650])
     near = np.array([-0.0135, -0.0611, 0.0602, 0.2663, 2.0396, -0.3754, -0.4722, 2.0826, -0.2945, -0.1304, 0.7634])
     far = np.array([-0.0130, -0.0590, 0.0566, 0.2647, 2.0233, -0.4292, -0.4791, 2.0798, -0.3025, -0.1006, 0.7473])
     scene.reset(1001)
     session = PickSession(PickExecutor(scene, library=ViaLibrary()), [])
-    way = session._shortcut([stop, near, far], cup=None)
-    assert way is not None and len(way) == 3, session.message  # by the trail, not straight to ``far``
+    way, why = shortcut(session.ex.checker_for([]), [stop, near, far], cup=None)
+    assert way is not None and len(way) == 3, why  # by the trail, not straight to ``far``
     checker = session.ex.checker_for([])
     line = [stop + (far - stop) * s for s in np.linspace(0.0, 1.0, 201)]
     assert min(checker.clearance(d, self_slack_m=0.0) for d in line) < 0.0  # the palm in the column
