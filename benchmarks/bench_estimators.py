@@ -2,6 +2,7 @@
 
     python -m benchmarks.bench_estimators [--seeds 100 200 300 400 500] [--trials 10]
         [--estimators ien uniform random nearest wrong-until-confirm] [--workers 2] [--json OUT]
+        [--plan-clock charged|free|wall]
 
 On the same trials (fresh reaches of the held-out simulated user, ``--trials`` per seed, as
 ``python -m scenarios.pickup --seed S`` makes them; saved once under ``--cache``): reactive and oracle once, proactive with each
@@ -38,6 +39,7 @@ class BenchConfig:
     workers: int = 2
     json: Path | None = None
     cache: Path = Path(tempfile.gettempdir()) / "teleop-intent-bench-trials"  # the trials, made once per seed
+    plan_clock: str = "charged"  # (control.plan_clock) charged, free or wall
 
 
 def runs(cfg: BenchConfig) -> list[tuple[int, str, str]]:
@@ -68,8 +70,8 @@ def run_block(args: tuple[int, str, str, list[Path]]) -> list[dict]:
     from scenarios.episode import run_episode
     from sim.recording import load_trial
 
-    seed, mode, estimator, files = args
-    cfg = PickupConfig.of(**{mode: True}, trials=len(files), seed=seed, estimator=estimator)
+    seed, mode, estimator, files, plan_clock = args
+    cfg = PickupConfig.of(**{mode: True}, trials=len(files), seed=seed, estimator=estimator, plan_clock=plan_clock)
     models, episodes = load_models(cfg), []
     for i, f in enumerate(files):
         ep = run_episode(load_trial(f), i, mode, cfg, models)
@@ -108,6 +110,20 @@ def render(rows: dict) -> str:
     return "\n".join(f"{line}  {extra:>5}" for line, extra in zip(table, lost))
 
 
+def render_planning(episodes: list[dict]) -> str:
+    """Per run: the planning charged to the clock per episode (median, largest), and the work."""
+    import numpy as np
+
+    lines = ["planning per episode: charged s median / largest; work s median"]
+    runs_ = sorted({(e["mode"], e["estimator"]) for e in episodes})
+    for mode, est in runs_:
+        mine = [e["control"] for e in episodes if (e["mode"], e["estimator"]) == (mode, est) and "control" in e]
+        charged = [sum(c["plans_charged_s"]) for c in mine]
+        work = [sum(c["plans_work_s"]) for c in mine]
+        lines.append(f"  {mode:9s} {est:20s} {np.median(charged):6.3f} / {max(charged):6.3f}; {np.median(work):6.3f}")
+    return "\n".join(lines)
+
+
 def render_failures(episodes: list[dict]) -> str:
     """Every episode that did not pick its cup, with the cause its report names."""
     failed = [e for e in episodes if not e["success"]]
@@ -124,14 +140,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=BenchConfig.workers)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--cache", type=Path, default=BenchConfig.cache, help="where the trials are kept between runs")
+    ap.add_argument("--plan-clock", choices=("charged", "free", "wall"), default=BenchConfig.plan_clock,
+                    help="planning on the simulated clock (pickup --plan-clock)")
     ns = ap.parse_args(argv)
-    cfg = BenchConfig(tuple(ns.seeds), ns.trials, tuple(ns.estimators), ns.workers, ns.json, ns.cache)
+    cfg = BenchConfig(tuple(ns.seeds), ns.trials, tuple(ns.estimators), ns.workers, ns.json, ns.cache, ns.plan_clock)
     with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
         files = dict(zip(cfg.seeds, pool.map(make_trials, [(s, cfg.trials, cfg.cache) for s in cfg.seeds])))
-        blocks = [(seed, mode, est, files[seed]) for seed, mode, est in runs(cfg)]
+        blocks = [(seed, mode, est, files[seed], cfg.plan_clock) for seed, mode, est in runs(cfg)]
         episodes = [ep for block in pool.map(run_block, blocks) for ep in block]
     rows = summarise(episodes, cfg.estimators)
     print(render(rows))
+    print(render_planning(episodes))
     print(render_failures(episodes))
     if cfg.json is not None:
         cfg.json.parent.mkdir(parents=True, exist_ok=True)
