@@ -16,9 +16,10 @@ to run in, beside the physics) instead of holding the simulation's thread when i
 Before the clock starts (t = 0, the user may begin to reach) the robot plans each perceived
 cup's predicted grasp from rest (the rest plans the plan-ahead worker would make during the
 reach; the same plans, ``control.goals``), so the commit does not wait for the planner.
-A re-target or a confirmation of a goal not planned ahead still plans in the loop (planning is
-not charged to simulated time, as in ``scenarios.pickup``): the simulation then falls behind for
-that long and catches up afterwards, and the report says so.
+A re-target or a confirmation of a goal not planned ahead still plans in the loop: on the live
+console's default ``--plan-clock wall`` the plan is charged its wall time (the robot keeps its
+motion that long in simulated time, ``control.plan_clock``), and the simulation, held while the
+loop planned, falls behind for that long and catches up afterwards; the report says so.
 """
 
 from __future__ import annotations
