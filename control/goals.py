@@ -40,6 +40,10 @@ class GoalPlanner:
         # the planning limit of a re-target's plan from the moving state (work-counted, as
         # PlanningBudget.max_work_s): the join is there already, so only a short search is worth it
         self.replan_work_s = replan_work_s
+        # whether a re-target that joins its rest plan also races a plan of its own from the moving
+        # state: on a clock that charges planning (control.plan_clock) that plan's seconds of search
+        # cost more than its reach can save, so only a failed join plans from here (PickSession sets it)
+        self.race_joins = True
         self.rest_dofs = traj.position.copy()  # where the session started, at rest
         self._join_preview: tuple[PickPlan, np.ndarray, int] | None = None  # (joined plan, from, its ticks)
         self.rest_plans: dict[tuple[int, str], PickPlan] = {}
@@ -345,7 +349,8 @@ class GoalPlanner:
         if self.join_rest_plans and not beside_a_cup:
             at_rest = self.at_rest()
             early = None
-            if not at_rest and self.replan_retargets and not rest_grasp_only and self._ahead is not None \
+            race = self.replan_retargets and self.race_joins and not rest_grasp_only
+            if not at_rest and race and self._ahead is not None \
                     and (cup, affordance) not in self.rest_plans:
                 # the plan from here first, while the worker finishes the rest plan (a pure
                 # function of the state; what it leaves in the planner's experience is put there
@@ -358,7 +363,7 @@ class GoalPlanner:
             plan = joined = self.join_rest_plan(cup, affordance)
             if plan is None and at_rest:
                 plan = self.rest_plans[(cup, affordance)]  # failed from here already: the same search again would too
-            elif plan is not None and not at_rest and self.replan_retargets and not rest_grasp_only:
+            elif plan is not None and not at_rest and race:
                 plan = self._faster_of(plan, cup, affordance, early)
             if plan is not None and plan is joined and not at_rest:
                 self.joined_plans += 1

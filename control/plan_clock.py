@@ -13,7 +13,8 @@ end (no next via, no phase change), or it stands still. A plan asked for at t is
 state the robot will have when it is applied (:meth:`control.motion.OnlineTrajectory.predicted`
 gives that state exactly): first for t + ``horizon_s`` (for t itself at rest); a plan whose
 charge overruns the time it was made for is late and is made again for a later instant (the
-charge so far plus ``horizon_growth`` times the last charge), at most ``max_tries`` times, then
+charge so far plus ``horizon_growth`` times the last charge less the rest plans it obtained, which
+the next try has; at least ``horizon_s``), at most ``max_tries`` times, then
 for where the current segment comes to rest, which holds however long the plan takes. Each
 try is charged. So every plan applied was made from the exact state it is applied in.
 
@@ -198,8 +199,11 @@ class PlanRequests:
             ghost = real.predicted(k)
             expected = (ghost.position.copy(), ghost.velocity.copy(), ghost.acceleration.copy())
             at_rest = ghost.finished  # (there and from then on, until the plan is applied)
+            rest0 = s.goals.rest_charge_s
             out, command, work_s, wall_s = self._try(fn, ghost)
             charge = clock.charge_s(work_s, wall_s)
+            # the next try has this one's rest plans: it is expected to cost the rest of this one
+            again_s = max(clock.horizon_s, clock.horizon_growth * (charge - (s.goals.rest_charge_s - rest0)))
             self._elapsed_s += charge
             record.tries += 1
             record.work_s += work_s
@@ -210,7 +214,7 @@ class PlanRequests:
             if record.tries >= clock.max_tries:
                 k = real.steps_to_rest()  # where the current segment stops: holds however late
             else:
-                k, horizon_s = None, self._elapsed_s + clock.horizon_growth * charge
+                k, horizon_s = None, self._elapsed_s + again_s
         record.charged_s = self._elapsed_s
         if record.work_s > 0 or record.charged_s > 0:
             self.records.append(record)

@@ -76,6 +76,7 @@ class PickSession:
         self.steps = 0  # control steps so far
         self.requests = PlanRequests(self, plan_clock or PlanClock())
         self.goals.clock_now_s = self.requests.now_s if self.requests.clock.mode == "charged" else None
+        self.goals.race_joins = self.requests.clock.mode == "free"
 
     # ------------------------------------------------------------------ the plan clock (control.plan_clock)
     _COMMAND = ("goal", "plan", "phase", "_hedge_cup", "recoveries", "confirmed", "confirmed_goal", "message",
