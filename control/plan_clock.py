@@ -32,6 +32,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+
 PLAN_CLOCKS = ("charged", "free", "wall")
 
 
@@ -144,8 +146,7 @@ class PlanRequests:
     records: list[PlanRecord] = field(default_factory=list)
     _request_s: float = 0.0  # when the request being planned was asked (session time)
     _elapsed_s: float = 0.0  # planner time spent on it before the current try
-    _work0: float = 0.0
-
+    _work0: float = 0.0  # the session's work when the current try began
     _in_try: bool = False
 
     def now_s(self) -> float:
@@ -246,8 +247,7 @@ class PlanRequests:
             return False
         self.pending = None
         traj = s.traj
-        if not (_same(traj.position, p.expected[0]) and _same(traj.velocity, p.expected[1])
-                and _same(traj.acceleration, p.expected[2])):
+        if not all(np.array_equal(a, b) for a, b in zip((traj.position, traj.velocity, traj.acceleration), p.expected)):
             raise RuntimeError("plan clock: the robot is not where its plan was made for (a prediction bug)")
         for op in p.ops:
             getattr(traj, op[0])(*op[1:])
@@ -269,7 +269,3 @@ class PlanRequests:
 def _steps(t_s: float, dt_s: float) -> int:
     """Control steps until ``t_s`` has passed (a charge is never rounded down)."""
     return max(0, math.ceil(t_s / dt_s - 1e-9))
-
-
-def _same(a, b) -> bool:
-    return bool((a == b).all()) if hasattr(a, "all") else a == b
