@@ -291,15 +291,13 @@ class OnlineTrajectory:
         self._seg_start = start.copy()
         self._seg_delta = np.zeros(n)
         self.calculation_us: list[float] = []
-        self._recalculate = False  # a target or brake was set: the next step calculates afresh
         self.ops: list[tuple] | None = None  # a prediction's record of its set_target / brake calls
+        self._rest_position, self._calls = start.copy(), []  # where it last rested, its calls since
 
     def set_target(self, target_position) -> None:
         """Change the goal; the next :meth:`step` re-plans from the current state."""
-        if self.ops is not None:
-            self.ops.append(("set_target", np.array(target_position, float)))
+        self._record(("set_target", np.array(target_position, float)))
         self.target = _check_target(self.limits, target_position).copy()
-        self._recalculate = True
         n = self.limits.n_dof
         if self.finished:
             self.mode = "line"
@@ -348,11 +346,9 @@ class OnlineTrajectory:
         (a target set at rest) the robot brakes along it, so it stays on the segment the collision
         checker validated; in a re-target every dof brakes from its current velocity and
         acceleration (a short curve: preview it, see ``control.session``). False at rest."""
-        if self.ops is not None:
-            self.ops.append(("brake",))
+        self._record(("brake",))
         if self.finished:
             return False
-        self._recalculate = True
         inp = self.inp_line if self.mode == "line" else self.inp
         inp.control_interface = ControlInterface.Velocity
         n = 1 if self.mode == "line" else self.limits.n_dof
@@ -373,6 +369,7 @@ class OnlineTrajectory:
         if self.finished:  # at rest: hold
             z = np.zeros(n)
             return MotionSample(self.position.copy(), z, z.copy(), z.copy(), True, 0.0, False)
+        self._record(("steps", 1))
         if self.mode == "line":
             result = self.otg_line.update(self.inp_line, self.out_line)
             o = self.out_line
@@ -381,7 +378,6 @@ class OnlineTrajectory:
             o = self.out
         if result not in (Result.Working, Result.Finished):
             raise PlanningError(f"Ruckig update failed: {result}")
-        self._recalculate = False
         if o.new_calculation:
             self.calculation_us.append(float(o.calculation_duration))
         if self.mode == "line":
@@ -405,77 +401,47 @@ class OnlineTrajectory:
         return MotionSample(pos, vel, acc, jerk, self.finished, calc_us, new_calc)
 
     def predicted(self, n_steps: int) -> OnlineTrajectory:
-        """This loop as it will be after ``n_steps`` more :meth:`step` calls with nothing changed
-        (its current Ruckig trajectory sampled at the times the steps reach, so position, velocity
-        and acceleration are exactly those the steps give): a copy to plan from. The copy records
-        its :meth:`set_target` and :meth:`brake` calls in ``ops``, to be replayed on this loop
+        """This loop as it will be after ``n_steps`` more :meth:`step` calls with nothing changed: a
+        copy to plan from, exactly in the state those steps give (it replays this loop's calls
+        since it was last at rest: Ruckig computes the same from the same inputs). The copy records
+        its own :meth:`set_target` and :meth:`brake` calls in ``ops``, to be replayed on this loop
         once it is there (from the same state they give the same motion)."""
-        line = self.mode == "line"
-        other = OnlineTrajectory(self.limits, self.position, self.dt_s)
-        other.ops = []
-        if self.finished or n_steps <= 0:
-            if not self.finished:
-                other.velocity, other.acceleration, other.finished = self.velocity.copy(), self.acceleration.copy(), False
-                other._continue(self)
-            return other
-        traj, t_s, inp = self._trajectory_now()
+        other = self._replayed()
         for _ in range(n_steps):
-            t_s += self.dt_s
-            if t_s >= traj.duration:
-                break  # (the step that ends it: a brake stops where that step puts it)
-        p, v, a = (np.array(x) for x in traj.at_time(t_s))
-        if line:
-            p, v, a = self._seg_start + p[0] * self._seg_delta, v[0] * self._seg_delta, a[0] * self._seg_delta
-        if t_s >= traj.duration:  # finished there, at rest (a brake's stop: where it stopped)
-            return OnlineTrajectory(self.limits, p if inp.control_interface == ControlInterface.Velocity
-                                    else self.target, self.dt_s)._recording()
-        other.position, other.velocity, other.acceleration, other.finished = p, v, a, False
-        other._continue(self)
+            if other.finished:
+                break
+            other.step()
+        other.ops = []
         return other
 
     def steps_to_rest(self) -> int:
         """How many more :meth:`step` calls, with nothing changed, until this loop is at rest."""
-        if self.finished:
-            return 0
-        traj, t_s, _ = self._trajectory_now()
-        n = 0
-        while t_s < traj.duration:
-            t_s += self.dt_s
+        other, n = self._replayed(), 0
+        while not other.finished:
+            other.step()
             n += 1
         return n
 
-    def _trajectory_now(self) -> tuple[Trajectory, float, InputParameter]:
-        """(the Ruckig trajectory the next steps sample, its time now, its input)."""
-        otg, inp, out = (self.otg_line, self.inp_line, self.out_line) if self.mode == "line" else (self.otg, self.inp, self.out)
-        if not self._recalculate:
-            return out.trajectory, out.time, inp
-        traj = Trajectory(inp.degrees_of_freedom)  # (the next step calculates from the current input, as here)
-        otg.calculate(inp, traj)
-        return traj, 0.0, inp
+    def _replayed(self) -> OnlineTrajectory:
+        other = OnlineTrajectory(self.limits, self._rest_position, self.dt_s)
+        for call in self._calls:
+            if call[0] == "steps":
+                for _ in range(call[1]):
+                    other.step()
+            else:
+                getattr(other, call[0])(*call[1:])
+        return other
 
-    def _recording(self) -> OnlineTrajectory:
-        self.ops = []
-        return self
-
-    def _continue(self, source: OnlineTrajectory) -> None:
-        """Head for ``source``'s target the way ``source`` does (along its segment, or re-targeting)."""
-        self.target, self.mode = source.target.copy(), source.mode
-        if self.mode == "line":
-            self._seg_start, self._seg_delta = source._seg_start.copy(), source._seg_delta.copy()
-            d = self._seg_delta
-            k = int(np.argmax(np.abs(d)))
-            il, src = self.inp_line, source.inp_line
-            il.control_interface = src.control_interface
-            il.current_position = [float((self.position[k] - self._seg_start[k]) / d[k])]
-            il.current_velocity, il.current_acceleration = [float(self.velocity[k] / d[k])], [float(self.acceleration[k] / d[k])]
-            il.target_position, il.target_velocity, il.target_acceleration = [1.0], [0.0], [0.0]
-            il.max_velocity, il.max_acceleration, il.max_jerk = list(src.max_velocity), list(src.max_acceleration), list(src.max_jerk)
+    def _record(self, call: tuple) -> None:
+        """This loop's calls since it was last at rest (what :meth:`predicted` replays)."""
+        if self.ops is not None and call[0] != "steps":
+            self.ops.append(call)
+        if self.finished:
+            self._rest_position, self._calls = self.position.copy(), []
+        if call[0] == "steps" and self._calls and self._calls[-1][0] == "steps":
+            self._calls[-1] = ("steps", self._calls[-1][1] + 1)
         else:
-            _fill_input(self.inp, self.limits, self.position, self.velocity, self.acceleration, self.target)
-            self.inp.control_interface = source.inp.control_interface
-            self.inp.per_dof_synchronization = list(source.inp.per_dof_synchronization)
-            self.inp.synchronization = source.inp.synchronization
-        self._recalculate = True
+            self._calls.append(call)
 
     def run_to_end(self, max_steps: int = 100_000) -> list[MotionSample]:
         samples = []
