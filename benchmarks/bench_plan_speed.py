@@ -44,7 +44,7 @@ from sim.scene import SceneConfig, TableScene
 
 # the planner functions a question is filed under: the innermost of these on the call stack that
 # a rule below names (rules in order; the first whose names are all on the stack wins)
-WATCHED = {"join", "reach_ticks_from_here", "_straighten_reach", "via_blends", "_rrt_via", "via_path", "free",
+WATCHED = {"join", "reach_ticks_from_here", "_straighten_reach", "via_blends", "_rrt_via", "via_path", "free", "best_first_path",
            "accept", "grasp_clear", "place_base"}
 STAGES = [  # (stage, names that must all be on the stack)
     ("join (rest-plan junctions)", {"join"}),
@@ -52,7 +52,7 @@ STAGES = [  # (stage, names that must all be on the stack)
     ("polish: straighten", {"_straighten_reach"}),
     ("polish: blends", {"via_blends"}),
     ("reach: RRT-Connect", {"_rrt_via"}),
-    ("reach: via library", {"via_path", "free"}),
+    ("reach: via library", {"via_path", "best_first_path"}),
     ("reach: direct + raised vias", {"via_path"}),
     ("grasp: accept IK solution", {"accept"}),
     ("grasp: grasp pose clear", {"grasp_clear"}),

@@ -122,9 +122,15 @@ class ReachConfig:
 
     via_raise_m: tuple[float, ...] = (0.10, 0.18)  # raised pre-grasps tried as the one via configuration
     via_library_size: int = 24  # RRT via chains remembered for later plans
-    # a remembered chain whose stop-at-every-corner execution takes this much longer than the
-    # straight segment is raced against a fresh RRT-Connect path (the faster one is used)
+    # a reach whose stop-at-every-corner execution takes this much longer than the straight
+    # segment counts as slow (GraspSearchConfig.slow_reach_more_candidates)
     library_rrt_extra_s: float = 3.0
+    # the via library's lazy search (control.via_search) takes the first clear chain within this
+    # of the duration bound of every chain not yet checked (stopping at every corner)
+    library_slack_s: float = 0.25
+    # RRT-Connect runs only after the grasp search found no candidate a remembered chain reaches:
+    # for the first this many of those, in the search's order
+    rrt_fallbacks: int = 2
     rrt_seed: int = 0
     rrt_iterations: int = 1500
     rrt_resolution: float = 0.1  # RRT tree edges sampled this coarsely; the final path is re-checked finely

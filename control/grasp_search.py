@@ -179,6 +179,7 @@ class _Search:
         self._hand_blocked: dict[int, bool] = {}
         self.causes: collections.Counter = collections.Counter()  # (grasp, base) attempts per CAUSES key
         self.blocked: list[GraspPlan] = []  # grasps whose hand or forearm touches an obstacle wherever the base is
+        self.no_chain: list[tuple] = []  # (grasp, placement, arm solutions) placed, but no remembered chain reaches them
         m = owner.cfg.clearance.plan_m
         self.m = m
 
@@ -247,9 +248,28 @@ class _Search:
                         plan = self.try_grasp(g, base, keep_torso, single_base=len(bases) == 1)
                         if plan is not None:
                             return plan
+                # the tier's placements all tried with the via library only: RRT-Connect for the
+                # first ones no remembered chain reached, before the next (costlier) tier
+                plan = self.with_new_path() if self.slow is None else None
+                if plan is not None:
+                    return plan
         if self.slow is not None:
             return self.slow[1]
         return self._failure(f"no reachable, collision-free {self.affordance} grasp for cup {self.cup}")
+
+    def with_new_path(self) -> PickPlan | None:
+        """After a tier's candidates were tried with the via library only: the placed ones that no
+        remembered chain reached, in the order they were met, each with an RRT-Connect path of its
+        own (the first ``ReachConfig.rrt_fallbacks`` of them); the first that gets one is the plan
+        (or the slow one kept). The tier's others are not tried again."""
+        waiting, self.no_chain = self.no_chain, []
+        for g, rp, sols in waiting[:self.o.cfg.reach.rrt_fallbacks]:
+            if self.out_of_limits():
+                break
+            plan = self.with_path(g, rp, sols, rrt=True)
+            if plan is not None:
+                return plan
+        return None
 
     def _failure(self, message: str, limit: bool = False) -> PickPlan:
         """The failed plan, its message naming the physical cause (the deepest stage reached, the
@@ -284,7 +304,19 @@ class _Search:
         d_grasp, d_pre, d_lift = (d.copy() for d in rp.dofs)
         for d in (d_grasp, d_pre, d_lift):  # keep the yaw targets on the branch of the current yaw
             d[2] = start[2] + np.arctan2(np.sin(d[2] - start[2]), np.cos(d[2] - start[2]))
-        via = o.reach.via_path(self.checker, g, start, d_pre, o.cfg.clearance.reach_m)
+        plan = self.with_path(g, rp, (d_grasp, d_pre, d_lift), rrt=False)
+        if plan is None and self.slow is None:
+            # RRT-Connect only once no candidate has a remembered chain (with_new_path): its
+            # paths are slow detours and cost thousands of queries (issue-33-profile.md)
+            self.no_chain.append((g, rp, (d_grasp, d_pre, d_lift)))
+        return plan
+
+    def with_path(self, g: GraspPlan, rp, sols, rrt: bool) -> PickPlan | None:
+        """The plan of ``g`` placed as ``rp`` (arm solutions ``sols``) with a reach path, if it is the
+        search's answer; None to go on (no path; or a slow wrap kept while others are tried)."""
+        o, start = self.o, self.start
+        d_grasp, d_pre, d_lift = sols
+        via = o.reach.via_path(self.checker, g, start, d_pre, o.cfg.clearance.reach_m, rrt=rrt)
         if via is None:
             self.causes["no_path"] += 1
             self.msg = "no collision-free joint path to the pre-grasp found (direct, raised via, RRT-Connect)"

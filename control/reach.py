@@ -17,9 +17,10 @@ from control.grasps import GraspPlan
 from control.kinematics import DOF_NAMES, TiagoKinematics
 from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, blend_due
 from control.motion import plan as ruckig_plan
-from control.paths import greedy_shortcut, rrt_connect, straighten_dof, straighten_dofs
+from control.paths import rrt_connect, straighten_dof, straighten_dofs
 from control.pick_plan import PickPlan
 from control.via_library import ViaLibrary
+from control.via_search import SegmentAnswers, best_first_path, chain_candidates, stop_duration_bound_s
 
 TORSO_DOF = DOF_NAMES.index("torso_lift_joint")  # in the 11 planned dofs (x, y, yaw, torso, 7 arm joints)
 
@@ -30,7 +31,7 @@ class ReachPlanner:
 
     def __init__(self, kin: TiagoKinematics, limits: MotionLimits, cfg: ExecutorConfig, library: ViaLibrary):
         self.kin, self.limits, self.cfg, self.library = kin, limits, cfg, library
-        self.stats = {"direct_checks": 0, "via_paths": 0, "library_paths": 0, "rrt_paths": 0}
+        self.stats = {"direct_checks": 0, "via_paths": 0, "library_paths": 0, "rrt_paths": 0, "library_candidates": 0}
 
     def polish(self, plan: PickPlan, checker: ClearanceChecker, start, velocity=None, acceleration=None) -> PickPlan:
         """The last step of a pick plan (in place): a reach with vias straightened where that is
@@ -195,14 +196,15 @@ class ReachPlanner:
         return 0, None
 
     def via_path(self, checker: ClearanceChecker, g: GraspPlan, start: np.ndarray, d_pre: np.ndarray,
-                  m: float) -> list[np.ndarray] | None:
+                  m: float, rrt: bool = True) -> list[np.ndarray] | None:
         """Intermediate configurations so that every straight joint segment start -> ... ->
         pre-grasp clears the known obstacles by ``m``; ``[]`` when the direct segment is clear.
 
         Cheapest first: the direct segment; then one via configuration, the pre-grasp raised
         by ``ReachConfig.via_raise_m`` (same base, IK from the pre-grasp: the hand comes down onto the
-        pre-grasp from above the cups); only then RRT-Connect with random shortcutting
-        (seeded, reproducible) as the fallback."""
+        pre-grasp from above the cups); then the via library (lazily, best first); only where no
+        remembered chain is clear, RRT-Connect with random shortcutting (seeded, reproducible) as
+        the fallback (``rrt`` False: not even then, None)."""
         self.stats["direct_checks"] += 1
         if checker.segment_free(start, d_pre, m):
             return []
@@ -232,57 +234,27 @@ class ReachPlanner:
                     if checker.segment_free(lift0, up, m):
                         self.stats["via_paths"] += 1
                         return [lift0, up]
-        # experience: via chains of earlier RRT paths (this process), re-validated here. A segment
-        # asked again (chains share corners, the shortcuts re-ask the walks' legs) gets the answer
-        # it got: the checker's answers depend on nothing asked before
-        known = {(start.tobytes(), d_pre.tobytes()): False}  # (the direct segment, blocked)
-
-        def free(a, b, max_samples=None):  # (max_samples: see ClearanceChecker.segment_free)
-            key = (np.asarray(a, float).tobytes(), np.asarray(b, float).tobytes())
-            if key in known:
-                return known[key]
-            if max_samples is not None:
-                return checker.segment_free(a, b, m, max_samples=max_samples)
-            known[key] = checker.segment_free(a, b, m)
-            return known[key]
-
-        best, best_s = self._library_path(start, d_pre, free)
-        if best is not None and best_s <= self.path_duration_s([start, d_pre]) + self.cfg.reach.library_rrt_extra_s:
+        # experience: the via library, searched lazily best first (control.via_search); RRT-Connect
+        # only where no remembered chain is clear (a chain is a path found before, its RRT rival
+        # is a random-looking detour: OMPL's RRT-Connect ran 0.3-1.9 s slower, issue-33-profile.md)
+        answers = SegmentAnswers(checker, m)
+        answers.known[SegmentAnswers.key(start, d_pre)] = False  # (the direct segment, blocked)
+        best = self._library_path(start, d_pre, answers)
+        if best is not None:
             self.stats["library_paths"] += 1
             return best
-        rrt = self._rrt_via(checker, start, d_pre, m)
-        if best is not None and (rrt is None or self.path_duration_s([start, *rrt, d_pre]) >= best_s):
-            self.stats["library_paths"] += 1
-            return best
-        return rrt
+        return self._rrt_via(checker, start, d_pre, m) if rrt else None
 
-    def _library_path(self, start: np.ndarray, d_pre: np.ndarray, free) -> tuple[list[np.ndarray] | None, float]:
-        """The vias and duration of the fastest path a remembered chain gives here
-        (:meth:`_chain_path`; of equal ones the first in the library), (None, inf) if none is clear.
-        Every chain that works is a candidate: the first that works is often a long detour."""
-        best, best_s = None, np.inf
-        for chain in list(self.library.chains):
-            found = self._chain_path(start, [np.concatenate([d_pre[:3], c[3:]]) for c in chain], d_pre, free)
-            if found is not None and found[1] < best_s:
-                best, best_s = found
-        return best, best_s
-
-    def _chain_path(self, start: np.ndarray, chain: list[np.ndarray], d_pre: np.ndarray, free
-                    ) -> tuple[list[np.ndarray], float] | None:
-        """(vias, duration) of the path start -> the chain up to its first corner that sees the
-        pre-grasp -> pre-grasp, its fastest variant (:meth:`_fastest_variant`); None if a leg up to
-        there is blocked or no corner sees the pre-grasp. The outcome of walking the chain leg by
-        leg, the cheap rejections first: the first leg's ends and middle (where it is blocked, it
-        mostly is there), then whether a corner sees the pre-grasp (most such segments fail after
-        a few samples), only then the legs up to it (mostly clear, so checked in full).
-        ``free(a, b, max_samples)``: :meth:`ClearanceChecker.segment_free`'s."""
-        if not free(start, chain[0], max_samples=3):
+    def _library_path(self, start: np.ndarray, d_pre: np.ndarray, answers: SegmentAnswers) -> list[np.ndarray] | None:
+        """The vias of the path the via library gives here (:func:`control.via_search.best_first_path`
+        within ``ReachConfig.library_slack_s``), None if no remembered chain is clear."""
+        cands = chain_candidates(start, d_pre, list(self.library.chains), TORSO_DOF)
+        if not cands:
             return None
-        j = next((j for j, c in enumerate(chain) if free(c, d_pre)), None)
-        if j is None or not all(free(a, b) for a, b in zip([start, *chain[:j]], chain[:j + 1])):
-            return None
-        path = self._fastest_variant([start, *chain[:j + 1], d_pre], free)
-        return path[1:-1], self.path_duration_s(path)
+        bounds = stop_duration_bound_s(self.limits, cands)
+        path, _, n = best_first_path(cands, bounds, answers, self.path_duration_s, self.cfg.reach.library_slack_s)
+        self.stats["library_candidates"] += n
+        return None if path is None else [np.asarray(d, float) for d in path[1:-1]]
 
     def _rrt_via(self, checker: ClearanceChecker, start: np.ndarray, d_pre: np.ndarray,
                  m: float) -> list[np.ndarray] | None:
@@ -314,27 +286,21 @@ class ReachPlanner:
         if path is None:
             return None
         if abs(start[3] - d_pre[3]) >= 1e-6:
-            path = self._fastest_variant([np.asarray(d) for d in path], fine_ok=fine_ok)
+            path = self._fastest_variant([np.asarray(d) for d in path], fine_ok)
         via = [np.asarray(d) for d in path[1:-1]]
         if via:
             self.library.remember(via)
         return via
 
-    def _fastest_variant(self, path: list[np.ndarray], free=None, fine_ok=None) -> list[np.ndarray]:
+    def _fastest_variant(self, path: list[np.ndarray], fine_ok) -> list[np.ndarray]:
         """The faster of a valid joint path and its torso-straightened variant
-        (:func:`control.paths.straighten_dof`), each with the corners it does not need dropped
-        (a chain found elsewhere often has some; each one saves a stop or a blend). The variant
-        is used only if every segment clears: ``free(a, b)`` per segment (then shortcut with it)
-        or ``fine_ok(path)`` for the whole path (kept as it is)."""
+        (:func:`control.paths.straighten_dof`); the variant only if ``fine_ok(variant)`` (every
+        segment clears)."""
         candidates = [path]
         straight = straighten_dof(path, TORSO_DOF)
-        if not np.allclose(np.asarray(straight)[:, TORSO_DOF], np.asarray(path)[:, TORSO_DOF], atol=1e-4):
-            if free is not None and all(free(a, b) for a, b in zip(straight[:-1], straight[1:])):
-                candidates.append(straight)
-            elif free is None and fine_ok(straight):
-                candidates.append(straight)
-        if free is not None:
-            candidates = [greedy_shortcut(c, free) for c in candidates]
+        if not np.allclose(np.asarray(straight)[:, TORSO_DOF], np.asarray(path)[:, TORSO_DOF], atol=1e-4) \
+                and fine_ok(straight):
+            candidates.append(straight)
         return min(candidates, key=self.path_duration_s)
 
     def path_duration_s(self, path: list[np.ndarray], start_velocity: np.ndarray | None = None,
