@@ -45,6 +45,12 @@ class BasePlacementConfig:
     # an arm solve gives up after this many iterations (converging solves take 5 median, at most
     # 25 in 96 %; failing ones 32)
     ik_iterations: int = 25
+    # the grasp pose's solve from each seed stops here first and goes on (to ik_iterations) only
+    # when it came this close (6D residual, m / rad): on the bench's rest plans 88 % of the arm IK
+    # iterations went to solves that fail, whose residual after 12 is 0.24 median, while 50 of 59
+    # solves converging after the 12th were below 0.13 there (issue-33-profile.md)
+    ik_probe_iterations: int = 12
+    ik_near_miss_residual: float = 0.15
 
 
 @dataclasses.dataclass
@@ -104,6 +110,18 @@ def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
     return [b for _, b in out]
 
 
+def _grasp_solve(kin: TiagoKinematics, pose: pin.SE3, seed: np.ndarray, move_torso: bool,
+                 cfg: BasePlacementConfig) -> IKResult:
+    """The first pose's arm solve from ``seed``: a short one, continued from where it got (the
+    posture still pulled toward ``seed``) only for a near miss (``ik_near_miss_residual``)."""
+    probe = min(cfg.ik_probe_iterations, cfg.ik_iterations)
+    r = kin.ik(pose, seed, move_torso=move_torso, max_iterations=probe)
+    if r.success or probe >= cfg.ik_iterations or r.residual >= cfg.ik_near_miss_residual:
+        return r
+    more = kin.ik(pose, r.dofs, move_torso=move_torso, max_iterations=cfg.ik_iterations - probe, posture_dofs=seed)
+    return dataclasses.replace(more, iterations=r.iterations + more.iterations)
+
+
 def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
                cfg: BasePlacementConfig = BasePlacementConfig(),
                start_xyyaw: np.ndarray | None = None, accept=None, *,
@@ -143,7 +161,7 @@ def place_base(kin: TiagoKinematics, poses: list[pin.SE3],
             if not move_torso:
                 seed[3] = torso_m
             calls += 1
-            r = kin.ik(poses[0], seed, move_torso=move_torso, max_iterations=cfg.ik_iterations)
+            r = _grasp_solve(kin, poses[0], seed, move_torso, cfg)
             if not r.success:
                 continue
             arm_m = _arm_margin(kin, r.dofs)[0]

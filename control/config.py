@@ -131,6 +131,9 @@ class ReachConfig:
     # RRT-Connect runs only after the grasp search found no candidate a remembered chain reaches:
     # for the first this many of those, in the search's order
     rrt_fallbacks: int = 2
+    # one RRT-Connect search gives up after this many clearance queries (its searches asked
+    # 3,100-17,200 on the bench's problems; a fallback that long holds the plan past any target)
+    rrt_max_queries: int = 4000
     rrt_seed: int = 0
     rrt_iterations: int = 1500
     rrt_resolution: float = 0.1  # RRT tree edges sampled this coarsely; the final path is re-checked finely

@@ -25,6 +25,10 @@ from control.via_search import SegmentAnswers, best_first_path, chain_candidates
 TORSO_DOF = DOF_NAMES.index("torso_lift_joint")  # in the 11 planned dofs (x, y, yaw, torso, 7 arm joints)
 
 
+class _OutOfQueries(Exception):
+    """An RRT-Connect search used up ``ReachConfig.rrt_max_queries``."""
+
+
 class ReachPlanner:
     """Finds and polishes reach paths for one robot (its kinematics, limits and via library).
     ``stats`` counts which kind of path each search returned."""
@@ -268,8 +272,12 @@ class ReachPlanner:
         if abs(start[3] - d_pre[3]) < 1e-6:  # torso kept: the slow torso stays out of the search too
             lo[3] = hi[3] = start[3]
 
+        cap = checker.n_queries + self.cfg.reach.rrt_max_queries
+
         def planner(resolution: float):
             def free(a, b):
+                if checker.n_queries >= cap:
+                    raise _OutOfQueries
                 return checker.segment_free(a, b, m, resolution=resolution)
 
             return rrt_connect(start, d_pre, free, lo, hi, np.random.default_rng(self.cfg.reach.rrt_seed),
@@ -278,11 +286,14 @@ class ReachPlanner:
         def fine_ok(path) -> bool:  # every segment re-checked with samples <= 0.015 rad apart
             return all(checker.segment_free(a, b, m, resolution=0.015) for a, b in zip(path[:-1], path[1:]))
 
-        path = planner(self.cfg.reach.rrt_resolution)
-        if path is not None and not fine_ok(path):
-            path = planner(0.04)
+        try:
+            path = planner(self.cfg.reach.rrt_resolution)
             if path is not None and not fine_ok(path):
-                path = None
+                path = planner(0.04)
+                if path is not None and not fine_ok(path):
+                    path = None
+        except _OutOfQueries:
+            path = None
         if path is None:
             return None
         if abs(start[3] - d_pre[3]) >= 1e-6:

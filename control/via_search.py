@@ -57,6 +57,7 @@ class SegmentAnswers:
     def __init__(self, checker: ClearanceChecker, m: float, resolution: float = 0.06):
         self.checker, self.m, self.resolution = checker, m, resolution
         self.known: dict[tuple[bytes, bytes], bool] = {}
+        self.clear_points: set[bytes] = set()  # configurations found clear of ``m``
 
     @staticmethod
     def key(a, b) -> tuple[bytes, bytes]:
@@ -91,9 +92,14 @@ class SegmentAnswers:
             for o in orders:
                 if rank < len(o):
                     a, b, k, s = o[rank]
-                    if self.checker.clearance(a + (b - a) * s, query_m=q) < self.m:
+                    d = a if s == 0.0 else b if s == 1.0 else a + (b - a) * s  # (a corner: exactly it)
+                    key = d.tobytes()
+                    if key in self.clear_points:  # (a corner candidates share, asked once)
+                        continue
+                    if self.checker.clearance(d, query_m=q) < self.m:
                         self.known[k] = False
                         return False
+                    self.clear_points.add(key)
         for _, _, k in todo:
             self.known[k] = True
         return True
