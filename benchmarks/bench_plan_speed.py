@@ -1,7 +1,7 @@
 """Today's planner on the problems a pickup episode poses (issue 33): wall time and counted work.
 
     python -m benchmarks.bench_plan_speed [--seeds 2701 2702 2703] [--cups 3] [--trials 2]
-        [--max-goals 3] [--ticks 72] [--json OUT]
+        [--max-goals 3] [--ticks 72] [--kinds rest retarget] [--json OUT]
 
 Held-out scenes (``TableScene(SceneConfig(n_cups=...)).reset(seed)``, perceived by the robot's
 camera with ground-truth labels, as ``tests/control``; not the study's seeds 100-500), each
@@ -161,11 +161,11 @@ def profile(scene, seed, problem, cost) -> dict:
                        for k in stages if q[k] or it[k]}}
 
 
-def problems_of(goals, ticks: int) -> list[dict]:
+def problems_of(goals, ticks: int, kinds=("rest", "retarget")) -> list[dict]:
     rest = [{"kind": "rest", "goal": g} for g in goals]
     retarget = [{"kind": "retarget", "from": goals[k - 1], "goal": g, "ticks": ticks}
                 for k, g in enumerate(goals)] if len(goals) > 1 else []
-    return rest + retarget
+    return [p for p in rest + retarget if p["kind"] in kinds]
 
 
 def run_problem(scene, seed, problem, trials, cost) -> dict:
@@ -181,7 +181,9 @@ def run_problem(scene, seed, problem, trials, cost) -> dict:
     print(f"{name} {'ok  ' if row['ok'] else 'FAIL'} wall {np.median(row['wall_s']) * 1e3:7.0f} ms  "
           f"queries {row['queries']:6d}  IK it {row['ik_iterations']:6d}  IK calls {row['ik_calls']:4d}  "
           f"plans {row['plans']}  vias {row['vias']}  paths d/v/l/r {row['direct_checks']}/{row['via_paths']}/"
-          f"{row['library_paths']}/{row['rrt_paths']}" + ("" if same else "  (counts differ between trials!)"),
+          f"{row['library_paths']}/{row['rrt_paths']}"
+          + (f"  joined/replanned {row['joined']}/{row['replanned']}" if "joined" in row else "")
+          + ("" if same else "  (counts differ between trials!)"),
           flush=True)
     return row
 
@@ -226,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-goals", type=int, default=3, help="perceived cups planned per scene")
     ap.add_argument("--trials", type=int, default=2, help="timed runs per problem")
     ap.add_argument("--ticks", type=int, default=72, help="control ticks before a re-target")
+    ap.add_argument("--kinds", nargs="+", choices=("rest", "retarget"), default=["rest", "retarget"])
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     rows = []
@@ -234,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         cost = (budget.query_cost_s, budget.ik_iteration_cost_s)
         for seed in args.seeds:
             _, goals = scene_goals(scene, seed, args.max_goals)
-            for problem in problems_of(goals, args.ticks):
+            for problem in problems_of(goals, args.ticks, args.kinds):
                 rows.append(run_problem(scene, seed, problem, max(1, args.trials), cost))
     summary = summarize(rows)
     print_summary(summary)
