@@ -37,6 +37,7 @@ import numpy as np
 from control.config import ExecutorConfig
 from control.executor import PickExecutor
 from control.hooks import PlanningHooks
+from control.motion import CONTROL_DT_S
 from control.perception import estimate_cups
 from control.session import PickSession
 from scenarios.episode import predicted_grasp
@@ -53,6 +54,7 @@ STAGES = [  # (stage, names that must all be on the stack)
     ("polish: blends", {"via_blends"}),
     ("reach: RRT-Connect", {"_rrt_via"}),
     ("reach: via library", {"via_path", "best_first_path"}),
+    ("reach: via library", {"via_path", "free"}),  # (before the lazy library: its walk's closure)
     ("reach: direct + raised vias", {"via_path"}),
     ("grasp: accept IK solution", {"accept"}),
     ("grasp: grasp pose clear", {"grasp_clear"}),
@@ -112,6 +114,15 @@ def work(s: PickSession) -> dict:
             "ik_calls": ex.grasps.ik_calls, **ex.reach.stats, "plans": s.goals.n_plans}
 
 
+def reach_s(s: PickSession, plan, moving: bool) -> float:
+    """The plan's quality: its reach (vias and blends) as executed from the state it was planned
+    from (``moving``: the re-target's, else the rest), in simulated seconds (previewed without
+    checks: the plan's own previews checked it)."""
+    start, (v0, a0) = (s.traj.position, s.goals.preview_state()) if moving else (s.goals.rest_dofs, (None, None))
+    ticks, _ = s.ex.reach.preview_clear(None, start, v0, a0, plan.reach_targets(), plan.blend_rad, 0.0)
+    return ticks * CONTROL_DT_S
+
+
 def solve(scene, seed, problem, counter: StageCounter | None = None) -> dict:
     """One problem on a fresh session: its wall time, work counts and outcome (``counter``:
     observers filing the problem's own work by stage)."""
@@ -138,6 +149,8 @@ def solve(scene, seed, problem, counter: StageCounter | None = None) -> dict:
         wall = time.perf_counter() - t0
         w1 = work(s)
         plan = s.plan if problem["kind"] == "retarget" else s.rest_plan(*problem["goal"])
+        extra["reach_s"] = (reach_s(s, plan, problem["kind"] == "retarget") if plan is not None and plan.success
+                            else None)
         return {"ok": bool(ok), "wall_s": wall, **{k: w1[k] - w0[k] for k in w1}, **extra,
                 "search": plan.search if plan is not None else None,
                 "affordance": plan.affordance if plan is not None else None,
@@ -180,7 +193,7 @@ def run_problem(scene, seed, problem, trials, cost) -> dict:
         + f"{problem['goal'][0]} {problem['goal'][1]:6s}"
     print(f"{name} {'ok  ' if row['ok'] else 'FAIL'} wall {np.median(row['wall_s']) * 1e3:7.0f} ms  "
           f"queries {row['queries']:6d}  IK it {row['ik_iterations']:6d}  IK calls {row['ik_calls']:4d}  "
-          f"plans {row['plans']}  vias {row['vias']}  paths d/v/l/r {row['direct_checks']}/{row['via_paths']}/"
+          f"plans {row['plans']}  vias {row['vias']}  reach {row['reach_s'] or float('nan'):.2f} s  paths d/v/l/r {row['direct_checks']}/{row['via_paths']}/"
           f"{row['library_paths']}/{row['rrt_paths']}"
           + (f"  joined/replanned {row['joined']}/{row['replanned']}" if "joined" in row else "")
           + ("" if same else "  (counts differ between trials!)"),
@@ -204,6 +217,8 @@ def summarize(rows: list[dict]) -> dict:
         out[kind] = {"problems": len(rs), "ok": sum(r["ok"] for r in rs), "wall_median_s": pct(walls, 50),
                      "wall_p95_s": pct(walls, 95), "wall_max_s": max(walls, default=float("nan")),
                      **{f"{k}_median": pct([r[k] for r in rs], 50) for k in ("queries", "ik_iterations", "ik_calls")},
+                     "reach_s_median": pct([r["reach_s"] for r in rs if r.get("reach_s")], 50),
+                     "reach_s_sum": sum(r["reach_s"] for r in rs if r.get("reach_s")),
                      "distinct_queries_median": pct([r["profile"]["distinct_observed_queries"] for r in rs], 50),
                      "stages_total": {k: dict(v) for k, v in sorted(stages.items(), key=lambda kv: -kv[1]["work_s"])}}
     return out
@@ -214,7 +229,8 @@ def print_summary(summary: dict) -> None:
         print(f"\n{kind}: {s['problems']} problems, {s['ok']} planned; wall median {s['wall_median_s'] * 1e3:.0f} ms, "
               f"p95 {s['wall_p95_s'] * 1e3:.0f} ms, max {s['wall_max_s'] * 1e3:.0f} ms; median queries "
               f"{s['queries_median']:.0f} ({s['distinct_queries_median']:.0f} distinct), "
-              f"IK iterations {s['ik_iterations_median']:.0f}, IK calls {s['ik_calls_median']:.0f}")
+              f"IK iterations {s['ik_iterations_median']:.0f}, IK calls {s['ik_calls_median']:.0f}; reach as executed: "
+              f"median {s['reach_s_median']:.2f} s, sum {s['reach_s_sum']:.2f} s")
         total = sum(v["work_s"] for v in s["stages_total"].values()) or 1.0
         print(f"  {'stage (all problems)':34s} {'queries':>8s} {'IK it':>8s} {'work-s':>8s} {'share':>6s}")
         for k, v in s["stages_total"].items():
