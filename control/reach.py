@@ -25,6 +25,15 @@ from control.via_search import SegmentAnswers, best_first_path, chain_candidates
 TORSO_DOF = DOF_NAMES.index("torso_lift_joint")  # in the 11 planned dofs (x, y, yaw, torso, 7 arm joints)
 
 
+def _ticks_before_blend(traj: OnlineTrajectory, blend_rad: float, step_max: np.ndarray) -> int:
+    """Ticks during which :func:`control.motion.blend_due` cannot become true: each dof needs at
+    least (its distance to the target - the blend) / ``step_max`` ticks to come within the blend."""
+    if blend_rad <= 0:
+        return 1 << 30  # (never due)
+    gap = float(np.max((np.abs(traj.target - traj.position) - blend_rad) / step_max))
+    return max(0, int(gap))
+
+
 class _OutOfQueries(Exception):
     """An RRT-Connect search used up ``ReachConfig.rrt_max_queries``."""
 
@@ -132,6 +141,8 @@ class ReachPlanner:
                 cand = straighten_dofs(path, dofs, f)
                 segments = [(c0, c1) for c0, c1, p0, p1 in zip(cand[:-1], cand[1:], path[:-1], path[1:])
                             if not (np.allclose(c0, p0) and np.allclose(c1, p1))]
+                if not segments:  # (the path as it is: e.g. a smaller fraction of a dof already straight)
+                    continue
                 t = self._preview_ticks(start, velocity, acceleration, cand[1:])
                 if not t < best - 1:
                     continue
@@ -183,20 +194,27 @@ class ReachPlanner:
         queue = [np.asarray(t, float) for t in targets]
         traj.set_target(queue.pop(0))
         k, current, passing = 0, 0, None  # current: index of the target; passing: the via being blended
+        # blend_due is asked only from the first tick it could be true: no dof moves more than its
+        # velocity limit a tick (10 % spare), so until then the answer is False: the same preview
+        step_max = 1.1 * self.limits.max_velocity * dt_s
+        due_from = 0
         for _ in range(int(3 * self.cfg.max_phase_s / dt_s)):
             s = traj.step()
             k += 1
             if checker is not None and traj.mode == "free" and k % self.cfg.reach.blend_check_every == 0 and checker.clearance(
                     s.position, query_m=m + 0.01) < m:
                 return 0, passing
-            if queue and blend_due(traj, blend_rad[current]):
+            due = bool(queue) and k >= due_from and blend_due(traj, blend_rad[current])
+            if queue and not due and k >= due_from:
+                due_from = k + _ticks_before_blend(traj, blend_rad[current], step_max)
+            if due:
                 traj.set_target(queue.pop(0))
-                passing, current = current, current + 1
+                passing, current, due_from = current, current + 1, k
             elif s.finished:
                 if not queue:
                     return k, None  # clear: the number of control ticks the reach takes (> 0)
                 traj.set_target(queue.pop(0))
-                passing, current = None, current + 1
+                passing, current, due_from = None, current + 1, k
         return 0, None
 
     def via_path(self, checker: ClearanceChecker, g: GraspPlan, start: np.ndarray, d_pre: np.ndarray,
