@@ -20,7 +20,7 @@ from a previous trial) without observers, for the wall time; then once more with
 ``control.hooks.PlanningHooks`` observers that file every computed IK solve and every clearance
 query under the planner stage that asked it (read off the Python call stack: ``STAGES``). The
 counts are deterministic (each trial's totals are checked equal); wall times are not (2 cores,
-shared). Work-seconds: the counts priced at ``PlanningBudget.query_cost_s`` / ``ik_iteration_cost_s``.
+shared): the process's CPU time beside them is much less sensitive to other processes' load. Work-seconds: the counts priced at ``PlanningBudget.query_cost_s`` / ``ik_iteration_cost_s``.
 """
 
 from __future__ import annotations
@@ -138,20 +138,20 @@ def solve(scene, seed, problem, counter: StageCounter | None = None) -> dict:
                 s.tick()
             moving = not s.traj.finished
             start()
-            w0, t0 = work(s), time.perf_counter()
+            w0, t0, c0 = work(s), time.perf_counter(), time.process_time()
             ok = s.set_goal(b, aff_b)
             extra = {"moving": moving, "joined": s.goals.joined_plans, "replanned": s.goals.replanned_retargets}
         else:
             start()
-            w0, t0 = work(s), time.perf_counter()
+            w0, t0, c0 = work(s), time.perf_counter(), time.process_time()
             ok = s.rest_plan(*problem["goal"]).success
             extra = {}
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         w1 = work(s)
         plan = s.plan if problem["kind"] == "retarget" else s.rest_plan(*problem["goal"])
         extra["reach_s"] = (reach_s(s, plan, problem["kind"] == "retarget") if plan is not None and plan.success
                             else None)
-        return {"ok": bool(ok), "wall_s": wall, **{k: w1[k] - w0[k] for k in w1}, **extra,
+        return {"ok": bool(ok), "wall_s": wall, "cpu_s": cpu, **{k: w1[k] - w0[k] for k in w1}, **extra,
                 "search": plan.search if plan is not None else None,
                 "affordance": plan.affordance if plan is not None else None,
                 "vias": len(plan.dofs_via) if plan is not None and plan.success else None}
@@ -187,11 +187,13 @@ def run_problem(scene, seed, problem, trials, cost) -> dict:
         return {**problem, "seed": seed, "skipped": runs[0]["skipped"]}
     keys = ("queries", "ik_iterations", "ik_calls")
     same = all(all(r[k] == runs[0][k] for k in keys) for r in runs)
-    row = {**problem, "seed": seed, **{k: v for k, v in runs[0].items() if k != "wall_s"},
-           "wall_s": [r["wall_s"] for r in runs], "deterministic": same, "profile": profile(scene, seed, problem, cost)}
+    row = {**problem, "seed": seed, **{k: v for k, v in runs[0].items() if k not in ("wall_s", "cpu_s")},
+           "wall_s": [r["wall_s"] for r in runs], "cpu_s": [r["cpu_s"] for r in runs], "deterministic": same,
+           "profile": profile(scene, seed, problem, cost)}
     name = f"{problem['kind']:8s} seed {seed} " + (f"{problem['from'][0]}->" if "from" in problem else "   ") \
         + f"{problem['goal'][0]} {problem['goal'][1]:6s}"
     print(f"{name} {'ok  ' if row['ok'] else 'FAIL'} wall {np.median(row['wall_s']) * 1e3:7.0f} ms  "
+          f"cpu {np.median(row['cpu_s']) * 1e3:7.0f} ms  "
           f"queries {row['queries']:6d}  IK it {row['ik_iterations']:6d}  IK calls {row['ik_calls']:4d}  "
           f"plans {row['plans']}  vias {row['vias']}  reach {row['reach_s'] or float('nan'):.2f} s  paths d/v/l/r {row['direct_checks']}/{row['via_paths']}/"
           f"{row['library_paths']}/{row['rrt_paths']}"
@@ -210,12 +212,14 @@ def summarize(rows: list[dict]) -> dict:
     for kind in ("rest", "retarget"):
         rs = [r for r in rows if r["kind"] == kind and "skipped" not in r]
         walls = [float(np.median(r["wall_s"])) for r in rs]
+        cpus = [float(np.median(r["cpu_s"])) for r in rs]
         stages: dict = collections.defaultdict(lambda: collections.Counter())
         for r in rs:
             for k, v in r["profile"].get("stages", {}).items():
                 stages[k].update(v)
         out[kind] = {"problems": len(rs), "ok": sum(r["ok"] for r in rs), "wall_median_s": pct(walls, 50),
                      "wall_p95_s": pct(walls, 95), "wall_max_s": max(walls, default=float("nan")),
+                     "cpu_median_s": pct(cpus, 50), "cpu_p95_s": pct(cpus, 95),
                      **{f"{k}_median": pct([r[k] for r in rs], 50) for k in ("queries", "ik_iterations", "ik_calls")},
                      "reach_s_median": pct([r["reach_s"] for r in rs if r.get("reach_s")], 50),
                      "reach_s_sum": sum(r["reach_s"] for r in rs if r.get("reach_s")),
@@ -227,7 +231,8 @@ def summarize(rows: list[dict]) -> dict:
 def print_summary(summary: dict) -> None:
     for kind, s in summary.items():
         print(f"\n{kind}: {s['problems']} problems, {s['ok']} planned; wall median {s['wall_median_s'] * 1e3:.0f} ms, "
-              f"p95 {s['wall_p95_s'] * 1e3:.0f} ms, max {s['wall_max_s'] * 1e3:.0f} ms; median queries "
+              f"p95 {s['wall_p95_s'] * 1e3:.0f} ms, max {s['wall_max_s'] * 1e3:.0f} ms; CPU median "
+              f"{s['cpu_median_s'] * 1e3:.0f} ms, p95 {s['cpu_p95_s'] * 1e3:.0f} ms; median queries "
               f"{s['queries_median']:.0f} ({s['distinct_queries_median']:.0f} distinct), "
               f"IK iterations {s['ik_iterations_median']:.0f}, IK calls {s['ik_calls_median']:.0f}; reach as executed: "
               f"median {s['reach_s_median']:.2f} s, sum {s['reach_s_sum']:.2f} s")
