@@ -158,8 +158,12 @@ class StraightenConfig:
     max_queries: int = 400  # clearance queries at most (0: off)
     fractions: tuple[float, ...] = (1.0, 0.5, 0.25)  # of the way toward the monotone profile
     min_excess: float = 0.05  # rad / m a dof travels beyond |goal - start| to be tried
-    passes: int = 2  # rounds over the dofs (another only after one that changed something)
-    preview_dt_s: float = 1.0 / 60.0  # the unchecked previews that rank candidates step this coarsely
+    # rounds over the dofs (another only after one that changed something); a second round changed
+    # no reach of the 9 bench rest plans (issue-33-profile.md)
+    passes: int = 1
+    # the unchecked previews that rank candidates step this coarsely (1/60 s before: one of the 9
+    # bench reaches 0.04 s slower, 10 % less planning CPU)
+    preview_dt_s: float = 1.0 / 30.0
 
 
 @dataclass
