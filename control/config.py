@@ -122,9 +122,18 @@ class ReachConfig:
 
     via_raise_m: tuple[float, ...] = (0.10, 0.18)  # raised pre-grasps tried as the one via configuration
     via_library_size: int = 24  # RRT via chains remembered for later plans
-    # a remembered chain whose stop-at-every-corner execution takes this much longer than the
-    # straight segment is raced against a fresh RRT-Connect path (the faster one is used)
+    # a reach whose stop-at-every-corner execution takes this much longer than the straight
+    # segment counts as slow (GraspSearchConfig.slow_reach_more_candidates)
     library_rrt_extra_s: float = 3.0
+    # the via library's lazy search (control.via_search) takes the first clear chain within this
+    # of the duration bound of every chain not yet checked (stopping at every corner)
+    library_slack_s: float = 0.25
+    # RRT-Connect runs only after the grasp search found no candidate a remembered chain reaches:
+    # for the first this many of those, in the search's order
+    rrt_fallbacks: int = 2
+    # one RRT-Connect search gives up after this many clearance queries (its searches asked
+    # 3,100-17,200 on the bench's problems; a fallback that long holds the plan past any target)
+    rrt_max_queries: int = 4000
     rrt_seed: int = 0
     rrt_iterations: int = 1500
     rrt_resolution: float = 0.1  # RRT tree edges sampled this coarsely; the final path is re-checked finely
@@ -149,8 +158,12 @@ class StraightenConfig:
     max_queries: int = 400  # clearance queries at most (0: off)
     fractions: tuple[float, ...] = (1.0, 0.5, 0.25)  # of the way toward the monotone profile
     min_excess: float = 0.05  # rad / m a dof travels beyond |goal - start| to be tried
-    passes: int = 2  # rounds over the dofs (another only after one that changed something)
-    preview_dt_s: float = 1.0 / 60.0  # the unchecked previews that rank candidates step this coarsely
+    # rounds over the dofs (another only after one that changed something); a second round changed
+    # no reach of the 9 bench rest plans (issue-33-profile.md)
+    passes: int = 1
+    # the unchecked previews that rank candidates step this coarsely (1/60 s before: one of the 9
+    # bench reaches 0.04 s slower, 10 % less planning CPU)
+    preview_dt_s: float = 1.0 / 30.0
 
 
 @dataclass
