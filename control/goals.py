@@ -260,7 +260,9 @@ class GoalPlanner:
         if self.at_rest():
             return sp  # still at rest where it was planned
         t0 = time.perf_counter()
-        found = self.join(sp, self.traj.position, *self.preview_state())
+        # one option: the first clear corner in duration order, previewed (each further option's
+        # preview cost 300-600 queries and rarely changed the choice)
+        found = self.join(sp, self.traj.position, *self.preview_state(), max_options=1)
         self.plan_wall_s += time.perf_counter() - t0
         return found
 
@@ -292,12 +294,15 @@ class GoalPlanner:
         self._join_preview = (joined, _state_key(checker, pos, v0, a0), ticks) if previewed else None
         return joined
 
-    def plan_from_here(self, cup: int, affordance: str, max_work_s: float, polish_reach: bool = True) -> PickPlan:
+    def plan_from_here(self, cup: int, affordance: str, max_work_s: float, polish_reach: bool = True,
+                       only_grasp=None) -> PickPlan:
         """``plan_pick`` of exactly (cup, affordance) from the current motion state within
-        ``max_work_s`` of planning work (no substitution; a failure marks nothing)."""
+        ``max_work_s`` of planning work (no substitution; a failure marks nothing); ``only_grasp``:
+        that grasp pose only."""
         t0 = time.perf_counter()
         plan = self.ex.plan_pick(self.estimates[cup], affordance, self.traj.position, cup, self.estimates,
-                                 *self.motion_state(), max_work_s=max_work_s, polish_reach=polish_reach)
+                                 *self.motion_state(), max_work_s=max_work_s, polish_reach=polish_reach,
+                                 only_grasp=only_grasp)
         self.n_plans += 1
         self.plan_wall_s += time.perf_counter() - t0
         return plan
@@ -390,7 +395,11 @@ class GoalPlanner:
             fresh, experience = early
             self.ex.restore_experience(experience)
         else:
-            fresh = self.plan_from_here(cup, joined.affordance, self.replan_work_s, polish_reach=False)
+            # the joined plan's own grasp from here (new bases and arm postures for that one grasp
+            # pose): a search over every grasp candidate asked 2,000-8,000 queries a re-target and
+            # was thrown away whenever the join won (issue-33-profile.md)
+            fresh = self.plan_from_here(cup, joined.affordance, self.replan_work_s, polish_reach=False,
+                                        only_grasp=joined.grasp)
         # a reach that cannot beat the join's however it is executed loses to it: its polish is skipped
         can_win = fresh.success and not (t_join and self.cannot_beat(fresh, t_join))
         if can_win:
