@@ -13,6 +13,10 @@ Optional attributes, read with ``getattr`` (default in brackets):
   ``perception.target`` (the cup the user will confirm). Other estimators are never told.
 - ``modality`` ["depth"]: the hand frame read: "depth" (uint16 mm), anything else RGB (uint8).
 - ``last_heatmap`` [None]: the latest (H, W) heatmap over the robot image (video overlay).
+- ``reads_gaze`` [False]: True for an estimator of the HMD's eye tracker (``gaze``, ``gaze-fusion``):
+  the caller then steps it as ``step(frame, gaze=samples)``, ``samples`` the ``sim.recording.GazeTrack``
+  of the samples that arrived after the previous hand frame's time and by this one's
+  (``intent.gaze.gaze_for_frame``: never a later one), or None where the recording has no gaze.
 
 ``make_estimator(name)`` builds a built-in (``BUILTIN``) or loads ``module:Class``, a
 user's class constructed with no arguments. Bad names and bad output raise ``EstimatorError``
@@ -29,6 +33,8 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from intent.fusion import FusionEstimator, load_fusion_config, resolve_checkpoint
+from intent.gaze import GazeEstimator
+from intent.gaze_fusion import GazeFusionEstimator, load_gaze_fusion_config
 from intent.motion import MotionEstimator
 
 if TYPE_CHECKING:
@@ -306,8 +312,10 @@ class LateSwitch:
 SHIPPED = Path(__file__).resolve().parent.parent / "checkpoints"  # the repository's shipped checkpoints
 DEFAULT_MOTION = SHIPPED / "motion"
 DEFAULT_FUSION = SHIPPED / "fusion"
+DEFAULT_GAZE_FUSION = SHIPPED / "gaze-fusion"
 BUILTIN = {"ien": IENEstimator, "ien-adaptive": AdaptiveIENEstimator,
            "motion": MotionEstimator, "fusion": FusionEstimator,
+           "gaze": GazeEstimator, "gaze-fusion": GazeFusionEstimator,
            "random": RandomCup, "nearest": NearestCup, "uniform": UniformCups,
            "wrong-until-confirm": WrongUntilConfirm, "late-switch": LateSwitch}
 
@@ -326,12 +334,16 @@ def make_estimator(name: str, *, checkpoint: str | Path | None = None, horizon_f
     ``module:Class``. ``motion`` and ``fusion`` read their folder from ``motion_checkpoint``
     (default: the shipped ``checkpoints/motion`` / ``checkpoints/fusion``; fusion's IEN is
     ``checkpoint``) and adapt to their operator with ``adapt`` (starting from ``adapt_state``
-    when given). The checkpoints' errors pass through as they are (OSError / ValueError,
-    adaptation states' too); every other problem is an ``EstimatorError``."""
+    when given). ``gaze-fusion`` reads its folder from ``motion_checkpoint`` too (default: the
+    shipped ``checkpoints/gaze-fusion``), and its hand estimator's from there (``checkpoint``, when
+    given, is that hand estimator's IEN). The checkpoints' errors pass through as they are
+    (OSError / ValueError, adaptation states' too); every other problem is an ``EstimatorError``."""
     if name in ("motion", "fusion"):
         return make_motion_estimator(name, checkpoint, motion_checkpoint, horizon_frames, adapt, adapt_state)
     if adapt:
         raise EstimatorError(f"--adapt: only motion and fusion adapt a few parameters (ien-adaptive fine-tunes the IEN), not {name}")
+    if name == "gaze-fusion":
+        return make_gaze_fusion(motion_checkpoint, checkpoint, horizon_frames)
     if name in ("ien", "ien-adaptive"):
         if checkpoint is None:
             raise EstimatorError("the IEN needs a checkpoint folder")
@@ -371,6 +383,22 @@ def make_motion_estimator(name: str, checkpoint, motion_checkpoint, horizon_fram
         motion.operator = (MotionAdapter.load_state(adapt_state, motion.config) if adapt_state is not None
                            else MotionAdapter(motion.config))
     return est
+
+
+def make_gaze_fusion(folder, checkpoint, horizon_frames) -> GazeFusionEstimator:
+    """``gaze-fusion`` from its folder: the gaze filter and the hand estimator named there."""
+    folder = Path(folder or DEFAULT_GAZE_FUSION)
+    try:
+        cfg = load_gaze_fusion_config(folder)
+    except (OSError, ValueError) as e:
+        raise EstimatorError(f"its folder (--motion-checkpoint) {folder}: {e}") from None
+    hand_folder = resolve_checkpoint(cfg.hand_checkpoint, folder)
+    if cfg.hand_estimator == "ien":
+        hand = make_estimator("ien", checkpoint=checkpoint or hand_folder, horizon_frames=horizon_frames)
+    else:
+        hand = make_estimator(cfg.hand_estimator, checkpoint=checkpoint, horizon_frames=horizon_frames,
+                              motion_checkpoint=hand_folder)
+    return GazeFusionEstimator(hand, cfg)
 
 
 def _one_line(exc: BaseException) -> str:

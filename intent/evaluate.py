@@ -281,8 +281,9 @@ class EvaluateConfig:
                            "another built-in of intent.estimators or module:Class", "ien")
     checkpoint: list = _flag("IEN model folder(s), training output folder(s), or a folder of case folders "
                              "(--estimator ien; fusion: its IEN, default the fusion folder's)", list, nargs="+")
-    motion_checkpoint: str = _flag("--estimator motion / fusion: their folder (default: the shipped "
-                                   "checkpoints/motion / checkpoints/fusion)", "", metavar="DIR")
+    motion_checkpoint: str = _flag("--estimator motion / fusion / gaze-fusion: their folder (default: the shipped "
+                                   "checkpoints/motion / checkpoints/fusion / checkpoints/gaze-fusion)", "",
+                                   metavar="DIR")
     json: str = _flag("write the metrics JSON here", "")
     table: bool = _flag("print our cases beside Table 1", False, action="store_true")
     plot: str = _flag("draw f-value vs frame to this PNG", "")
@@ -311,7 +312,7 @@ def parse_args(argv=None) -> EvaluateConfig:
         p.error("--adapt-state and --save-adapt-state go with --adapt-first K")
     if cfg.estimator == "ien" and not cfg.checkpoint:
         p.error("--estimator ien needs --checkpoint DIR [DIR ...]")
-    if cfg.estimator not in ("ien", "fusion") and cfg.checkpoint:
+    if cfg.estimator not in ("ien", "fusion", "gaze-fusion") and cfg.checkpoint:
         p.error(f"--checkpoint: the IEN's; --estimator {cfg.estimator} reads none (--motion-checkpoint for motion)")
     return cfg
 

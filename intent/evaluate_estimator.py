@@ -4,6 +4,8 @@ Each recorded trial is replayed as the robot would: ``reset`` with the perceptio
 (ground-truth or the AffordanceNet's labels and boxes, the robot camera's depth and intrinsics),
 then ``step`` on hand frames 1..15 in order; the probabilities after frame k are scored at k
 (``intent.scoring``: the same f / precision / recall / top-1 keys as the IEN's evaluation).
+An estimator that reads gaze (``gaze``, ``gaze-fusion``) gets with frame k the recording's gaze
+samples that had arrived by frame k's time (``intent.gaze.gaze_for_frame``).
 
 ``--adapt-first K`` (motion and fusion with an operator adapter): the folder is one operator's
 session; each of the first K trials is scored as met, then stepped to its last frame and learnt
@@ -19,6 +21,7 @@ import numpy as np
 
 from intent.data import trial_files
 from intent.estimators import Perception, check_probabilities
+from intent.gaze import step_kwargs
 from intent.scoring import N_EVAL_FRAMES, TH_TARGETS, curves, declare, match_boxes, perceived_scene
 
 CURVE_FRAME = 8
@@ -53,22 +56,26 @@ def frame_of(trial: dict, k: int, modality: str) -> np.ndarray:
     return trial["hand_depth_mm" if modality == "depth" else "hand_rgb"][k]
 
 
+def step_frame(estimator, trial: dict, k: int):
+    """``estimator.step`` on hand frame k, with the gaze that had arrived by then for one that reads gaze."""
+    frame = frame_of(trial, k, getattr(estimator, "modality", "depth"))
+    return estimator.step(frame, **step_kwargs(estimator, trial.get("gaze"), trial["t_s"], k))
+
+
 def run_trial(estimator, trial: dict, labels, boxes, index: int, n_frames: int) -> np.ndarray:
     """(n_frames, n_boxes) the estimator's probabilities after frames 1..n_frames (a short trial's
     last estimate holds)."""
     estimator.reset(perception_of(trial, labels, boxes, index))
-    modality = getattr(estimator, "modality", "depth")
     k_max = min(n_frames, len(trial["t_s"]))
-    probs = [check_probabilities(estimator.step(frame_of(trial, k, modality)), len(boxes)) for k in range(k_max)]
+    probs = [check_probabilities(step_frame(estimator, trial, k), len(boxes)) for k in range(k_max)]
     probs += [probs[-1]] * (n_frames - k_max)
     return np.array(probs).reshape(n_frames, len(boxes))
 
 
 def finish_reach(estimator, trial: dict, start: int, target_box: int) -> None:
     """Step the rest of a reach's frames, then confirm its target (the operator's answer)."""
-    modality = getattr(estimator, "modality", "depth")
     for k in range(start, len(trial["t_s"])):
-        estimator.step(frame_of(trial, k, modality))
+        step_frame(estimator, trial, k)
     estimator.confirmed(target_box)
 
 
