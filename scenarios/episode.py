@@ -166,12 +166,16 @@ def estimator_perception(percept: RobotPerception, base_xy: np.ndarray, seed: tu
                       seed, target, robot_depth_mm=percept.depth_mm, robot_intrinsics=percept.intrinsics)
 
 
-def estimate(estimator, frame: np.ndarray, n_cups: int, cfg: PickupConfig, k: int) -> np.ndarray:
-    """The estimator's per-cup probabilities for hand frame k, checked (bad output: one line)."""
+def estimate(estimator, frame: np.ndarray, n_cups: int, cfg: PickupConfig, k: int, trial: dict | None = None) -> np.ndarray:
+    """The estimator's per-cup probabilities for hand frame k, checked (bad output: one line). With
+    ``trial``, an estimator that reads gaze gets the samples that had arrived by frame k's time
+    (``intent.gaze.step_kwargs``): the user side sends them with the frame, so none is from later."""
     from intent.estimators import EstimatorError, check_probabilities
+    from intent.gaze import step_kwargs
 
+    kw = step_kwargs(estimator, trial.get("gaze"), trial["t_s"], k) if trial is not None else {}
     try:
-        return check_probabilities(estimator.step(frame), n_cups)
+        return check_probabilities(estimator.step(frame, **kw), n_cups)
     except EstimatorError as exc:
         raise PickupError(f"--estimator {cfg.estimator.name}, hand frame {k + 1}: {exc}") from None
 
@@ -309,7 +313,7 @@ class PickupEpisode:
     # ------------------------------------------------------------------ messages
     def on_frame(self, k: int, arrival_s: float) -> None:
         frame = hand_frame(self.trial, k, self.modality)
-        probs = estimate(self.estimator, frame, len(self.percept.cup_bboxes_px), self.cfg, k)
+        probs = estimate(self.estimator, frame, len(self.percept.cup_bboxes_px), self.cfg, k, self.trial)
         self.probs, self.frame, self.frames_read = probs, frame, k + 1
         self.latest_heat = getattr(self.estimator, "last_heatmap", None)
         if self.log is not None:

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from intent.gaze import step_kwargs
 from scenarios.channel import LatencyChannel
 from scenarios.config import PickupError
 from scenarios.episode import PickupEpisode, hand_frame
@@ -102,14 +103,15 @@ class EstimateAhead:
         self.pending: deque = deque()
         self.last_heatmap = None
 
-    def submit(self, frame) -> None:
-        self.pending.append(self.pool.submit(self._step, frame))
+    def submit(self, frame, **step_kwargs) -> None:
+        """``step_kwargs``: the frame's gaze for an estimator that reads it (``intent.gaze.step_kwargs``)."""
+        self.pending.append(self.pool.submit(self._step, frame, step_kwargs))
 
-    def _step(self, frame):
-        probs = self.inner.step(frame)
+    def _step(self, frame, step_kwargs):
+        probs = self.inner.step(frame, **step_kwargs)
         return probs, getattr(self.inner, "last_heatmap", None)
 
-    def step(self, frame):
+    def step(self, frame, **_step_kwargs):  # (the frame's gaze went with it at submit)
         probs, self.last_heatmap = self.pending.popleft().result()  # (its exception, if it raised one)
         return probs
 
@@ -176,7 +178,8 @@ class LiveEpisode(PickupEpisode):
                 return  # (the estimator reads the first ien_frames frames; reactive reads none)
             self.release_s[k] = t_sent
             self.sent_frames += 1
-            self.estimator.submit(hand_frame(self.trial, k, self.modality))
+            self.estimator.submit(hand_frame(self.trial, k, self.modality),
+                                  **step_kwargs(self.estimator, self.trial.get("gaze"), self.trial["t_s"], k))
             self.channel.send(t_sent, ("frame", k))
         elif message[0] == "confirm" and not self.confirm_sent:
             self.confirm_sent = True
