@@ -335,7 +335,7 @@ def make_estimator(name: str, *, checkpoint: str | Path | None = None, horizon_f
     (default: the shipped ``checkpoints/motion`` / ``checkpoints/fusion``; fusion's IEN is
     ``checkpoint``) and adapt to their operator with ``adapt`` (starting from ``adapt_state``
     when given). ``gaze-fusion`` reads its folder from ``motion_checkpoint`` too (default: the
-    shipped ``checkpoints/gaze-fusion``), and its hand estimator's from there (``checkpoint``, when
+    shipped ``checkpoints/gaze-fusion``; ``gaze`` its gaze filter's settings), and its hand estimator's from there (``checkpoint``, when
     given, is that hand estimator's IEN). The checkpoints' errors pass through as they are
     (OSError / ValueError, adaptation states' too); every other problem is an ``EstimatorError``."""
     if name in ("motion", "fusion"):
@@ -344,6 +344,8 @@ def make_estimator(name: str, *, checkpoint: str | Path | None = None, horizon_f
         raise EstimatorError(f"--adapt: only motion and fusion adapt a few parameters (ien-adaptive fine-tunes the IEN), not {name}")
     if name == "gaze-fusion":
         return make_gaze_fusion(motion_checkpoint, checkpoint, horizon_frames)
+    if name == "gaze":  # the gaze part of gaze-fusion: its filter's settings from the same folder
+        return GazeEstimator(gaze_fusion_config(motion_checkpoint).gaze_filter)
     if name in ("ien", "ien-adaptive"):
         if checkpoint is None:
             raise EstimatorError("the IEN needs a checkpoint folder")
@@ -385,13 +387,19 @@ def make_motion_estimator(name: str, checkpoint, motion_checkpoint, horizon_fram
     return est
 
 
+def gaze_fusion_config(folder):
+    """The gaze-fusion folder's config (default: the shipped one), or an ``EstimatorError``."""
+    folder = Path(folder or DEFAULT_GAZE_FUSION)
+    try:
+        return load_gaze_fusion_config(folder)
+    except (OSError, ValueError) as e:
+        raise EstimatorError(f"its folder (--motion-checkpoint) {folder}: {e}") from None
+
+
 def make_gaze_fusion(folder, checkpoint, horizon_frames) -> GazeFusionEstimator:
     """``gaze-fusion`` from its folder: the gaze filter and the hand estimator named there."""
     folder = Path(folder or DEFAULT_GAZE_FUSION)
-    try:
-        cfg = load_gaze_fusion_config(folder)
-    except (OSError, ValueError) as e:
-        raise EstimatorError(f"its folder (--motion-checkpoint) {folder}: {e}") from None
+    cfg = gaze_fusion_config(folder)
     hand_folder = resolve_checkpoint(cfg.hand_checkpoint, folder)
     if cfg.hand_estimator == "ien":
         hand = make_estimator("ien", checkpoint=checkpoint or hand_folder, horizon_frames=horizon_frames)

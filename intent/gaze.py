@@ -30,8 +30,9 @@ MAX_SAMPLE_S = 0.05  # the most time one sample's evidence covers (a sample afte
 
 @dataclass(frozen=True)
 class GazeFilterConfig:
-    """The goal filter's model of where the eyes go; the defaults are the population's (chosen by
-    ``intent.gaze_calibrate`` on simulated users, docs/notes/issue-34-gaze-estimators.md)."""
+    """The goal filter's model of where the eyes go. The defaults are a first guess from the
+    population prior (docs/user-model.md, "Eye gaze"); ``--estimator gaze`` and ``gaze-fusion`` read
+    the settings selected on simulated users from the gaze-fusion folder (``intent.gaze_calibrate``)."""
 
     sigma_deg: float = 1.5  # spread of the gaze about the looked-at cup's box (tracker accuracy + landing point)
     p_goal: float = 0.70  # share of the time the eye is on the goal cup
@@ -137,15 +138,34 @@ class GazeGoalFilter:
         if not self.cups or len(samples.t_s) == 0:
             return
         t, valid = np.asarray(samples.t_s, float), np.asarray(samples.valid, bool)
-        loglik = self.log_likelihoods(np.asarray(samples.px)[valid]) if valid.any() else np.zeros((0, 0))
-        for j, i in enumerate(np.flatnonzero(valid)):
-            covers = MAX_SAMPLE_S if self.t_last is None else min(max(t[i] - self.t_last, 0.0), MAX_SAMPLE_S)
-            self._forget(float(t[i]))
-            log_b = np.log(self.belief) + loglik[j] * (covers / self.config.dwell_tau_s)
-            b = np.exp(log_b - log_b.max())
-            self.belief = b / b.sum()
-        self.n_valid += int(valid.sum())
+        t_valid = t[valid]
+        if len(t_valid):
+            # each valid sample's gap to the one before (the belief's time for the first): vectorised,
+            # so that only the recursion itself runs per sample (the first frame reads ~2 s of them)
+            t_prev = np.concatenate([[t_valid[0] if self.t_last is None else self.t_last], t_valid[:-1]])
+            gap = np.maximum(t_valid - t_prev, 0.0)
+            covers = np.minimum(gap, MAX_SAMPLE_S) if self.t_last is not None else \
+                np.concatenate([[MAX_SAMPLE_S], np.minimum(gap[1:], MAX_SAMPLE_S)])
+            keep = np.exp(-self.config.switch_rate_hz * gap)
+            weight = covers / self.config.dwell_tau_s
+            loglik = self.log_likelihoods(np.asarray(samples.px)[valid])
+            lik = np.exp((loglik - loglik.max(1, keepdims=True)) * weight[:, None])  # (each row's best: 1, never all 0)
+            self.belief = self._recursion(self.belief, keep, lik)
+            self.t_last = float(t_valid[-1]) if self.t_last is None else max(self.t_last, float(t_valid[-1]))
+            self.n_valid += len(t_valid)
         self._forget(float(t[-1]))
+
+    @staticmethod
+    def _recursion(belief: np.ndarray, keep: np.ndarray, lik: np.ndarray) -> np.ndarray:
+        """b <- normalise(lik_j * (keep_j b + (1 - keep_j) / n)) for each sample j, in plain floats
+        (two or three cups: numpy's per-call cost would be most of it)."""
+        b, n = [float(v) for v in belief], len(belief)
+        for k_j, l_j in zip(keep.tolist(), lik.tolist()):
+            mix = (1.0 - k_j) / n
+            b = [(k_j * bi + mix) * li for bi, li in zip(b, l_j)]
+            total = sum(b)
+            b = [bi / total for bi in b]
+        return np.array(b)
 
     def probabilities(self, n_boxes: int) -> np.ndarray:
         """One value per box (zeros for the unperceived): the belief with its lapse of uniform."""
