@@ -97,6 +97,17 @@ class PickSession:
         self.trail = self.trail + list(state["trail_new"]) if replayed else list(state["trail"])
         self.monitor.set_grasped(state["grasped"])
 
+    def decided(self) -> dict:
+        """The goal and confirmation as decided, a plan still being made included (its goal is
+        the robot's once it is applied): ``goal``, ``confirmed``, ``confirmed_goal``."""
+        p = self.requests.pending
+        state = p.command if p is not None else {"goal": self.goal, "confirmed": self.confirmed,
+                                                 "confirmed_goal": self.confirmed_goal}
+        out = {k: state[k] for k in ("goal", "confirmed", "confirmed_goal")}
+        if p is not None and p.then_confirm is not None:
+            out.update(confirmed=True, confirmed_goal=tuple(p.then_confirm[:2]))
+        return out
+
     def use_trajectory(self, traj: OnlineTrajectory) -> None:
         self.traj = self.goals.traj = traj
 

@@ -327,7 +327,7 @@ class PickupEpisode:
         if self.ahead_goals:  # the worker plans the alternatives to the cup the robot heads (or is about to head) for
             heading = self.committed if self.committed is not None else best
             alternatives = [int(c) for c in np.argsort(-probs, kind="stable") if c != heading]
-            if not self.session.planning_ahead and self.session.goal is None:
+            if not self.session.planning_ahead and self.session.decided()["goal"] is None:
                 self.session.plan_ahead(self.ahead_goals, alternatives)
             self.session.prefer(alternatives)
         self.above = np.where(probs > self.cfg.robot.th_target, self.above + 1, 0)
@@ -357,7 +357,8 @@ class PickupEpisode:
     def on_confirm(self, cup: int, grasp: str) -> None:
         self.confirmed = True
         self.ep["confirmation_arrived_s"] = float(self.scene.t_s)
-        if self.session.goal is not None and self.session.goal[0] != cup:
+        goal = self.session.decided()["goal"]  # (a goal being planned included: control.plan_clock)
+        if goal is not None and goal[0] != cup:
             self.ep["retargets"] += 1
         self.session.confirm(cup, grasp)
         if hasattr(self.estimator, "confirmed"):  # an estimator that learns from the user's answers

@@ -420,8 +420,9 @@ class EpisodeLerobot:
             frame = int(self.log.frames[-1])
         c["observation.intent.probabilities"].append(probs)
         c["observation.intent.estimate_frame"].append(frame)
-        c["observation.intent.committed_cup"].append(int(session.goal[0]) if session.goal is not None else -1)
-        c["observation.intent.confirmed"].append(int(bool(session.confirmed)))
+        decided = session.decided()  # (what the robot has committed to, its plan possibly still being made)
+        c["observation.intent.committed_cup"].append(int(decided["goal"][0]) if decided["goal"] is not None else -1)
+        c["observation.intent.confirmed"].append(int(bool(decided["confirmed"])))
 
     def _hand(self, t: float) -> np.ndarray:
         """The user's hand depth frame of time ``t`` (the last captured by then; a live camera's

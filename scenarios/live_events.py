@@ -27,19 +27,20 @@ class EventTracker:
 
     def update(self, t_s: float, session) -> list[tuple[float, str, str]]:
         new: list[tuple[float, str, str]] = []
-        goal = session.goal
-        if session.confirmed and not self._confirmed:
-            cup, grasp = session.confirmed_goal
+        decided = session.decided()  # (a goal is committed to when asked, its plan applied later: control.plan_clock)
+        goal, confirmed = decided["goal"], decided["confirmed"]
+        if confirmed and not self._confirmed:
+            cup, grasp = decided["confirmed_goal"]
             moved = self._goal is not None and goal != self._goal
             new.append((t_s, "confirmation", f"confirmation arrives: cup {cup} ({grasp})" + (", re-target" if moved else "")))
         elif goal is not None and goal != self._goal:
-            kind = "commit" if self._goal is None and not session.confirmed else "re-target"
+            kind = "commit" if self._goal is None and not confirmed else "re-target"
             new.append((t_s, kind, f"{kind} -> cup {goal[0]} ({goal[1]})"))
         phase = session.phase
         if phase != self._phase and phase in PHASE_EVENTS:
             kind = {"close": "grasp", "lift": "lift", "held": "lift", "failed": "failed"}.get(phase, "phase")
             text = PHASE_EVENTS[phase] or f"failed: {session.message}"[:80]
             new.append((t_s, kind, text))
-        self._confirmed, self._goal, self._phase = session.confirmed, goal, phase
+        self._confirmed, self._goal, self._phase = confirmed, goal, phase
         self.events.extend(new)
         return new

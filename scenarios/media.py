@@ -332,18 +332,19 @@ class VideoWriter:
     # ------------------------------------------------------------------ events
     def _note_events(self, t: float, session) -> None:
         """Commits, re-targets and the confirmation (from the session's goal), and the hand's phases."""
-        goal = session.goal
-        if session.confirmed and not self._confirmed:
-            cup, grasp = session.confirmed_goal
+        decided = session.decided()  # (a goal is committed to when asked, its plan applied later: control.plan_clock)
+        goal, confirmed = decided["goal"], decided["confirmed"]
+        if confirmed and not self._confirmed:
+            cup, grasp = decided["confirmed_goal"]
             moved = self._goal is not None and goal != self._goal  # the confirmation re-targeted the robot
             self.events.append((t, f"confirmation arrives: cup {cup} ({grasp})" + (", re-target" if moved else "")))
         elif goal is not None and goal != self._goal:
-            kind = "commit" if self._goal is None and not session.confirmed else "re-target"
+            kind = "commit" if self._goal is None and not confirmed else "re-target"
             self.events.append((t, f"{kind} -> cup {goal[0]} ({goal[1]})"))
         if session.phase != self._phase and session.phase in PHASE_EVENTS:
             text = PHASE_EVENTS[session.phase] or f"failed: {session.message}"[:60]
             self.events.append((t, text))
-        self._confirmed, self._goal, self._phase = session.confirmed, goal, session.phase
+        self._confirmed, self._goal, self._phase = confirmed, goal, session.phase
 
     # ------------------------------------------------------------------ panels
     def _marks(self, img: np.ndarray, intrinsics: np.ndarray, world_T_camera: np.ndarray, marks: list[dict],

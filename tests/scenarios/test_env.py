@@ -18,7 +18,7 @@ from scenarios.episode import PickupEpisode, run_episode
 from scenarios.pickup import PickupConfig, load_trials
 
 WALL_KEYS = {"wall_s"}
-CONTROL_WALL_KEYS = {"plan_wall_s", "plan_ahead_wall_s"}
+# (every wall-clock field of the session's summary says so in its name)
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ def test_the_rule_commits_on_consecutive_frames_only():
 
 def _without_wall(ep: dict) -> dict:
     out = {k: v for k, v in ep.items() if k not in WALL_KEYS | {"mode"}}
-    out["control"] = {k: v for k, v in ep["control"].items() if k not in CONTROL_WALL_KEYS}
+    out["control"] = {k: v for k, v in ep["control"].items() if "wall" not in k}
     return out
 
 

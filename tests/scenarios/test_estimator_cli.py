@@ -52,8 +52,10 @@ def test_bad_estimator_output(capsys, recording, cls, needle):
 @pytest.mark.slow  # full pickup episodes
 def test_uniform_makes_proactive_act_as_reactive(capsys, recording, tmp_path):
     out = tmp_path / "uniform.json"
+    # (on the paused clock: on the charged one the plan-ahead worker has the confirmed cup's plan
+    # ready, so proactive starts sooner after the confirmation than reactive, which plans then)
     assert main(["--proactive", "--trials", "1", "--recordings", str(recording), "--estimator", "uniform",
-                 "--json", str(out)]) == 0
+                 "--plan-clock", "free", "--json", str(out)]) == 0
     ep, reactive = json.loads(out.read_text())["episodes"]  # (with its reactive baseline, same trial)
     assert ep["estimator"] == "uniform" and ep["mode"] == "proactive" and reactive["mode"] == "reactive"
     assert ep["n_cups_perceived"] >= 2  # so 1 / cups <= 0.5, below th_target 0.6

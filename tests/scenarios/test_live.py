@@ -178,7 +178,8 @@ def played(recording, tmp_path_factory):
     from scenarios import live, pickup
 
     out = tmp_path_factory.mktemp("played")
-    settings = ["--latency-ms", "250", "--jitter-ms", "20", "--seed", "1"]
+    # (the live console charges planning its wall time by default: the charged clock gives pickup's timeline)
+    settings = ["--latency-ms", "250", "--jitter-ms", "20", "--seed", "1", "--plan-clock", "charged"]
     replay = pickup.run(pickup.parse_args(["--proactive", "--no-baseline", "--recordings", str(recording),
                                            "--trials", "1", *settings, "--json", str(out / "pickup.json")]))
     cfg, opts = live.parse_args(["--source", str(recording), "--no-server", "--save", str(out / "saved"), *settings,
@@ -257,7 +258,7 @@ def test_a_camera_session_saved_replays_in_pickup(recording, tmp_path):
     hub = LiveHub()
     hub.commands.put(("next",))
     cfg, opts = live.parse_args(["--source", "webcam", "--no-server", "--trials", "1", "--seed", "7",
-                                 "--save", str(tmp_path / "session"), "--json", str(tmp_path / "live.json")])
+                                 "--plan-clock", "charged", "--save", str(tmp_path / "session"), "--json", str(tmp_path / "live.json")])
 
     def confirm_when_running():
         while hub.snapshot()[1].get("status") != "running":

@@ -11,15 +11,17 @@ from scenarios.pickup import PickupConfig, load_models, load_trials, run
 pytestmark = pytest.mark.slow  # every test here runs full pickup episodes
 
 WALL_KEYS = {"wall_s"}
-# (plans_ahead counts the goals handed to the worker: a setting, serial_planning, tells it apart)
-CONTROL_WALL_KEYS = {"plan_wall_s", "plan_ahead_wall_s", "plans_ahead_by_worker_wall", "plans_ahead"}
+# the session summary's wall-clock fields (their names say so); plans_ahead counts the goals handed to
+# the worker: a setting, serial_planning, tells it apart
+CONTROL_KEYS_APART = {"plans_ahead"}
 
 
 @pytest.fixture(scope="module")
 def wrong_until_confirm():
-    """Seed 7's first two fresh reaches (the wrong commit there needs the robot to back out)."""
+    """Seed 7's first two fresh reaches (the wrong commit there needs the robot to back out: on the
+    paused clock, where the robot reaches the wrong cup before the confirmation)."""
     cfg = PickupConfig.of(reactive=True, proactive=True, compare=True, trials=2, seed=7,
-                       estimator="wrong-until-confirm")
+                          estimator="wrong-until-confirm", plan_clock="free")
     return run(cfg)
 
 
@@ -50,21 +52,25 @@ def test_the_hand_closes_only_after_the_confirmation_and_on_nothing_else(wrong_u
 
 def _without_wall(ep: dict) -> dict:
     out = {k: v for k, v in ep.items() if k not in WALL_KEYS}
-    out["control"] = {k: v for k, v in ep["control"].items() if k not in CONTROL_WALL_KEYS}
+    out["control"] = {k: v for k, v in ep["control"].items() if "wall" not in k and k not in CONTROL_KEYS_APART}
     return out
 
 
 @pytest.mark.determinism  # (.ci/run runs these again on one busy core, another hash seed)
-def test_an_episode_is_the_same_alone_after_another_and_without_the_worker():
-    cfg = PickupConfig.of(proactive=True, trials=2, seed=3)
+@pytest.mark.parametrize("clock", ["charged", "free"])
+def test_an_episode_is_the_same_alone_after_another_and_without_the_worker(clock):
+    """Alone or after another, always; with or without the worker on the paused clock only (on the
+    charged one the worker is a second planner: its plans are ready earlier, the same plans)."""
+    cfg = PickupConfig.of(proactive=True, trials=2, seed=3, plan_clock=clock)
     models, trials = load_models(cfg), load_trials(cfg)
     alone = run_episode(trials[1], 1, "proactive", cfg, models)  # first in the process, with the worker
     run_episode(trials[0], 0, "proactive", cfg, models)
-    serial = PickupConfig.of(proactive=True, trials=2, seed=3, serial_planning=True)
-    again = run_episode(trials[1], 1, "proactive", serial, models)  # after another trial, without the worker
+    serial = PickupConfig.of(proactive=True, trials=2, seed=3, serial_planning=clock == "free", plan_clock=clock)
+    again = run_episode(trials[1], 1, "proactive", serial, models)  # after another trial (free: without the worker)
     assert alone["success"] and alone["commit_s"] is not None
     assert _without_wall(again) == _without_wall(alone)
-    assert alone["control"]["plans_ahead"] >= 1 and again["control"]["plans_ahead"] == 0
+    assert alone["control"]["plans_ahead"] >= 1 and again["control"]["plans_ahead"] == (0 if clock == "free" else
+                                                                                     alone["control"]["plans_ahead"])
 
 
 @pytest.mark.parametrize("mode, affordance", [("hedge", "learned"), ("proactive", "oracle")])
