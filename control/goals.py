@@ -159,7 +159,8 @@ class GoalPlanner:
             else:
                 ahead, answer = self._ahead.take(key) if self._ahead is not None else (False, None)
                 plan, effects = answer if ahead else self.rest_plan_now(key)
-                self.offline_work_s -= 0.0 if ahead else effects["work_s"]  # (made here: the session's work)
+                if not (self._ahead is not None and self._ahead.has(key)):
+                    self.offline_work_s -= effects["work_s"]  # (not the worker's key: the session's own work)
             self.rest_plans[key] = plan
             for c, why in effects["handle_unplannable"].items():
                 self._handle_unplannable.setdefault(c, why)

@@ -15,7 +15,8 @@ to run in, beside the physics) instead of holding the simulation's thread when i
 
 Before the clock starts (t = 0, the user may begin to reach) the robot plans each perceived
 cup's predicted grasp from rest (the rest plans the plan-ahead worker would make during the
-reach; the same plans, ``control.goals``), so the commit does not wait for the planner.
+reach; the same plans, ``control.goals``), so the commit does not wait for the planner; not on
+the charged clock, where planning costs its work as in ``scenarios.pickup`` (the same timeline).
 A re-target or a confirmation of a goal not planned ahead still plans in the loop: on the live
 console's default ``--plan-clock wall`` the plan is charged its wall time (the robot keeps its
 motion that long in simulated time, ``control.plan_clock``), and the simulation, held while the
@@ -158,12 +159,13 @@ class LiveEpisode(PickupEpisode):
         # the channel of scenarios.episode, empty: messages are sent as the source releases them
         self.channel = LatencyChannel(cfg.channel.latency_ms, cfg.channel.jitter_ms, seed=hash((cfg.source.seed, self.trial_index)) % 2**32)
         t0 = time.perf_counter()
-        # the rest plans, before t = 0: the plan-ahead worker's keys (hedge's wraps among them), else
-        # (reactive, --serial-planning) each perceived cup's predicted grasp
-        goals = self.ahead_goals or [(cup, self.percept.grasp_affordance[cup]) for cup in self.seen]
-        for cup, grasp in goals:
-            self.session.rest_plan(cup, grasp)
-        self.ahead_goals = []  # (no worker: the plans are there)
+        if cfg.robot.plan_clock != "charged":  # (charged: the plans cost their time as in scenarios.pickup)
+            # the rest plans, before t = 0: the plan-ahead worker's keys (hedge's wraps among them), else
+            # (reactive, --serial-planning) each perceived cup's predicted grasp
+            goals = self.ahead_goals or [(cup, self.percept.grasp_affordance[cup]) for cup in self.seen]
+            for cup, grasp in goals:
+                self.session.rest_plan(cup, grasp)
+            self.ahead_goals = []  # (no worker: the plans are there)
         self.prepare_wall_s = time.perf_counter() - t0
         if self.estimator is not None:
             self.estimator = EstimateAhead(self.estimator)

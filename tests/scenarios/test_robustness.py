@@ -68,6 +68,10 @@ def test_an_episode_is_the_same_alone_after_another_and_without_the_worker(clock
     serial = PickupConfig.of(proactive=True, trials=2, seed=3, serial_planning=clock == "free", plan_clock=clock)
     again = run_episode(trials[1], 1, "proactive", serial, models)  # after another trial (free: without the worker)
     assert alone["success"] and alone["commit_s"] is not None
+    if clock == "free":  # (the worker's rest plans are its work, not the session's; a request it served
+        for ep in (again, alone):  # planned nothing itself and is not listed: the rest is the same)
+            for key in ("plans_work_s", "plans_charged_s", "plan_tries", "plan_kinds"):
+                ep["control"].pop(key)
     assert _without_wall(again) == _without_wall(alone)
     assert alone["control"]["plans_ahead"] >= 1 and again["control"]["plans_ahead"] == (0 if clock == "free" else
                                                                                      alone["control"]["plans_ahead"])
