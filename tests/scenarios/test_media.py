@@ -30,6 +30,7 @@ def test_video_of_a_few_ticks_opens_and_is_at_least_480_tall(scene, tmp_path):
     estimates = [SimpleNamespace(position_m=np.asarray(c.position_m), height_m=c.height_m) for c in scene.cups]
     session = SimpleNamespace(phase="idle", goal=None, confirmed=False, confirmed_goal=None, estimates=estimates,
                               message="")
+    session.decided = lambda: {k: getattr(session, k) for k in ("goal", "confirmed", "confirmed_goal")}  # (PickSession.decided)
     log = EpisodeLog()
     writer = VideoWriter(path, fake_trial(), log=log, mode="proactive", th_target=0.6, every_ticks=4)
     heat = np.random.default_rng(1).random((120, 160)).astype(np.float32)

@@ -71,6 +71,7 @@ def test_the_robot_is_logged_as_its_urdf_visual_meshes_and_the_path_printed(tmp_
         ep = run.episode(trial, 0, "proactive", 0.6)
         session = SimpleNamespace(phase="reach", goal=None, confirmed=False, confirmed_goal=None, estimates=[],
                                   message="")
+        session.decided = lambda: {k: getattr(session, k) for k in ("goal", "confirmed", "confirmed_goal")}  # (PickSession.decided)
         for tick in range(10):
             if tick in (2, 6):
                 ep.estimate(tick / 240, [0.3 + tick / 20, 0.7 - tick / 20])
