@@ -159,8 +159,8 @@ class GoalPlanner:
             else:
                 ahead, answer = self._ahead.take(key) if self._ahead is not None else (False, None)
                 plan, effects = answer if ahead else self.rest_plan_now(key)
-                if not (self._ahead is not None and self._ahead.has(key)):
-                    self.offline_work_s -= effects["work_s"]  # (not the worker's key: the session's own work)
+                if not ahead and self._ahead is not None and self._ahead.has(key):
+                    self.offline_work_s += effects["work_s"]  # (the worker's key made here: its work, not the session's)
             self.rest_plans[key] = plan
             for c, why in effects["handle_unplannable"].items():
                 self._handle_unplannable.setdefault(c, why)
@@ -192,6 +192,7 @@ class GoalPlanner:
             ahead, answer = self._ahead.take(key) if self._ahead is not None else (False, None)
             if not ahead:
                 answer = self.rest_plan_now(key)
+                self.offline_work_s += answer[1]["work_s"]  # (charged by the schedule, not by the counters)
             self._answers[key] = (*answer, ahead)
         return self._answers[key]
 
@@ -207,8 +208,7 @@ class GoalPlanner:
         t0, work0 = time.perf_counter(), self.ex.work_s(self.estimates)
         try:
             plan = self.plan(*key, from_rest=True)
-            work_s = self.ex.work_s(self.estimates) - work0
-            self.offline_work_s += work_s  # (whose clock it is on is up to the caller)
+            work_s = self.ex.work_s(self.estimates) - work0  # (whose clock it is on is up to the caller)
             effects = {"handle_unplannable": self._handle_unplannable, "fallbacks": self.fallbacks - counts[0],
                        "wrap_to_handle_fallbacks": self.wrap_to_handle_fallbacks - counts[1],
                        "plans": self.n_plans - counts[2], "wall_s": time.perf_counter() - t0,
