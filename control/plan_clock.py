@@ -156,12 +156,16 @@ class PlanRequests:
             return float(self.session.ex.scene.t_s)
         return self._request_s + self._elapsed_s + (self.session.work_s() - self._work0)
 
-    def run(self, kind: str, key: tuple, fn: Callable[[], object]):
-        """Plan ``fn`` (a session method's body) on this clock; returns what ``fn`` returns."""
+    def busy(self) -> bool:
+        """A plan is being made or waits for its step: the robot keeps its current motion."""
+        return self.pending is not None
+
+    def run(self, kind: str, key: tuple, fn: Callable[[object], object]):
+        """Plan ``fn(session)`` (a session method's body) on this clock; returns what it returns."""
         s = self.session
         if self.clock.mode == "free":
             w0, t0 = s.work_s(), time.perf_counter()
-            out = fn()
+            out = fn(s)
             if s.work_s() > w0:  # (a request that planned nothing is not a plan)
                 self.records.append(PlanRecord(kind, 0.0, time.perf_counter() - t0, s.work_s() - w0, 1))
             return out
@@ -196,7 +200,7 @@ class PlanRequests:
         k = None
         while True:
             if k is None:
-                k = _steps(max(horizon_s, self._elapsed_s), dt)
+                k = steps_until(max(horizon_s, self._elapsed_s), dt)
             ghost = real.predicted(k)
             expected = (ghost.position.copy(), ghost.velocity.copy(), ghost.acceleration.copy())
             at_rest = ghost.finished  # (there and from then on, until the plan is applied)
@@ -209,7 +213,7 @@ class PlanRequests:
             record.tries += 1
             record.work_s += work_s
             record.wall_s += wall_s
-            done = _steps(self._elapsed_s, dt)
+            done = steps_until(self._elapsed_s, dt)
             if done <= k or at_rest:  # made for a state the robot is in when it is ready
                 break
             if record.tries >= clock.max_tries:
@@ -231,7 +235,7 @@ class PlanRequests:
         self._work0, t0 = s.work_s(), time.perf_counter()
         self._in_try = True
         try:
-            out = fn()
+            out = fn(s)
         finally:
             self._in_try = False
             command = s.command_state()
@@ -239,6 +243,18 @@ class PlanRequests:
             s.use_trajectory(real)
             s.set_command_state(saved)
         return out, command, s.work_s() - self._work0, time.perf_counter() - t0
+
+    def decided(self, state: dict) -> dict:
+        """``state`` (the session's goal, confirmed, confirmed_goal) as decided: a plan waiting for
+        its step included (its goal is the robot's once it is applied)."""
+        p = self.pending
+        out = {k: (p.command if p is not None else state)[k] for k in ("goal", "confirmed", "confirmed_goal")}
+        if p is not None and p.then_confirm is not None:
+            out.update(confirmed=True, confirmed_goal=tuple(p.then_confirm[:2]))
+        return out
+
+    def close(self) -> None:
+        """Nothing runs beside the session here (:class:`control.plan_beside.BesideRequests` does)."""
 
     def apply_due(self) -> bool:
         """Applies the pending plan if its step has come; True if one was applied."""
@@ -266,6 +282,6 @@ class PlanRequests:
                 "plan_kinds": [r.kind for r in self.records]}
 
 
-def _steps(t_s: float, dt_s: float) -> int:
+def steps_until(t_s: float, dt_s: float) -> int:
     """Control steps until ``t_s`` has passed (a charge is never rounded down)."""
     return max(0, math.ceil(t_s / dt_s - 1e-9))

@@ -27,6 +27,7 @@ The hand may move from the pre-grasp to the grasp pose before the confirmation
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -35,11 +36,22 @@ from control.goals import GoalPlanner
 from control.motion import CONTROL_DT_S, OnlineTrajectory, PlanningError, blend_due
 from control.perception import CupEstimate
 from control.pick_plan import PickPlan
+from control.plan_beside import BesideRequests
 from control.plan_clock import PlanClock, PlanRequests
 from control.retreat import braking, retreat_legs
 from control.safety import SafetyConfig, SafetyMonitor
 
 TRAIL_STEP = 0.05  # rad / m (max over dofs) between the points of the way the robot came
+
+
+class _GraspNote:
+    """The grasped cup a plan on a session's view sets (``PickSession.planning_view``)."""
+
+    def __init__(self, grasped_body):
+        self.grasped_body = grasped_body
+
+    def set_grasped(self, body) -> None:
+        self.grasped_body = body
 
 
 class PickSession:
@@ -100,13 +112,25 @@ class PickSession:
     def decided(self) -> dict:
         """The goal and confirmation as decided, a plan still being made included (its goal is
         the robot's once it is applied): ``goal``, ``confirmed``, ``confirmed_goal``."""
-        p = self.requests.pending
-        state = p.command if p is not None else {"goal": self.goal, "confirmed": self.confirmed,
-                                                 "confirmed_goal": self.confirmed_goal}
-        out = {k: state[k] for k in ("goal", "confirmed", "confirmed_goal")}
-        if p is not None and p.then_confirm is not None:
-            out.update(confirmed=True, confirmed_goal=tuple(p.then_confirm[:2]))
-        return out
+        return self.requests.decided({"goal": self.goal, "confirmed": self.confirmed, "confirmed_goal": self.confirmed_goal})
+
+    def plan_beside_the_loop(self) -> None:
+        """Makes this session's plans beside the control loop (``control.plan_beside``; the live
+        console on the wall clock); before any plan is asked."""
+        if self.requests.clock.mode != "wall" or self.requests.records or self.requests.busy():
+            raise RuntimeError("plan_beside_the_loop: on the wall clock, before any plan")
+        self.requests = BesideRequests(self, self.requests.clock)
+
+    def planning_view(self, traj: OnlineTrajectory) -> PickSession:
+        """A copy of this session to plan on beside the loop: its own command state, the
+        trajectory ``traj`` (the robot's as the plan will find it), the planner shared, and a note
+        of the grasped cup in place of the safety monitor (the loop's own)."""
+        view = copy.copy(self)
+        view.queue, view._blends, view.trail = list(self.queue), list(self._blends), list(self.trail)
+        view._closed_refs = dict(self._closed_refs)
+        view.monitor = _GraspNote(self.monitor.grasped_body)
+        view.traj = self.goals.traj = traj
+        return view
 
     def use_trajectory(self, traj: OnlineTrajectory) -> None:
         self.traj = self.goals.traj = traj
@@ -134,14 +158,15 @@ class PickSession:
         self.goals.prefer(order)
 
     def close(self) -> None:
-        """Stops the plan-ahead worker, if any (the session itself holds nothing else)."""
+        """Stops the plan beside the loop and the plan-ahead worker, if any."""
+        self.requests.close()
         self.goals.close()
 
     # ------------------------------------------------------------------ goals
     def set_goal(self, cup: int, affordance: str, rest_grasp_only: bool = False) -> bool:
         """Head for (cup, affordance); True when a plan was found (a failed plan keeps the
         current motion; it fails the session only for the confirmed goal)."""
-        return self.requests.run("goal", (cup, affordance), lambda: self._set_goal(cup, affordance, rest_grasp_only))
+        return self.requests.run("goal", (cup, affordance), lambda s: s._set_goal(cup, affordance, rest_grasp_only))
 
     def _set_goal(self, cup: int, affordance: str, rest_grasp_only: bool = False) -> bool:
         if self.phase in ("close", "lift", "held", "failed"):
@@ -217,7 +242,7 @@ class PickSession:
         The plans are made as the decision needs them (the most probable cup's first, the others
         only for the mean): the same targets as with every candidate planned at once, without
         waiting for plans the via case never reads (issue 26: hedge's wall went there)."""
-        self.requests.run("hedge", (), lambda: self._set_hedge(probabilities))
+        self.requests.run("hedge", (), lambda s: s._set_hedge(probabilities))
 
     def _set_hedge(self, probabilities: dict[int, float]) -> None:
         if self.goal is not None or self.phase not in ("idle", "hedge"):
@@ -263,7 +288,7 @@ class PickSession:
         joined after braking and backing out (see the module
         doc). The session fails only if that rest plan itself is not feasible (then a reactive
         robot fails as well); it never grasps an unconfirmed cup."""
-        return self.requests.run("confirm", (cup, affordance, "confirm"), lambda: self._confirm(cup, affordance))
+        return self.requests.run("confirm", (cup, affordance, "confirm"), lambda s: s._confirm(cup, affordance))
 
     def _confirm(self, cup: int, affordance: str) -> bool:
         self.confirmed, self.confirmed_goal = True, (cup, affordance)
@@ -280,7 +305,7 @@ class PickSession:
             self.message = f"confirmed cup {cup} ({affordance}): {self.message}"
             return False
         finally:
-            self.close()  # the goal is final: no other rest plan is needed (the worker's core is free again)
+            self.goals.close()  # the goal is final: no other rest plan is needed (the worker's core is free again)
 
     def _same_grasp_from_here(self, cup: int, affordance: str) -> bool:
         """The confirmed goal's rest-plan grasp, planned from the moving robot (not beside a cup)."""
@@ -308,7 +333,7 @@ class PickSession:
         self.monitor.tick(s, self.phase)
         if np.max(np.abs(s.position - self.trail[-1][0])) > TRAIL_STEP:
             self.trail.append((s.position.copy(), self.plan.cup_index if self.plan is not None else None))
-        if self.requests.pending is not None:
+        if self.requests.busy():
             return self.phase  # still planning: the robot keeps its current motion, nothing else changes
         if self.phase == "reach":
             self._tick_reach(s)
@@ -346,7 +371,7 @@ class PickSession:
         if self._close_ticks < n_close + int(ex.cfg.hand.settle_s / CONTROL_DT_S):
             return
         self._try_attach()
-        self.requests.run("regrasp", (), self._after_close)
+        self.requests.run("regrasp", (), lambda s: s._after_close())
 
     def _after_close(self) -> None:
         """The hand has closed: lift, or (a wrap that holds nothing) plan another grasp."""
@@ -374,7 +399,7 @@ class PickSession:
     def _tick_lift(self, s) -> None:
         self._try_attach()
         if s.finished:
-            self.requests.run("regrasp", (), self._after_lift)
+            self.requests.run("regrasp", (), lambda s: s._after_lift())
 
     def _after_lift(self) -> None:
         """The lift is over: held, or (a hook that caught nothing) plan a wrap of the body."""

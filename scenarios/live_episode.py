@@ -17,10 +17,11 @@ Before the clock starts (t = 0, the user may begin to reach) the robot plans eac
 cup's predicted grasp from rest (the rest plans the plan-ahead worker would make during the
 reach; the same plans, ``control.goals``), so the commit does not wait for the planner; not on
 the charged clock, where planning costs its work as in ``scenarios.pickup`` (the same timeline).
-A re-target or a confirmation of a goal not planned ahead still plans in the loop: on the live
-console's default ``--plan-clock wall`` the plan is charged its wall time (the robot keeps its
-motion that long in simulated time, ``control.plan_clock``), and the simulation, held while the
-loop planned, falls behind for that long and catches up afterwards; the report says so.
+On the live console's default ``--plan-clock wall`` a re-target's or a confirmation's plan is made
+beside the loop (``control.plan_beside``): the robot keeps its motion, the page and the estimator
+go on, and the plan is applied at the step it was made for (its charge: the time the loop ran
+meanwhile). On ``free`` or ``charged`` such a plan is made in the loop, which it holds for its wall
+time (the simulation falls behind that long and catches up; the report says so).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ class LagMeter:
     frame_lag_s: list[float] = field(default_factory=list)
     frame_to_command_s: list[float] = field(default_factory=list)
     tick_lag_max_s: float = 0.0
+    tick_wall_max_s: float = 0.0  # the longest one control tick held the loop (wall)
     behind: list[tuple[float, float]] = field(default_factory=list)  # (simulated s, lag frames) when it first passes 1 frame
     stalls: list[tuple[float, float]] = field(default_factory=list)  # (simulated s, wall ms) of ticks longer than a frame
     loop: dict = field(default_factory=dict)  # the loop's simulated, wall and CPU seconds (run_paced)
@@ -60,6 +62,7 @@ class LagMeter:
         if tick_wall_s * self.fps > 1.0:  # one control tick took longer than a camera frame (a plan, mostly)
             self.stalls.append((round(sim_t, 3), round(1000 * tick_wall_s, 1)))
         self.tick_lag_max_s = max(self.tick_lag_max_s, lag_s)
+        self.tick_wall_max_s = max(self.tick_wall_max_s, tick_wall_s)
         now_behind = lag_s * self.fps > BEHIND_FRAMES
         if now_behind and not self._was_behind:
             self.behind.append((round(sim_t, 3), round(lag_s * self.fps, 2)))
@@ -81,6 +84,7 @@ class LagMeter:
                 "lag_frames": {"median": round(med, 3), "p95": round(float(np.percentile(lag, 95)), 3) if len(lag) else 0.0,
                                "max": round(mx, 3)},
                 "tick_lag_max_frames": round(self.tick_lag_max_s * self.fps, 3),
+                "tick_wall_max_ms": round(1000 * self.tick_wall_max_s, 1),
                 "frame_to_command_ms": {"median": round(float(np.median(f2c)), 1) if len(f2c) else None,
                                         "max": round(float(np.max(f2c)), 1) if len(f2c) else None},
                 "frames_behind": int(np.sum(lag > BEHIND_FRAMES)),
@@ -167,6 +171,8 @@ class LiveEpisode(PickupEpisode):
                 self.session.rest_plan(cup, grasp)
             self.ahead_goals = []  # (no worker: the plans are there)
         self.prepare_wall_s = time.perf_counter() - t0
+        if cfg.robot.plan_clock == "wall":  # (the loop keeps the robot's motion, the page and the estimator going)
+            self.session.plan_beside_the_loop()
         if self.estimator is not None:
             self.estimator = EstimateAhead(self.estimator)
         return True
@@ -211,7 +217,8 @@ class LiveEpisode(PickupEpisode):
         if self.committed != cup:
             self.commits.append((cup, self.percept.grasp_affordance[cup]))
             if self.on_plan is not None and self.committed is not None:  # (a re-target may plan from here)
-                self.on_plan(f"planning the re-target to cup {cup}: the simulation waits")
+                beside = self.cfg.robot.plan_clock == "wall"
+                self.on_plan(f"planning the re-target to cup {cup}" + (" beside the loop" if beside else ": the simulation waits"))
         super().commit(cup, frame)
 
     def on_frame(self, k: int, arrival_s: float) -> None:
