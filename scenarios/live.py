@@ -4,6 +4,7 @@ drives the simulated robot in real time, watched on a web page.
     python -m scenarios.live --source SPEC [--mode proactive|hedge|reactive] [every setting flag of
         scenarios.pickup] [--trials N] [--seed S] [--save DIR] [--port P] [--host H] [--json OUT]
         [--rerun FILE.rrd] [--mcap FILE.mcap] [--lerobot DIR] [--no-server] [--view-fps F]
+        [--gaze FILE.csv [--gaze-format pupil|plain] [--gaze-offset-s S] [--gaze-min-confidence C]]
 
 SPEC: ``realsense``, ``webcam[:N]``, or a recording ``FILE.npz`` / ``DIR`` (``scenarios.live_sources``).
 Each trial is one episode of the chosen mode (``scenarios.live_episode``: the simulation's clock
@@ -16,7 +17,9 @@ each trial as a recording (``docs/recording-format.md``) that ``scenarios.pickup
 replays; ``--json`` is ``scenarios.pickup``'s, each episode with its ``live`` figures (lag in camera
 frames, frame-to-command latency); ``--rerun`` writes the run as one Rerun recording, ``--mcap`` as one ROS 2 bag (``scenarios.bag_log``),
 ``--lerobot DIR`` its episodes as a LeRobot v3.0 dataset (``scenarios.lerobot_log``; the image sizes are
-fixed at the first trial).
+fixed at the first trial). ``--gaze FILE.csv``: an eye tracker's stream (``sim.gaze_import``'s formats
+and flags) played beside the hand frames by its own time stamps, to a gaze-reading estimator and to
+the page, which draws the latest valid point on the HMD view (``scenarios.live_gaze``).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from scenarios.config import PickupConfig, PickupError
 from scenarios.episode import scene_config_from_trial
 from scenarios.jsonable import json_default
 from scenarios.live_episode import LagMeter, LiveEpisode, run_paced
+from scenarios.live_gaze import GazeFeed, GazeOptions, gaze_tracks, summary_line
 from scenarios.live_render import RenderWorker
 from scenarios.live_server import LiveHub, LiveServer, bind, require_web
 from scenarios.live_sources import parse_source, recording_of
@@ -62,6 +66,7 @@ from sim.cli import (
     one_thread_per_process,
     positive_float,
 )
+from sim.gaze_import import FORMATS
 
 PROG = "python -m scenarios.live"
 LIVE_MODES = ("proactive", "hedge", "reactive")
@@ -84,6 +89,7 @@ class LiveOptions:
     trials: int | None = None  # None: every recording, or until stopped (a camera)
     wait_page: bool = False  # the first trial waits for a page to connect
     linger_s: float = 5.0  # the page stays up this long after the session's last trial
+    gaze: GazeOptions | None = None  # --gaze FILE.csv and its flags (scenarios.live_gaze)
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[PickupConfig, LiveOptions]:
@@ -104,11 +110,30 @@ def parse_args(argv: list[str] | None = None) -> tuple[PickupConfig, LiveOptions
     ap.add_argument("--wait-page", action="store_true", help="start the first trial once a page is connected")
     ap.add_argument("--linger-s", type=float_in(0.0, 86400.0, name="non_negative_float"), default=5.0,
                     help="keep the page up this long after the last trial (default 5 s, at most a day)")
+    # the gaze stream: sim.import_frames' flags (sim.gaze_import reads the file)
+    ap.add_argument("--gaze", type=Path, default=None, metavar="FILE.csv",
+                    help="an eye tracker's export played beside the hand frames: Pupil gaze_positions.csv or "
+                         "t_s,x_px,y_px,confidence (HMD pixels)")
+    ap.add_argument("--gaze-format", choices=FORMATS, default=None,
+                    help="the --gaze file's format (default: told from its header)")
+    ap.add_argument("--gaze-offset-s", type=float_in(), default=None,
+                    help="added to the gaze times to put them on the trial's clock (frame 0 at 0 s; default 0)")
+    ap.add_argument("--gaze-min-confidence", type=float_in(0.0, 1.0), default=None,
+                    help="samples below it are invalid (default 0.6 for pupil, 0 for plain)")
     ns = ap.parse_args(argv)
     check_ranges(ap, ns, LIVE_RANGES)
+    gaze = None
+    if ns.gaze is not None:
+        gaze = GazeOptions(ns.gaze, ns.gaze_format, 0.0 if ns.gaze_offset_s is None else ns.gaze_offset_s,
+                           ns.gaze_min_confidence)
+    else:
+        given = [f for f, v in (("--gaze-format", ns.gaze_format), ("--gaze-offset-s", ns.gaze_offset_s),
+                                ("--gaze-min-confidence", ns.gaze_min_confidence)) if v is not None]
+        if given:
+            ap.error(f"{given[0]} needs --gaze FILE.csv")
     opts = LiveOptions(source=ns.source, mode=ns.mode, save=ns.save, port=ns.port, host=ns.host,
                        no_server=ns.no_server, view_fps=ns.view_fps, trials=ns.trials, wait_page=ns.wait_page,
-                       linger_s=ns.linger_s)
+                       linger_s=ns.linger_s, gaze=gaze)
     ns.trials = ns.trials or 1  # (PickupConfig's count: the live run counts its own)
     cfg = config_from_args(ns)
     setattr(cfg.choice, opts.mode, True)
@@ -159,11 +184,13 @@ def run_trial(i: int, trial: dict, source, cfg: PickupConfig, opts: LiveOptions,
     meter = LagMeter(fps)
     try:
         hub.update(**base, status="preparing", trial=i, phase="idle", probs=None, events=[], can_confirm=False,
-                   waiting_next=False)
+                   waiting_next=False, gaze=None)
         if renderer is not None:
             renderer.scene(scene_config_from_trial(trial), trial["scene_seed"])
         if episode.start():
             feed = source.feed(trial)
+            if trial.get("gaze") is not None:  # (the eye tracker's stream beside the hand frames)
+                feed = GazeFeed(feed, trial["gaze"])
             view = LiveView(hub, episode, trial, meter, opts.view_fps, {**base, "trial": i,
                             "can_confirm": not source.has_reach_end}, time.perf_counter, renderer)
             episode.on_estimate = view.estimate
@@ -174,10 +201,15 @@ def run_trial(i: int, trial: dict, source, cfg: PickupConfig, opts: LiveOptions,
             finally:
                 feed.close()
         ep = episode.finish()
+        commits = episode.commit_report()
     finally:
         episode.close()
     ep["th_target"] = cfg.robot.th_target
-    ep["live"] = {"source": opts.source, **meter.report(), "prepare_wall_s": round(episode.prepare_wall_s, 3)}
+    ep["live"] = {"source": opts.source, **meter.report(), "prepare_wall_s": round(episode.prepare_wall_s, 3),
+                  "commits": commits}
+    if episode.gaze is not None:
+        ep["live"]["gaze"] = {"stream": str(opts.gaze.path) if opts.gaze is not None else "recording",
+                              **episode.gaze.report()}
     for logger in loggers:
         logger.end(ep, trial)
     return ep
@@ -227,7 +259,7 @@ def wait_for_next(hub: LiveHub) -> None:
 
 
 def run_session(cfg: PickupConfig, opts: LiveOptions, source, models, hub: LiveHub, rerun, renderer=None,
-                bag=None, lerobot=None) -> list[dict]:
+                bag=None, lerobot=None, camera_gaze=None) -> list[dict]:
     n = source.n_trials(opts.trials)
     mode = cfg.modes()[0]
     base = {"source": opts.source, "mode": mode, "th_target": cfg.robot.th_target}
@@ -241,6 +273,8 @@ def run_session(cfg: PickupConfig, opts: LiveOptions, source, models, hub: LiveH
         if source.kind == "camera":
             wait_for_next(hub)
         trial = source.trial(i)
+        if camera_gaze is not None:  # (--gaze with a camera: the stream from each trial's t = 0)
+            trial["gaze"] = camera_gaze
         ep = run_trial(i, trial, source, cfg, opts, models, hub, rerun, base, renderer, bag, lerobot)
         episodes.append(ep)
         if opts.save is not None:
@@ -266,9 +300,17 @@ def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = 
     if not opts.no_server:
         require_web()
     source = source or parse_source(opts.source, cfg.source.seed)
-    server = rerun = bag = lerobot = renderer = None
+    server = rerun = bag = lerobot = renderer = camera_gaze = None
     ok = False
     try:
+        if opts.gaze is not None:  # (the file checked against every trial before any work)
+            tracks = gaze_tracks(opts.gaze, source)
+            if isinstance(tracks, list):
+                for trial, track in zip(source.trials, tracks):
+                    trial["gaze"] = track  # (in place of a recording's own gaze)
+            else:
+                camera_gaze = tracks
+            print(summary_line(opts.gaze, tracks), flush=True)
         sock = None if opts.no_server else bind(opts.host, opts.port)
         rerun = open_rerun(cfg)
         bag = open_bag(cfg)
@@ -283,7 +325,7 @@ def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = 
             renderer = RenderWorker()
         if ready is not None:
             ready(server.url if server is not None else None)
-        episodes = run_session(cfg, opts, source, models, hub, rerun, renderer, bag, lerobot)
+        episodes = run_session(cfg, opts, source, models, hub, rerun, renderer, bag, lerobot, camera_gaze)
         ok = True
     finally:
         close_outputs(ok, rerun, bag, lerobot)
@@ -298,13 +340,20 @@ def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = 
     summary = summary_of(episodes)
     cfg.source.trials = len(episodes)  # (the trials the session ran)
     result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in cfg.settings().items()},
-              "live": dataclasses.asdict(opts) | {"save": str(opts.save) if opts.save else None},
+              "live": dataclasses.asdict(opts) | {"save": str(opts.save) if opts.save else None,
+                                                  "gaze": gaze_settings(opts.gaze)},
               "modes": summary, "episodes": episodes}
     print()
     print(format_table(summary))
     if cfg.outputs.json is not None:
         cfg.outputs.json.write_text(json.dumps(result, indent=2, default=json_default))
     return result
+
+
+def gaze_settings(gaze: GazeOptions | None) -> dict | None:
+    if gaze is None:
+        return None
+    return {"file": str(gaze.path), "format": gaze.fmt, "offset_s": gaze.offset_s, "min_confidence": gaze.min_confidence}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -34,10 +34,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from intent.gaze import step_kwargs
 from scenarios.channel import LatencyChannel
 from scenarios.config import PickupError
 from scenarios.episode import PickupEpisode, hand_frame
+from scenarios.live_gaze import GazeArrivals
 
 BEHIND_FRAMES = 1.0  # the page and the report say "behind" past this lag
 
@@ -149,6 +149,10 @@ class LiveEpisode(PickupEpisode):
         self.prepare_wall_s = 0.0
         self.on_estimate = None  # callable(k, arrival_s, probs), e.g. the page and the Rerun log
         self.on_plan = None  # callable(text): a plan inside the loop is about to hold the simulation (the page)
+        # the gaze samples released so far (scenarios.live_gaze; None: the trial has no gaze stream)
+        track = trial.get("gaze")
+        h, w = np.asarray(trial["robot_rgb"]).shape[:2]
+        self.gaze = GazeArrivals((w, h), track.style) if track is not None else None
 
     def start(self) -> bool:
         frames = self.trial["t_s"]
@@ -180,20 +184,44 @@ class LiveEpisode(PickupEpisode):
     # ------------------------------------------------------------------ what the source sends
     def send(self, t_sent: float, message: tuple) -> None:
         """A user-side message at its time stamp (s since t = 0), in the order they happen:
-        ``("frame", k)`` (hand frame k of the trial, already stored there) or ``("confirm",)``."""
-        if message[0] == "frame":
+        ``("frame", k)`` (hand frame k of the trial, already stored there), ``("gaze", samples)`` (the
+        eye tracker's samples stamped up to now, ``scenarios.live_gaze.GazeFeed``) or ``("confirm",)``."""
+        if message[0] == "gaze":
+            if self.gaze is not None:
+                self.gaze.add(message[1])
+        elif message[0] == "frame":
             k = message[1]
             if self.estimator is None or k >= self.cfg.estimator.ien_frames:
                 return  # (the estimator reads the first ien_frames frames; reactive reads none)
             self.release_s[k] = t_sent
             self.sent_frames += 1
-            self.estimator.submit(hand_frame(self.trial, k, self.modality),
-                                  **step_kwargs(self.estimator, self.trial.get("gaze"), self.trial["t_s"], k))
+            self.estimator.submit(hand_frame(self.trial, k, self.modality), **self.gaze_kwargs(k))
             self.channel.send(t_sent, ("frame", k))
         elif message[0] == "confirm" and not self.confirm_sent:
             self.confirm_sent = True
             self.ep["confirmation_sent_s"] = float(t_sent)
             self.channel.send(t_sent, ("confirm", self.confirmed_cup, self.confirmed_grasp))
+
+    def gaze_kwargs(self, k: int) -> dict:
+        """``step``'s keywords for frame k: an estimator that reads gaze gets the samples released after
+        the previous frame's stamp and by this one's (``intent.gaze.gaze_for_frame``'s for a recording);
+        None without a gaze stream. Other estimators: none."""
+        if not getattr(self.estimator, "reads_gaze", False):
+            return {}
+        return {"gaze": self.gaze.for_frame(float(self.trial["t_s"][k])) if self.gaze is not None else None}
+
+    def true_cup_of(self, perceived_cup: int) -> int:
+        """The trial's cup nearest perceived cup ``perceived_cup``'s estimate."""
+        est = np.asarray(self.percept.estimates[perceived_cup].position_m, float)
+        return int(np.argmin([np.linalg.norm(c.position_m[:2] - est[:2]) for c in self.scene.cups]))
+
+    def commit_report(self) -> list[list]:
+        """Every commit and re-target before the confirmation: [perceived cup, grasp, the trial's cup]."""
+        out = []
+        for cup, grasp in self.commits:
+            true = self.true_cup_of(cup) if self.percept.estimates[cup] is not None else None
+            out.append([int(cup), grasp, true])
+        return out
 
     def set_target(self, perceived_cup: int) -> None:
         """The user confirmed perceived cup ``perceived_cup`` on the page (no target known in
@@ -203,8 +231,7 @@ class LiveEpisode(PickupEpisode):
 
         if not 0 <= perceived_cup < len(self.percept.estimates) or self.percept.estimates[perceived_cup] is None:
             raise PickupError(f"confirm cup {perceived_cup}: the robot perceived no such cup")
-        est = np.asarray(self.percept.estimates[perceived_cup].position_m, float)
-        true = int(np.argmin([np.linalg.norm(c.position_m[:2] - est[:2]) for c in self.scene.cups]))
+        true = self.true_cup_of(perceived_cup)
         obs = self.trial
         grasp = grasp_type_for(self.scene.cups[true], obs["robot_world_T_camera"], obs["affordance"], obs["cup_instance"])
         self.trial["target_index"], self.trial["grasp_type"] = true, grasp

@@ -333,9 +333,23 @@ def recording_of(trial: dict) -> dict:
     has_rgb = bool(rgb.any())
     zeros3 = np.zeros((n, 3))
     out = {k: v for k, v in trial.items() if k not in ("confirmation_sent_s",)}
+    if trial.get("gaze") is not None:  # (--gaze: the samples the user side had by the last frame kept)
+        out["gaze"] = gaze_until(trial["gaze"], float(t[:n][0]), float(t[n - 1]))
     out.update(hand_depth_mm=np.stack(trial["hand_depth_mm"][:n]).astype(np.uint16), hand_rgb=rgb,
                hand_mask=np.stack([extract_hand(f) for f in rgb]) if has_rgb else np.zeros(rgb.shape[:3], bool),
                hand_mask_source="extracted" if has_rgb else "none", t_s=t[:n], grip_center_m=zeros3,
                wrist_position_m=zeros3, grip_aperture_m=np.zeros(n), wrist_roll_rad=np.zeros(n),
                fps=float(trial["fps"]) if math.isfinite(trial["fps"]) else CAMERA_FPS)
     return out
+
+
+def gaze_until(track, t_first: float, t_last: float):
+    """A camera trial's gaze stream as its recording keeps it: the samples stamped up to ``t_last``
+    (the last frame kept), None when none of them reaches ``t_first`` (no overlap with the frames)."""
+    from sim.recording import GazeTrack
+
+    t = np.asarray(track.t_s, float)
+    n = int(np.searchsorted(t, t_last, side="right"))
+    if n == 0 or t[n - 1] < t_first:
+        return None
+    return GazeTrack(t[:n], np.asarray(track.px)[:n], np.asarray(track.valid)[:n], track.style)

@@ -4,7 +4,8 @@
 ``on_tick``). It keeps the episode's events (``scenarios.live_events``), publishes the state to
 the :class:`scenarios.live_server.LiveHub` about 10 times a second of wall time, and -- only while a
 page watches -- has the images made ``view_fps`` times a second: the HMD's stereo pair side by side
-(what the operator looks at), a third-person view of the robot (``scenarios.media``'s camera, at
+(what the operator looks at; the page draws the latest valid gaze point on it from the state's
+``gaze``), a third-person view of the robot (``scenarios.media``'s camera, at
 320 x 240; both in a ``scenarios.media.LookScene``: TIAGo's visual meshes, each perceived cup's
 index and probability on it, the outlined cup) and the user's hand view. Rendering costs the
 simulation's thread time (TinyRenderer: about 0.2 s an update here), so it runs in a second process (``scenarios.live_render``), paced by
@@ -104,7 +105,10 @@ class LiveView:
                 "frame_to_command_ms": round(1000 * self.meter.frame_to_command_s[-1], 1)
                 if self.meter.frame_to_command_s else None,
                 "events": [[round(te, 2), kind, text] for te, kind, text in self.events.events[-12:]],
-                "n_perceived": len(ep.percept.cup_bboxes_px) if getattr(ep, "percept", None) is not None else 0}
+                "n_perceived": len(ep.percept.cup_bboxes_px) if getattr(ep, "percept", None) is not None else 0,
+                # the latest valid gaze sample released (scenarios.live_gaze), drawn on the HMD view
+                "gaze": ep.gaze.latest(now_s) if getattr(ep, "gaze", None) is not None else None,
+                "gaze_stream": getattr(ep, "gaze", None) is not None}
 
     def look_state(self) -> dict:
         """The robot, the cups and the cups' marks now (``scenarios.media.robot_state``)."""

@@ -281,3 +281,187 @@ def test_a_camera_session_saved_replays_in_pickup(recording, tmp_path):
     (again,) = replay["episodes"]
     for key in SAME:
         assert again.get(key) == ep.get(key), (key, again.get(key), ep.get(key))
+
+
+# ----------------------------------------------------------------------------- --gaze FILE.csv: the eye tracker's stream
+def hmd_point_of_cup(trial: dict, cup: int) -> tuple[float, float]:
+    """The HMD pixel (column, row) over cup ``cup``'s box centre in the recording's robot image
+    (the inverse of sim.gaze.hmd_to_robot_px: scale only)."""
+    from scenarios.episode import scene_config_from_trial
+
+    sc = scene_config_from_trial(trial)
+    h, w = trial["robot_rgb"].shape[:2]
+    x0, y0, x1, y1 = trial["cup_bboxes_px"][cup]
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    return (cx + 0.5) * sc.hmd_width / w - 0.5, (cy + 0.5) * sc.hmd_height / h - 0.5
+
+
+def write_gaze_csv(path: Path, points, t0: float = -1.0, t1: float = 2.0, rate_hz: float = 100.0,
+                   shift_s: float = 0.0) -> Path:
+    """A plain gaze CSV (t_s,x_px,y_px,confidence) at ``rate_hz``: ``points`` [(from_s, (x, y))] in HMD
+    pixels, each held until the next; every 25th sample lost (blank point, confidence 0); times + shift_s."""
+    rows = ["t_s,x_px,y_px,confidence"]
+    for k, t in enumerate(np.arange(t0, t1, 1.0 / rate_hz)):
+        x, y = [p for start, p in points if start <= t + 1e-9][-1] if t >= points[0][0] else points[0][1]
+        rows.append(f"{t + shift_s:.4f},,,0" if k % 25 == 7 else f"{t + shift_s:.4f},{x:.3f},{y:.3f},0.95")
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_gaze_samples_arrive_by_their_time_stamps(recording):
+    """run_paced on a fake clock: each sample of the stream is released at the first poll at or
+    after its own time stamp (never before), beside the frames; each hand frame's estimator step
+    gets the samples released after the previous frame's stamp and by its own -- for a recording,
+    exactly intent.gaze.gaze_for_frame's (the timeline of scenarios.pickup)."""
+    from types import SimpleNamespace
+
+    from intent.gaze import gaze_for_frame
+    from scenarios.live_episode import LiveEpisode, run_paced
+    from scenarios.live_gaze import GazeArrivals, GazeFeed
+    from sim.recording import load_trial
+
+    trial = load_trial(recording)
+    track = trial["gaze"]
+    assert track is not None and track.t_s[0] < 0 < track.t_s[-1]
+
+    class Estimator:
+        reads_gaze = True
+
+        def __init__(self):
+            self.got = []
+
+        def submit(self, frame, **kw):
+            self.got.append(kw["gaze"])
+
+    class Episode(LiveEpisode):  # (LiveEpisode's send and gaze delivery; a stand-in clock and physics)
+        def __init__(self):
+            self.trial, self.modality, self.estimator = trial, "depth", Estimator()
+            self.cfg = SimpleNamespace(estimator=SimpleNamespace(ien_frames=60))
+            self.channel = SimpleNamespace(send=lambda t, m: None)
+            self.scene, self.frames_read, self.sent_frames, self.release_s = SimpleNamespace(t_s=0.0), 0, 0, {}
+            self.confirm_sent, self.ep, self.gaze = False, {}, GazeArrivals((160, 120), track.style)
+            self.confirmed_cup, self.confirmed_grasp = 0, "wrap"
+            self.sends = []
+
+        def send(self, t_sent, message):
+            self.sends.append((clock.now, message[0]))
+            super().send(t_sent, message)
+
+        def tick(self):
+            self.scene.t_s += 1 / 240
+            return self.scene.t_s > 2.1
+
+    class FakeClock:  # (a quarter of a tick per call: the loop runs a little behind, never sleeps long)
+        now = 0.0
+
+        def __call__(self):
+            self.now += 1 / 960
+            return self.now
+
+    clock = FakeClock()
+    polls = []
+
+    class Spy(GazeFeed):
+        def poll(self, now_s):
+            out = super().poll(now_s)
+            polls.append((now_s, [m[1] for _, m in out if m[0] == "gaze"]))
+            return out
+
+    episode = Episode()
+    t0 = run_paced(episode, Spy(RecordingFeed(trial), track), LagMeter(30.0), clock=clock)
+    released = [(now, chunk) for now, chunks in polls for chunk in chunks]
+    t_all = np.concatenate([c.t_s for _, c in released])
+    np.testing.assert_array_equal(t_all, track.t_s[track.t_s <= polls[-1][0]])  # each sample once, in order
+    previous = -np.inf
+    for now, chunk in released:
+        assert chunk.t_s[-1] <= now, "a sample was released before its time stamp"
+        earlier = [p for p, _ in polls if p < now]
+        assert not earlier or chunk.t_s[0] > max(earlier), "a sample was held past the poll after its stamp"
+        assert chunk.t_s[0] > previous
+        previous = chunk.t_s[-1]
+    kinds = [k for _, k in episode.sends]
+    assert kinds[0] == "gaze" and "frame" in kinds  # (the samples before t = 0 come with the first poll, first)
+    got = episode.estimator.got
+    assert len(got) == len(trial["t_s"])
+    for k, chunk in enumerate(got):
+        want = gaze_for_frame(track, trial["t_s"], k)
+        np.testing.assert_array_equal(chunk.t_s, want.t_s, err_msg=f"frame {k}")
+        np.testing.assert_array_equal(chunk.px, want.px, err_msg=f"frame {k}")
+        np.testing.assert_array_equal(chunk.valid, want.valid, err_msg=f"frame {k}")
+    assert t0 > 0
+    # the page's point: the latest valid sample released, as one HMD eye's normalised point
+    last = int(np.flatnonzero(track.valid & (track.t_s <= polls[-1][0]))[-1])
+    shown = episode.gaze.latest(polls[-1][0])
+    x, y = track.px[last]
+    assert shown["u"] == pytest.approx((x + 0.5) / 160, abs=1e-5) and shown["v"] == pytest.approx((y + 0.5) / 120, abs=1e-5)
+    assert shown["t_s"] == pytest.approx(track.t_s[last], abs=1e-3)
+
+
+def test_a_camera_trials_saved_gaze_is_what_had_arrived():
+    from scenarios.live_sources import gaze_until
+    from sim.recording import GazeTrack
+
+    track = GazeTrack(np.array([-0.5, 0.1, 0.2, 0.9]), np.zeros((4, 2)), np.ones(4, bool), {"name": "import"})
+    kept = gaze_until(track, 0.0, 0.5)
+    np.testing.assert_array_equal(kept.t_s, [-0.5, 0.1, 0.2])
+    assert gaze_until(track, 1.0, 0.5) is None  # (nothing from the frames' span: no gaze)
+
+
+@pytest.mark.parametrize("problem", ["missing columns", "no overlap", "outside", "offset without gaze"])
+def test_cli_bad_gaze_file_is_one_line_and_writes_nothing(problem, tmp_path, recording):
+    """A gaze file with missing columns, no overlap in time with the hand stream, or points outside
+    the image: one line naming the file and the problem, exit 2, nothing written."""
+    from sim.recording import load_trial
+
+    trial = load_trial(recording)
+    csv = tmp_path / "gaze.csv"
+    extra = []
+    if problem == "missing columns":
+        csv.write_text("t_s,x_px,confidence\n0.0,10,0.9\n0.1,11,0.9\n")
+        needles = ["gaze.csv", "missing columns y_px"]
+    elif problem == "no overlap":
+        write_gaze_csv(csv, [(-1.0, hmd_point_of_cup(trial, 0))])
+        extra = ["--gaze-offset-s", "100"]
+        needles = ["gaze.csv", "no overlap in time with the hand frames", "--gaze-offset-s 100"]
+    elif problem == "outside":
+        write_gaze_csv(csv, [(-1.0, hmd_point_of_cup(trial, 0)), (0.5, (400.0, 100.0))])
+        needles = ["gaze.csv", "outside the 320x240 HMD image", "(400, 100)"]
+    else:
+        extra, needles = ["--gaze-offset-s", "2"], ["--gaze-offset-s needs --gaze FILE.csv"]
+    out = tmp_path / "out.json"
+    args = ["--source", str(recording), "--no-server", "--estimator", "gaze", "--json", str(out), "--save",
+            str(tmp_path / "saved"), *extra]
+    if problem != "offset without gaze":
+        args += ["--gaze", str(csv)]
+    proc = run_cli(*args)
+    assert_one_line(proc, *needles)
+    assert "gaze:" not in proc.stdout  # (refused before the run began)
+    assert not out.exists() and not (tmp_path / "saved").exists()
+
+
+@pytest.mark.slow
+def test_live_gaze_file_names_the_fixated_cup(tmp_path, recording):
+    """A recording played live with --gaze (a CSV that looks at the cup the user does not reach for,
+    its clock 50 s ahead, --gaze-offset-s -50) and --estimator gaze: the robot heads for the fixated
+    cup, the file's samples (not the recording's own) reached the estimator, and --save keeps them."""
+    from scenarios import live
+    from sim.recording import load_trial
+
+    trial = load_trial(recording)
+    other = 1 - trial["target_index"] if len(trial["cup_bboxes_px"]) == 2 else (trial["target_index"] + 1) % 3
+    csv = write_gaze_csv(tmp_path / "gaze.csv", [(-1.0, hmd_point_of_cup(trial, other))], shift_s=50.0)
+    cfg, opts = live.parse_args(["--source", str(recording), "--no-server", "--estimator", "gaze", "--gaze", str(csv),
+                                 "--gaze-offset-s", "-50", "--save", str(tmp_path / "saved"),
+                                 "--json", str(tmp_path / "live.json")])
+    result = live.run(cfg, opts)
+    (ep,) = result["episodes"]
+    commits = ep["live"]["commits"]
+    assert commits and commits[0][2] == other, (commits, other)  # the first commit: the looked-at cup
+    assert ep["wrong_commits"] >= 1 and ep["success"]  # (the confirmation then takes the robot to the user's cup)
+    gaze = ep["live"]["gaze"]
+    assert gaze["stream"] == str(csv) and gaze["samples_released"] == 300 and gaze["valid_released"] == 288
+    assert gaze["to_estimator"] == int(np.sum(np.arange(-1.0, 2.0, 0.01) <= trial["t_s"][-1] + 1e-9))
+    assert result["live"]["gaze"] == {"file": str(csv), "format": None, "offset_s": -50.0, "min_confidence": None}
+    saved = load_trial(tmp_path / "saved" / "trial_00000.npz")["gaze"]
+    assert saved.style["file"] == "gaze.csv" and saved.style["offset_s"] == -50.0
+    assert len(saved.t_s) == 300 and saved.t_s[0] == pytest.approx(-1.0)
