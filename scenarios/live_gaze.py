@@ -8,15 +8,16 @@
   (a camera's: from 0 s on) before any work. It replaces a recording's own gaze; without
   ``--gaze`` a recording's own gaze (``sim.record`` makes one) is played the same way.
 * **Played at its own pace.** :class:`GazeFeed` wraps the trial's hand feed: each poll at trial time
-  ``now`` (wall seconds since the trial's t = 0, ``scenarios.live_episode.run_paced``) first releases
-  the samples whose own time stamps have come (``t <= now``) as one ``("gaze", samples)`` message,
-  then the hand feed's messages. Samples stamped before t = 0 (a tracker runs before the reach) come
-  with the first poll.
+  ``now`` (wall seconds since the trial's t = 0, ``scenarios.live_episode.run_paced``) releases the
+  samples whose own time stamps have come (``t <= now``, or up to the stamp of a camera frame that
+  arrived while the poll began) as one ``("gaze", samples)`` message, ahead of the hand feed's
+  messages of that poll. Samples stamped before t = 0 (a tracker runs before the reach) come with
+  the first poll.
 * **To the estimator.** :class:`GazeArrivals` (the episode's) keeps what has been released; a hand
   frame stamped ``t_k`` takes the released samples after the previous frame's stamp and up to ``t_k``
-  (:meth:`GazeArrivals.for_frame`), each sample once, none released later: for a recording (frames
-  released at their stamps) exactly ``intent.gaze.gaze_for_frame``, the samples
-  ``scenarios.pickup --recordings`` gives the same frame, so the simulated timeline is unchanged.
+  (:meth:`GazeArrivals.for_frame`), each sample once: exactly ``intent.gaze.gaze_for_frame`` on the
+  trial's frames, the samples ``scenarios.pickup --recordings`` gives the same frame of the recording
+  (or of a camera trial's ``--save``), so the simulated timeline is that of the replay.
 * **To the page.** The latest valid released sample (:meth:`GazeArrivals.latest`) as a point of one
   HMD eye's image, normalised to 0..1 edge to edge: the recording's robot-image pixel mapped back by
   ``sim.gaze.hmd_to_robot_px``'s scale (the HMD shows the head camera's view with its field of view,
@@ -88,14 +89,18 @@ class GazeFeed:
         self.inner.start(t0_wall)
 
     def poll(self, now_s: float) -> list[tuple[float, tuple]]:
-        n = int(np.searchsorted(self.t, now_s, side="right"))
+        hand = self.inner.poll(now_s)
+        # (a camera's frame stamped after now_s -- it arrived while this poll began -- has the samples
+        # up to its stamp: they too have come by the wall clock, and its recording gives it them)
+        until = max([now_s] + [t for t, m in hand if m[0] == "frame"])
+        n = int(np.searchsorted(self.t, until, side="right"))
         out = []
         if n > self.released:
             lo, self.released = self.released, n
             chunk = GazeTrack(self.t[lo:n], np.asarray(self.track.px)[lo:n], np.asarray(self.track.valid)[lo:n],
                               self.track.style)
             out.append((float(self.t[n - 1]), ("gaze", chunk)))
-        return out + self.inner.poll(now_s)
+        return out + hand
 
     def confirm(self, now_s: float) -> bool:
         return self.inner.confirm(now_s)

@@ -465,3 +465,48 @@ def test_live_gaze_file_names_the_fixated_cup(tmp_path, recording):
     saved = load_trial(tmp_path / "saved" / "trial_00000.npz")["gaze"]
     assert saved.style["file"] == "gaze.csv" and saved.style["offset_s"] == -50.0
     assert len(saved.t_s) == 300 and saved.t_s[0] == pytest.approx(-1.0)
+
+
+@pytest.mark.slow
+def test_a_camera_session_with_gaze_saved_replays_in_pickup(recording, tmp_path):
+    """A camera's trial with --gaze and --estimator gaze (the stream from the trial's t = 0, looking
+    at cup 0 of the fresh scene): the page's confirmation goes to the looked-at cup, --save keeps the
+    samples that had arrived by the last frame, and scenarios.pickup --recordings replays the saved
+    trial with the same decisions (each frame had the samples up to its own stamp)."""
+    import threading
+    import time
+
+    from scenarios import live, pickup
+    from scenarios.live_server import LiveHub
+    from scenarios.live_sources import CameraSource, scene_trial
+    from sim.recording import load_trial
+
+    scene = scene_trial(7, 0)  # (the camera session's first trial: scene seed --seed + 0)
+    csv = write_gaze_csv(tmp_path / "gaze.csv", [(-1.0, hmd_point_of_cup(scene, 0))], t1=30.0)
+    hub = LiveHub()
+    hub.commands.put(("next",))
+    cfg, opts = live.parse_args(["--source", "webcam", "--no-server", "--trials", "1", "--seed", "7", "--estimator",
+                                 "gaze", "--gaze", str(csv), "--plan-clock", "charged",
+                                 "--save", str(tmp_path / "session")])
+
+    def confirm_when_running():
+        while hub.snapshot()[1].get("status") != "running":
+            time.sleep(0.05)
+        time.sleep(1.6)
+        st = hub.snapshot()[1]
+        assert st["gaze"] is not None and st["gaze_stream"]
+        hub.commands.put(("confirm", int(np.argmax(st.get("probs") or [1.0]))))
+
+    threading.Thread(target=confirm_when_running, daemon=True).start()
+    result = live.run(cfg, opts, hub=hub, source=CameraSource(PlayedCamera(load_trial(recording)), 7))
+    (ep,) = result["episodes"]
+    assert ep.get("confirmation_arrived_s") is not None, ep["reason"]
+    assert ep["target"] == 0 and ep["live"]["commits"][0][2] == 0, (ep["target"], ep["live"]["commits"])
+    saved = load_trial(tmp_path / "session" / "trial_00000.npz")
+    assert saved["gaze"] is not None and saved["gaze"].t_s[-1] <= saved["t_s"][-1]
+    assert ep["live"]["gaze"]["to_estimator"] <= len(saved["gaze"].t_s)
+    replay = pickup.run(pickup.parse_args(["--proactive", "--no-baseline", "--recordings", str(tmp_path / "session"),
+                                           "--trials", "1", "--seed", "7", "--estimator", "gaze"]))
+    (again,) = replay["episodes"]
+    for key in SAME:
+        assert again.get(key) == ep.get(key), (key, again.get(key), ep.get(key))

@@ -150,3 +150,96 @@ def test_server_serves_the_page_state_and_buttons():
         assert watched and '"hmd": "/9hqcGVn"' in page, page[-300:]
     finally:
         server.stop()
+
+
+def _gaze_csv(path: Path, points, t0: float = -1.0, t1: float = 2.0, rate_hz: float = 100.0) -> Path:
+    """A plain gaze CSV (HMD pixels): ``points`` [(from_s, (x, y))], each held until the next."""
+    import numpy as np
+
+    rows = ["t_s,x_px,y_px,confidence"]
+    for t in np.arange(t0, t1, 1.0 / rate_hz):
+        x, y = [p for start, p in points if start <= t + 1e-9][-1]
+        rows.append(f"{t:.4f},{x:.3f},{y:.3f},0.95")
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+@pytest.mark.slow
+def test_page_draws_the_gaze_point_on_the_hmd_view(tmp_path):
+    """--gaze FILE.csv: the page draws the latest gaze point on both eyes of the HMD pair, where the
+    file's HMD pixel is (u = (x + 0.5) / W of one eye's width, v likewise), and moves it when the
+    stream moves: the ring's centre measured in the browser against the image's box."""
+    pytest.importorskip("fastapi", reason="pip install -e '.[live]'")
+    pytest.importorskip("uvicorn", reason="pip install -e '.[live]'")
+    from scenarios import live
+    from sim.recording import save_trial
+    from sim.trial_maker import RecordConfig, TrialMaker
+
+    recording = tmp_path / "trial_00002.npz"
+    maker = TrialMaker(RecordConfig(out=tmp_path, seed=0, trials=3))
+    try:
+        save_trial(recording, maker.make(0, 2))
+    finally:
+        maker.close()
+    # HMD 320 x 240 each eye: first a point left of centre, from 4.5 s (the reactive episode lasts 5.25 s,
+    # the page's first frames come within a few seconds of t = 0) one at the lower right
+    first, second = (74.5, 70.5), (249.5, 199.5)
+    csv = _gaze_csv(tmp_path / "gaze.csv", [(-1.0, first), (4.5, second)], t1=7.0)
+    cfg, opts = live.parse_args(["--source", str(recording), "--port", "0", "--wait-page", "--linger-s", "3",
+                                 "--view-fps", "2", "--mode", "reactive", "--gaze", str(csv)])
+    url: dict = {}
+    ready = threading.Event()
+    result: dict = {}
+
+    def serve():
+        try:
+            result["run"] = live.run(cfg, opts, ready=lambda u: (url.setdefault("url", u), ready.set()))
+        except BaseException as exc:  # (reported below, in the test's thread)
+            result["error"] = exc
+            ready.set()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    assert ready.wait(300), "the live server did not come up"
+    assert "error" not in result, result.get("error")
+    driver = browser(tmp_path / "chromium-profile")
+    measure = ("const img = document.getElementById('hmd').getBoundingClientRect();"
+               "return ['left', 'right'].map(e => { const m = document.getElementById('gaze-' + e);"
+               "const r = m.getBoundingClientRect(); return [getComputedStyle(m).display, r.left + r.width / 2,"
+               "r.top + r.height / 2, img.left, img.top, img.width, img.height]; })"
+               ".concat([document.getElementById('gazeinfo').textContent]);")
+    try:
+        driver.get(url["url"])
+        seen, deadline = [], time.time() + 120
+        while time.time() < deadline:
+            *eyes, info = driver.execute_script(measure)
+            if all(d == "block" for d, *_ in eyes):
+                seen.append((eyes, info))
+                if float(info.rsplit(" at ", 1)[1].split()[0]) >= 4.6:
+                    break
+            time.sleep(0.05)
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        driver.save_screenshot(str(ARTIFACTS / "live_page_gaze.png"))
+    finally:
+        driver.quit()
+    thread.join(60)
+    assert "error" not in result, result.get("error")
+    assert seen, "the page never drew the gaze point"
+
+    def expected(point, eye, box):
+        left, top, width, height = box
+        return left + (eye * 0.5 + 0.5 * (point[0] + 0.5) / 320) * width, top + (point[1] + 0.5) / 240 * height
+
+    drawn = []
+    for eyes, info in seen:
+        # (the robot pixel the page writes: the HMD pixel at half scale, the robot image 160 x 120)
+        point = first if "(37.0, 35.0) robot px" in info else second if "(124.5, 99.5) robot px" in info else None
+        assert point is not None, info
+        for eye, (_, x, y, *box) in enumerate(eyes):
+            ex, ey = expected(point, eye, box)
+            assert abs(x - ex) <= 1.0 and abs(y - ey) <= 1.0, (eye, x, y, ex, ey, info)
+        drawn.append(point)
+    # the latest point: the ring moved with the stream
+    assert drawn[0] == first and drawn[-1] == second, [info for _, info in seen]
+    (ep,) = result["run"]["episodes"]
+    assert ep["live"]["gaze"]["samples_released"] > 0
