@@ -54,19 +54,25 @@ def gaze_tracks(gaze: GazeOptions, source) -> list[GazeTrack] | GazeTrack:
 
     try:
         read_rows(gaze.path, gaze.fmt)  # (the file's own faults first, whatever the source)
-        if source.kind == "camera":
-            sc = SceneConfig()  # (a camera's trials: scenarios.live_sources.scene_trial's scene)
-            return import_gaze(gaze.path, (sc.hmd_width, sc.hmd_height), (sc.image_width, sc.image_height),
-                               np.array([0.0, np.inf]), gaze.fmt, gaze.offset_s, gaze.min_confidence)
-        tracks = []
-        for trial in source.trials:
-            sc = scene_config_from_trial(trial)
-            h, w = np.asarray(trial["robot_rgb"]).shape[:2]
-            tracks.append(import_gaze(gaze.path, (sc.hmd_width, sc.hmd_height), (w, h), np.asarray(trial["t_s"], float),
-                                      gaze.fmt, gaze.offset_s, gaze.min_confidence))
-        return tracks
     except GazeFileError as exc:
         raise PickupError(str(exc)) from None
+    if source.kind == "camera":
+        sc = SceneConfig()  # (a camera's trials: scenarios.live_sources.scene_trial's scene)
+        try:
+            return import_gaze(gaze.path, (sc.hmd_width, sc.hmd_height), (sc.image_width, sc.image_height),
+                               np.array([0.0, np.inf]), gaze.fmt, gaze.offset_s, gaze.min_confidence)
+        except GazeFileError as exc:  # (a camera's frames have no end yet)
+            raise PickupError(str(exc).replace("frames 0.000..inf s", "a camera's frames from 0 s on")) from None
+    tracks = []
+    for trial, file in zip(source.trials, source.files):
+        sc = scene_config_from_trial(trial)
+        h, w = np.asarray(trial["robot_rgb"]).shape[:2]
+        try:
+            tracks.append(import_gaze(gaze.path, (sc.hmd_width, sc.hmd_height), (w, h), np.asarray(trial["t_s"], float),
+                                      gaze.fmt, gaze.offset_s, gaze.min_confidence))
+        except GazeFileError as exc:
+            raise PickupError(f"{exc}" + (f" (recording {file.name})" if len(source.files) > 1 else "")) from None
+    return tracks
 
 
 def summary_line(gaze: GazeOptions, tracks) -> str:

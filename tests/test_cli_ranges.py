@@ -48,6 +48,8 @@ RANGES = {
         ("--port", "0", "-1", "65535", "65536", "in 0..65535"),
         ("--view-fps", "1e-9", "0", None, None, "> 0"),
         ("--linger-s", "0", "-1e-9", "86400", "86400.001", "in [0, 86400]"),
+        ("--gaze-min-confidence", "0", "-1e-9", "1", "1.000001", "in [0, 1]"),  # (these two need --gaze: base_argv)
+        ("--gaze-offset-s", "-1e9", None, "1e9", None, "finite"),
     ],
     "scenarios.sweep": [
         ("--latency-ms", "0", "-1e-9", None, None, ">= 0"),
@@ -84,6 +86,8 @@ EXTRA_REFUSED = [
     ("scenarios.pickup", "--th-target", "nan", "(0, 1)"),
     ("scenarios.live", "--port", "99999", "in 0..65535"),
     ("scenarios.live", "--linger-s", "1e20", "in [0, 86400]"),
+    ("scenarios.live", "--gaze-offset-s", "nan", "finite number"),
+    ("scenarios.live", "--gaze-offset-s", "-inf", "finite number"),
     ("scenarios.sweep", "--th-target", "nan", "(0, 1)"),
     ("sim.record", "--fps", "inf", "> 0"),
 ]
@@ -126,7 +130,8 @@ def base_argv(module: str, flag: str, files) -> tuple[list[str], list[Path]]:
     if module == "scenarios.pickup":
         return ["--proactive", "--json", str(d / "p.json")], [d / "p.json"]
     if module == "scenarios.live":
-        return ["--source", str(d / "none.npz"), "--no-server", "--json", str(d / "l.json")], [d / "l.json"]
+        gaze = ["--gaze", str(d / "gaze.csv")] if flag.startswith("--gaze-") else []  # (read by the run, not the parse)
+        return ["--source", str(d / "none.npz"), "--no-server", *gaze, "--json", str(d / "l.json")], [d / "l.json"]
     if module == "scenarios.sweep":
         return ["--out", str(d / "sweep")], [d / "sweep"]
     if module == "sim.record":

@@ -510,3 +510,18 @@ def test_a_camera_session_with_gaze_saved_replays_in_pickup(recording, tmp_path)
     (again,) = replay["episodes"]
     for key in SAME:
         assert again.get(key) == ep.get(key), (key, again.get(key), ep.get(key))
+
+
+def test_a_camera_gaze_stream_must_reach_the_trials_start(tmp_path):
+    """A camera's frames start at 0 s and have no end yet: a stream that ends before 0 s (after the
+    offset) is refused in one line naming the file; one that reaches past 0 s is taken."""
+    from types import SimpleNamespace
+
+    from scenarios.live_gaze import GazeOptions, gaze_tracks
+
+    csv = write_gaze_csv(tmp_path / "gaze.csv", [(-1.0, (160.0, 120.0))], t0=-1.0, t1=0.5)
+    camera = SimpleNamespace(kind="camera")
+    with pytest.raises(PickupError, match=r"gaze\.csv: no overlap in time .* a camera's frames from 0 s on"):
+        gaze_tracks(GazeOptions(csv, offset_s=-1.0), camera)
+    track = gaze_tracks(GazeOptions(csv), camera)
+    assert track.valid.sum() == 144 and track.px[track.valid][0] == pytest.approx([79.75, 59.75])  # (HMD 320x240 -> robot 160x120)
