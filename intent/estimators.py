@@ -309,13 +309,55 @@ class LateSwitch:
         return (self._right if self.n_frames >= self.switch_frame else self._wrong).copy()
 
 
+class AutoEstimator:
+    """Gaze-fusion where the trial has gaze, else the IEN (the default of scenarios.pickup).
+
+    Decided per reach at its first hand frame: ``step(frame, gaze=...)`` with a gaze track (a trial
+    with the HMD's eye tracker; an empty one where no sample arrived yet) runs ``gaze-fusion``,
+    ``gaze=None`` (a recording without gaze) the IEN, each reset with the reach's perception then.
+    ``used`` names the one of the current reach. Without a depth IEN (an RGB ``--checkpoint``:
+    gaze-fusion's hand estimator reads depth) the IEN alone, with gaze or without."""
+
+    reads_gaze = True
+
+    def __init__(self, ien: IENEstimator, gaze_fusion: GazeFusionEstimator | None):
+        self.ien, self.gaze_fusion = ien, gaze_fusion
+        self.modality = ien.modality
+        self.current = None
+        self.used: str | None = None
+        self._perception = None
+
+    @property
+    def last_heatmap(self):
+        return getattr(self.current, "last_heatmap", None)
+
+    def reset(self, perception: Perception) -> None:
+        self._perception, self.current, self.used = perception, None, None
+
+    def step(self, frame: np.ndarray, gaze=None) -> np.ndarray:
+        if self.current is None:
+            with_gaze = gaze is not None and self.gaze_fusion is not None
+            self.current, self.used = (self.gaze_fusion, "gaze-fusion") if with_gaze else (self.ien, "ien")
+            self.current.reset(self._perception)
+        return self.current.step(frame, gaze=gaze) if self.current is self.gaze_fusion else self.current.step(frame)
+
+    def confirmed(self, cup: int) -> None:
+        if callable(getattr(self.current, "confirmed", None)):
+            self.current.confirmed(cup)
+
+    def finish(self) -> None:
+        for est in (self.ien, self.gaze_fusion):
+            if callable(getattr(est, "finish", None)):
+                est.finish()
+
+
 SHIPPED = Path(__file__).resolve().parent.parent / "checkpoints"  # the repository's shipped checkpoints
 DEFAULT_MOTION = SHIPPED / "motion"
 DEFAULT_FUSION = SHIPPED / "fusion"
 DEFAULT_GAZE_FUSION = SHIPPED / "gaze-fusion"
 BUILTIN = {"ien": IENEstimator, "ien-adaptive": AdaptiveIENEstimator,
            "motion": MotionEstimator, "fusion": FusionEstimator,
-           "gaze": GazeEstimator, "gaze-fusion": GazeFusionEstimator,
+           "gaze": GazeEstimator, "gaze-fusion": GazeFusionEstimator, "auto": AutoEstimator,
            "random": RandomCup, "nearest": NearestCup, "uniform": UniformCups,
            "wrong-until-confirm": WrongUntilConfirm, "late-switch": LateSwitch}
 
@@ -336,7 +378,8 @@ def make_estimator(name: str, *, checkpoint: str | Path | None = None, horizon_f
     ``checkpoint``) and adapt to their operator with ``adapt`` (starting from ``adapt_state``
     when given). ``gaze-fusion`` reads its folder from ``motion_checkpoint`` too (default: the
     shipped ``checkpoints/gaze-fusion``; ``gaze`` its gaze filter's settings), and its hand estimator's from there (``checkpoint``, when
-    given, is that hand estimator's IEN). The checkpoints' errors pass through as they are
+    given, is that hand estimator's IEN). ``auto`` (``AutoEstimator``): ``gaze-fusion`` so made where
+    the trial has gaze, else ``ien`` of ``checkpoint``. The checkpoints' errors pass through as they are
     (OSError / ValueError, adaptation states' too); every other problem is an ``EstimatorError``."""
     if name in ("motion", "fusion"):
         return make_motion_estimator(name, checkpoint, motion_checkpoint, horizon_frames, adapt, adapt_state)
@@ -344,6 +387,12 @@ def make_estimator(name: str, *, checkpoint: str | Path | None = None, horizon_f
         raise EstimatorError(f"--adapt: only motion and fusion adapt a few parameters (ien-adaptive fine-tunes the IEN), not {name}")
     if name == "gaze-fusion":
         return make_gaze_fusion(motion_checkpoint, checkpoint, horizon_frames)
+    if name == "auto":  # gaze-fusion where the trial has gaze, else the IEN of checkpoint
+        if checkpoint is None:
+            raise EstimatorError("auto's IEN needs a checkpoint folder")
+        ien = IENEstimator.from_pretrained(checkpoint, horizon_frames)
+        fused = make_gaze_fusion(motion_checkpoint, checkpoint, horizon_frames) if ien.modality == "depth" else None
+        return AutoEstimator(ien, fused)
     if name == "gaze":  # the gaze part of gaze-fusion: its filter's settings from the same folder
         return GazeEstimator(gaze_fusion_config(motion_checkpoint).gaze_filter)
     if name in ("ien", "ien-adaptive"):

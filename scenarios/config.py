@@ -11,10 +11,14 @@ from pathlib import Path
 from control.plan_clock import PLAN_CLOCKS
 from sim.cli import Range
 from sim.config_groups import SETTING, from_settings, settings
+from sim.gaze import TRACKER_SETTINGS, tracker_refusal, tracker_settings
 
 MODES = ("reactive", "proactive", "oracle", "hedge")
 ESTIMATE_MODES = ("proactive", "hedge")  # the modes whose robot reads the intent estimator
 ADAPTIVE = "ien-adaptive"  # the estimator that learns across a mode's trials: they are one operator's session
+# the default estimator (intent.estimators.AutoEstimator): gaze-fusion where the trial has gaze, else the IEN
+# of --checkpoint; an explicit --estimator ien keeps the IEN
+AUTO = "auto"
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_IEN = REPO / "checkpoints" / "depth-ao"
 DEFAULT_AFFORDANCE = REPO / "checkpoints" / "affordance"
@@ -78,11 +82,24 @@ class TrialSource:
 
 
 @dataclass
+class GazeTrackerConfig:
+    """The simulated eye tracker of fresh reaches (sim.gaze), for every user; None keeps each user's own."""
+
+    accuracy_deg: float | None = field(default=None, metadata={SETTING: "gaze_accuracy_deg"})
+    lead_s: float | None = field(default=None, metadata={SETTING: "gaze_lead_s"})  # the target fixation's mean lead
+    lookahead_rate: float | None = field(default=None, metadata={SETTING: "gaze_lookahead_rate"})
+
+    def style_settings(self) -> dict:
+        """The flags given, as the GazeStyle settings they override (``{}``: each user's own)."""
+        return tracker_settings(settings(self))
+
+
+@dataclass
 class EstimatorConfig:
     """The intent estimator the proactive and hedge robots read, and its operator adaptation."""
 
     name: str = field(default="ien", metadata={SETTING: "estimator"})  # a built-in of intent.estimators.BUILTIN or a user's module:Class
-    checkpoint: Path = DEFAULT_IEN  # IEN checkpoint (default: the shipped depth-ao)
+    checkpoint: Path = DEFAULT_IEN  # IEN checkpoint (default: the shipped depth-ao; auto's and gaze-fusion's too)
     switch_frame: int = 40  # late-switch: the first frame (1-based) that names the target
     ien_frames: int = 60  # frames the IEN reads, from the first; the estimate then holds
     ien_horizon_frames: int = 10  # history the streaming IEN rests on at most (its training window, the paper's 10 frames); 0 = unbounded
@@ -142,6 +159,7 @@ class PickupConfig:
 
     choice: ModeChoice = field(default_factory=ModeChoice)
     source: TrialSource = field(default_factory=TrialSource)
+    gaze: GazeTrackerConfig = field(default_factory=GazeTrackerConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     affordance: AffordanceConfig = field(default_factory=AffordanceConfig)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
@@ -170,6 +188,13 @@ class PickupConfig:
             why = rng.refusal("--" + name.replace("_", "-"), values[name])
             if why:
                 raise PickupError(why)
+        why = tracker_refusal(values)
+        if why:
+            raise PickupError(why)
+        given = [f"--{k.replace('_', '-')}" for k in TRACKER_SETTINGS if values[k] is not None]
+        if given and source.recordings is not None:
+            raise PickupError(f"{' '.join(given)}: the tracker settings make fresh reaches' gaze; the --recordings "
+                              "have their own (record them with python -m sim.record " + " ".join(given) + ")")
         if est.ien_horizon_frames < 0 or est.ien_horizon_frames == 1:
             raise PickupError(f"--ien-horizon-frames must be 0 (unbounded) or >= 2, got {est.ien_horizon_frames}")
         if self.affordance.labels not in ("learned", "oracle"):

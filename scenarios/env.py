@@ -134,7 +134,8 @@ class TeleopPickupEnv(gym.Env):
             from sim.trial_maker import RecordConfig, TrialMaker
 
             if self._maker is None:
-                self._maker = TrialMaker(RecordConfig(out=Path("unused"), seed=self.cfg.source.seed, user=self.cfg.source.user))
+                self._maker = TrialMaker(RecordConfig(out=Path("unused"), seed=self.cfg.source.seed, user=self.cfg.source.user),
+                                         gaze_settings=self.cfg.gaze.style_settings())
             self._trials[index] = self._maker.make(self.cfg.source.seed, index)
             while len(self._trials) > TRIAL_CACHE:
                 self._trials.popitem(last=False)

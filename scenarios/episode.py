@@ -449,6 +449,9 @@ class PickupEpisode:
             # how far the cups the user did not want were pushed (ground truth, for the report only)
             moved = [float(np.linalg.norm(c["position_m"] - c0)) for c, c0 in zip(self.scene.cup_poses(), self.cups0_m)]
             ep["other_cups_moved_m"] = max((m for i, m in enumerate(moved) if i != ep["target"]), default=0.0)
+        used = getattr(self.estimator, "used", None)  # auto's choice for this reach (gaze-fusion or ien)
+        if used is not None:
+            ep["estimator_used"] = used
         ep["wall_s"] = time.perf_counter() - self.wall0
         return ep
 

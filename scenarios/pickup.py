@@ -43,6 +43,7 @@ from scenarios.media import EpisodeLog, VideoWriter, plot_episode
 from scenarios.report import format_blocks, format_table, summary_of
 from scenarios.rerun_log import chain
 from sim.cli import OneLineArgumentParser, check_output_file, one_thread_per_process
+from sim.gaze import add_tracker_flags
 
 
 # ----------------------------------------------------------------------------- trials and models
@@ -68,7 +69,8 @@ def load_trials(cfg: PickupConfig) -> list[dict]:
         return trials
     from sim.trial_maker import RecordConfig, TrialMaker
 
-    maker = TrialMaker(RecordConfig(out=Path("unused"), seed=cfg.source.seed, trials=cfg.source.trials, user=cfg.source.user))
+    maker = TrialMaker(RecordConfig(out=Path("unused"), seed=cfg.source.seed, trials=cfg.source.trials, user=cfg.source.user),
+                       gaze_settings=cfg.gaze.style_settings())
     try:
         return [maker.make(cfg.source.seed, i) for i in range(cfg.source.trials)]
     finally:
@@ -117,7 +119,8 @@ def estimator_help() -> str:
 
     told = [name for name, cls in BUILTIN.items() if getattr(cls, "needs_target", False)]
     lines = "; ".join(f"{name}: {line}" for name, line in describe().items())
-    return (f"the intent estimator (default ien; --checkpoint picks its checkpoint). {lines}. {' and '.join(told)} "
+    return (f"the intent estimator (default auto: gaze-fusion where the trial has gaze, else ien; --checkpoint picks "
+            f"the IEN's checkpoint). {lines}. {' and '.join(told)} "
             "are told the target (robustness tests of the robot, not estimators). module:Class: your own class "
             "(reset(perception), step(frame) -> per-cup probabilities; intent.estimators), built with no arguments")
 
@@ -156,6 +159,7 @@ def add_setting_flags(ap, d: PickupConfig | None = None) -> None:
     ap.add_argument("--commit-frames", type=int, default=d["commit_frames"],
                     help="consecutive frames above th_target before committing or re-targeting")
     ap.add_argument("--max-episode-s", type=float, default=d["max_episode_s"])
+    add_tracker_flags(ap)  # fresh reaches' eye tracker (sim.record's flags), checked with the others in validate
     ap.add_argument("--plan-clock", choices=PLAN_CLOCKS, default=d["plan_clock"],
                     help="planning on the simulated clock: charged (its planning work, the default), free (the paused "
                          "clock: planning takes no simulated time) or wall (its measured wall time; machine-dependent)")

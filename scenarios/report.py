@@ -1,9 +1,13 @@
 """Aggregating pickup episodes: completion time per mode, time saved, oracle share; pooling result files.
 
-    python -m scenarios.report PATH ... [--json OUT]
+    python -m scenarios.report PATH ... [--json OUT] [--plot DIR]
 
 pools the episodes of pickup results (the ``--json`` file of ``python -m scenarios.pickup``) and
 sweep folders (``python -m scenarios.sweep --out DIR``) into one summary (docs/episode-format.md).
+``--plot DIR``: for each eye-tracker setting a given sweep varies (``--gaze-accuracy-deg``,
+``--gaze-lead-s``, ``--gaze-lookahead-rate``), ``DIR/gaze_<setting>.png (gaze_accuracy_deg.png, ...)``: the time saved against
+reactive (%, 95 % interval) and the wrong commits per episode against it, one line per mode and
+other setting the sweep varies (``plot_gaze_axes``).
 """
 
 from __future__ import annotations
@@ -16,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from scenarios.config import ADAPTIVE, MODES, PickupError
-from scenarios.sweep_files import read_grid, read_records
-from sim.cli import OneLineArgumentParser, check_output_file, fail
+from scenarios.sweep_files import BASE_AXES, GAZE_AXES, read_grid, read_records
+from sim.cli import OneLineArgumentParser, check_output_dir, check_output_file, fail
 
 
 def mean_ci95(values: list[float]) -> dict:
@@ -165,6 +169,95 @@ def format_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+# ----------------------------------------------------------------------------- gaze plots
+GAZE_AXIS_NAMES = {"gaze_accuracy_deg": "eye tracker accuracy (deg)", "gaze_lead_s": "target fixation lead (s)",
+                   "gaze_lookahead_rate": "look-ahead rate (share of reaches)"}
+
+
+def varied_gaze_axes(grid: dict) -> list[str]:
+    """The tracker settings a sweep's grid (sweep.json) gives more than one value."""
+    return [a for a in GAZE_AXES if len(grid.get(a) or [None]) > 1]
+
+
+def gaze_points(sweeps: list[tuple[str, dict]], axis: str) -> dict[str, list[tuple]]:
+    """{line label: [(value, saving %, ci low, ci high, wrong commits per episode)] by value} over
+    the cells of the sweeps (name, summary with ``grid`` and ``cells``) that vary ``axis``: one line
+    per mode other than reactive and per other setting the sweep varies (and per sweep, for several)."""
+    mine = [(name, sm) for name, sm in sweeps if axis in varied_gaze_axes(sm["grid"])]
+    lines: dict[str, list[tuple]] = {}
+    for name, sm in mine:
+        grid = sm["grid"]
+        others = [a for a in (*BASE_AXES, *GAZE_AXES) if a != axis and len(grid.get(a) or [None]) > 1]
+        for c in sm["cells"]:
+            cell = c["cell"]
+            for mode, s in c["modes"].items():
+                if mode == "reactive":
+                    continue
+                base = (c["modes"].get("reactive") or {}).get("completion_s", {}).get("mean")
+                pct, ci = s.get("time_saved_vs_reactive_pct"), s.get("time_saved_vs_reactive_ci95_s")
+                lo, hi = ([100.0 * v / base for v in ci] if pct is not None and base and None not in ci
+                          else [pct, pct])
+                wrong = s["wrong_commits"] / s["n_episodes"] if s["n_episodes"] else float("nan")
+                bits = [mode, str(cell["estimator"])] + [f"{a} {cell.get(a)}" if a != "checkpoint"
+                                                         else Path(str(cell.get(a))).name for a in others]
+                label = (f"{name}: " if len(mine) > 1 else "") + ", ".join(bits)
+                lines.setdefault(label, []).append((float(cell[axis]), pct, lo, hi, wrong))
+    return {k: sorted(v) for k, v in lines.items()}
+
+
+def plot_gaze_axes(summary: dict | list[tuple[str, dict]], out: Path) -> list[Path]:
+    """Per tracker setting a sweep varies, ``out/gaze_<setting>.png``: the time saved against reactive
+    (% of reactive's completion time, the paired 95 % interval) and the wrong commits per episode
+    against the setting. ``summary``: a sweep's summary.json (``scenarios.sweep.summarise``), or
+    several as (name, summary). Returns the files written (none where no sweep varies one)."""
+    sweeps = [("", summary)] if isinstance(summary, dict) else list(summary)
+    axes = [a for a in GAZE_AXES if any(a in varied_gaze_axes(sm["grid"]) for _, sm in sweeps)]
+    if not axes:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for axis in axes:
+        fig, (ax_s, ax_w) = plt.subplots(1, 2, figsize=(10.0, 4.0))
+        for label, pts in gaze_points(sweeps, axis).items():
+            x, y, lo, hi, wrong = (list(v) for v in zip(*pts))
+            if any(v is not None for v in y):
+                xs = [a for a, b in zip(x, y) if b is not None]
+                ys, los, his = ([v for v, b in zip(col, y) if b is not None] for col in (y, lo, hi))
+                ax_s.errorbar(xs, ys, yerr=[[a - b for a, b in zip(ys, los)], [b - a for a, b in zip(ys, his)]],
+                              marker="o", capsize=3, label=label)
+            ax_w.plot(x, wrong, marker="o", label=label)
+        ax_s.axhline(0.0, color="grey", lw=0.8)
+        ax_s.set_ylabel("time saved vs reactive (%), 95 % CI")
+        ax_w.set_ylabel("wrong commits per episode")
+        ax_w.set_ylim(bottom=0.0)
+        for ax in (ax_s, ax_w):
+            ax.set_xlabel(GAZE_AXIS_NAMES[axis])
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7)
+        fig.suptitle(f"what gaze is worth: saving and wrong commits against the {GAZE_AXIS_NAMES[axis]}")
+        fig.tight_layout()
+        out.mkdir(parents=True, exist_ok=True)
+        paths.append(out / f"{axis}.png")  # gaze_accuracy_deg.png, ...
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths
+
+
+def sweep_summaries(sources: list[Source]) -> list[tuple[str, dict]]:
+    """The sweep folders among ``sources``, each as (folder, a summary of its cells: grid and cells)."""
+    by_folder: dict[str, dict] = {}
+    for s in sources:
+        if s.kind != "sweep":
+            continue
+        sm = by_folder.setdefault(s.path, {"grid": read_grid(Path(s.path)) or {}, "cells": []})
+        sm["cells"].append({"cell": s.cell, "modes": aggregate(s.episodes)})
+    return [(Path(k).name, v) for k, v in by_folder.items()]
+
+
 # ----------------------------------------------------------------------------- pooling result files
 PROG = "python -m scenarios.report"
 EPISODE_KEYS = ("mode", "trial", "success", "completion_s", "wrong_cup_grasp", "wrong_commits", "retargets")  # aggregate's
@@ -270,6 +363,9 @@ def main(argv: list[str] | None = None) -> int:
                                "sweep folders (python -m scenarios.sweep --out) into one summary and table.")
     ap.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="a pickup result .json or a sweep folder")
     ap.add_argument("--json", type=Path, default=None, metavar="OUT", help="write the pooled summary here")
+    ap.add_argument("--plot", type=Path, default=None, metavar="DIR",
+                    help="draw the time saved and the wrong commits against each eye-tracker setting a given sweep "
+                         "varies (--gaze-accuracy-deg, --gaze-lead-s, --gaze-lookahead-rate): DIR/gaze_<setting>.png (gaze_accuracy_deg.png, ...)")
     ns = ap.parse_args(argv)
     try:
         if ns.json is not None:
@@ -277,7 +373,13 @@ def main(argv: list[str] | None = None) -> int:
                 check_output_file(ns.json, "--json")
             except ValueError as exc:
                 raise ReportError(str(exc)) from None
-        result = pool(read_sources(ns.paths))
+        if ns.plot is not None:
+            try:
+                check_output_dir(ns.plot, "--plot")
+            except ValueError as exc:
+                raise ReportError(str(exc)) from None
+        sources = read_sources(ns.paths)
+        result = pool(sources)
     except (ReportError, PickupError) as exc:  # PickupError: a sweep file's (scenarios.sweep_files.SweepError)
         return fail(PROG, exc)
     for s in result["sources"]:
@@ -289,6 +391,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{blocks}")
     if ns.json is not None:
         ns.json.write_text(json.dumps(result, indent=2) + "\n")
+    if ns.plot is not None:
+        paths = plot_gaze_axes(sweep_summaries(sources), ns.plot)
+        for path in paths:
+            print(f"plot: {path}")
+        if not paths:
+            print("--plot: no given sweep varies an eye-tracker setting (--gaze-accuracy-deg, --gaze-lead-s, "
+                  "--gaze-lookahead-rate): no plot")
     return 0
 
 

@@ -1,14 +1,17 @@
 """A study as one command: the pickup scenario over a grid of settings, every cell on the same trials.
 
     python -m scenarios.sweep --out DIR [--latency-ms L ...] [--jitter-ms J ...] [--th-target T ...]
-        [--estimator E ...] [--checkpoint C ...] [--modes M ...] [--trials N] [--seed S]
+        [--estimator E ...] [--checkpoint C ...] [--gaze-accuracy-deg A ...] [--gaze-lead-s L ...]
+        [--gaze-lookahead-rate R ...] [--modes M ...] [--trials N] [--seed S]
         [--recordings DIR] [--workers K] [--ray ADDRESS] [--lerobot DIR]
 
 A cell is one combination of the grid's flags (latency x jitter x threshold x estimator, and x
-checkpoint for the IEN estimators, the ones that read one); every cell runs every mode on every
-trial, each episode once, with the same ``scenarios.episode.run_episode`` and the
+checkpoint for the IEN estimators, the ones that read one, and x the eye tracker's settings where
+given); every cell runs every mode on every trial, each episode once, with the same ``scenarios.episode.run_episode`` and the
 ``PickupConfig`` that ``python -m scenarios.pickup`` builds from the same flags. The trials are
-made once (``scenarios.pickup.load_trials``), so every cell sees the same reaches.
+made once (``scenarios.pickup.load_trials``), so every cell sees the same reaches; cells with other
+tracker settings (``--gaze-accuracy-deg``, ``--gaze-lead-s``, ``--gaze-lookahead-rate``: sim.record's
+flags, for every user) see the same hand frames with the gaze those settings make.
 
 An ``ien-adaptive`` cell is one operator's session: its estimator learns from each confirmed
 trial before the next, so its episodes run in order, in one process, with models of their own
@@ -19,7 +22,8 @@ the whole cell again.
 Files in DIR (docs/episode-format.md): ``sweep.json`` (the grid; a folder made with another grid
 is refused), ``episodes.jsonl`` (one record per episode, appended as each ends: a re-run runs
 only the missing ones), ``summary.json`` (``scenarios.report.aggregate`` per cell) and
-``saving_vs_latency_<mode>.png``. ``--workers K`` runs the episodes in K local processes,
+``saving_vs_latency_<mode>.png`` (and, for each tracker setting the grid varies,
+``gaze_<setting>.png``: saving and wrong commits against it, ``scenarios.report.plot_gaze_axes``). ``--workers K`` runs the episodes in K local processes,
 ``--ray ADDRESS`` in Ray actors (``pip install -e ".[cluster]"``); all call
 ``scenarios.sweep_runner.run_job``, the one per-episode function, so the records do not depend on
 where an episode ran. ``--lerobot DIR`` writes the episodes this run runs as a LeRobot v3.0 dataset
@@ -39,7 +43,7 @@ from pathlib import Path
 from control.plan_clock import PLAN_CLOCKS
 from scenarios import pickup
 from scenarios.config import ADAPTIVE, MODES, PickupError
-from scenarios.report import format_blocks, format_table, summary_of
+from scenarios.report import format_blocks, format_table, plot_gaze_axes, summary_of
 from scenarios.sweep_config import Job, SweepConfig
 from scenarios.sweep_files import (
     FORMAT_VERSION,
@@ -55,6 +59,7 @@ from sim.cli import (
     one_thread_per_process,
     positive_int,
 )
+from sim.gaze import add_tracker_flags
 
 PROG = "python -m scenarios.sweep"
 
@@ -68,7 +73,7 @@ def summarise(sweep: SweepConfig, records: Iterable[dict]) -> dict:
     cells = []
     for cell in sweep.cells():
         eps = sorted(by_cell.get(cell, []), key=lambda e: (e["trial"], MODES.index(e["mode"])))
-        cells.append({"cell": dataclasses.asdict(cell), "n_episodes": len(eps), "modes": summary_of(eps)})
+        cells.append({"cell": cell.to_json(), "n_episodes": len(eps), "modes": summary_of(eps)})
     return {"format_version": FORMAT_VERSION, "grid": sweep.grid(), "cells": cells}
 
 
@@ -153,12 +158,12 @@ def run(sweep: SweepConfig, fns: EpisodeFunctions | None = None) -> dict:
     restart_broken_sessions(jobs, records, folder, sweep.learning())
     todo = [job for job in jobs if job.key() not in records]
     if todo:
-        trials = trials if trials is not None else fns.load_trials(sweep.pickup_config())
-        dataset = open_lerobot(sweep, trials)
+        by_key = make_trials(sweep, fns, trials, {job.cell.gaze() for job in todo})
+        dataset = open_lerobot(sweep, trials if trials is not None else list(next(iter(by_key.values())).values()))
         if dataset is not None:
             fns = dataclasses.replace(fns, run_episode=functools.partial(
                 lerobot_record, staged_frames(sweep), fns.run_episode))
-        stream = execute(todo, trials, sweep, fns)
+        stream = execute(todo, {k: t for per in by_key.values() for k, t in per.items()}, sweep, fns)
         try:
             for rec in _progress(stream, total=len(jobs), done=len(jobs) - len(todo)):
                 folder.append(rec)
@@ -174,9 +179,21 @@ def run(sweep: SweepConfig, fns: EpisodeFunctions | None = None) -> dict:
     summary = summarise(sweep, records.values())
     folder.write_summary(summary)
     print(format_cells(summary))
-    for path in plot_savings(summary, sweep.out):
+    for path in [*plot_savings(summary, sweep.out), *plot_gaze_axes(summary, sweep.out)]:
         print(f"plot: {path}")
     return summary
+
+
+def make_trials(sweep: SweepConfig, fns: EpisodeFunctions, recorded: list[dict] | None,
+                gazes: set[tuple]) -> dict[tuple, dict[tuple, dict]]:
+    """The trials of the cells to run, by tracker settings, each keyed as ``Job.trial_key()``: the
+    recordings (their own gaze), or fresh reaches made once per tracker setting of the grid (the same
+    hand frames, another gaze: the gaze has its own generator, sim.trial_maker)."""
+    out = {}
+    for gaze in [g for g in sweep.gaze_variants() if g in gazes]:
+        made = recorded if recorded is not None else fns.load_trials(sweep.trials_config(gaze))
+        out[gaze] = {(gaze, i): t for i, t in enumerate(made)}
+    return out
 
 
 def staged_frames(sweep: SweepConfig) -> Path:
@@ -254,7 +271,8 @@ def parse_args(argv: list[str] | None = None) -> SweepConfig:
                          "is one operator's session: its episodes run in order in one process, and a re-run does not "
                          "resume a partly run one, it runs the whole cell again")
     ap.add_argument("--checkpoint", type=Path, nargs="+", default=d.checkpoint, metavar="C",
-                    help="IEN checkpoint folders (a grid axis of --estimator ien and ien-adaptive only)")
+                    help="IEN checkpoint folders (a grid axis of --estimator ien, ien-adaptive and auto only)")
+    add_tracker_flags(ap, nargs="+", default=[None])  # grid axes: each a list of values (default: each user's own)
     ap.add_argument("--modes", nargs="+", default=d.modes, metavar="M",
                     help=f"some of {' '.join(MODES)} (saving needs reactive; default reactive proactive)")
     ap.add_argument("--plan-clock", choices=PLAN_CLOCKS, default=d.plan_clock,

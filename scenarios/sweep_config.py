@@ -9,15 +9,16 @@ import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from scenarios.config import ADAPTIVE, DEFAULT_IEN, MODES, PickupConfig
-from scenarios.sweep_files import FORMAT_VERSION, GRID_AXES, Cell, SweepError, episode_key, flag
+from scenarios.config import ADAPTIVE, AUTO, DEFAULT_IEN, MODES, PickupConfig
+from scenarios.sweep_files import FORMAT_VERSION, GAZE_AXES, GRID_AXES, Cell, SweepError, episode_key, flag
 from sim.cli import check_output_dir
+from sim.gaze import tracker_refusal
 
 # what fixes a sweep's episodes (sweep.json); --out, --workers and --ray only say where they run
 IDENTITY = (*GRID_AXES, "modes", "trials", "seed", "recordings", "plan_clock")
 RAY_MISSING = '--ray needs Ray, which is not installed: pip install -e ".[cluster]" (or pip install "ray>=2.9")'
 _DEFAULTS = PickupConfig()
-IEN_ESTIMATORS = ("ien", ADAPTIVE)  # the estimators that read --checkpoint (a grid axis for them only)
+IEN_ESTIMATORS = ("ien", ADAPTIVE, AUTO)  # the estimators that read --checkpoint (a grid axis for them only)
 ADAPTS = ("motion", "fusion")  # the estimators that adapt with --adapt
 
 
@@ -33,6 +34,10 @@ class Job:
     def key(self) -> tuple:
         return episode_key(self.cell, self.trial, self.mode)
 
+    def trial_key(self) -> tuple:
+        """Which trial the job runs: its index among the trials of its cell's tracker settings."""
+        return (self.cell.gaze(), self.trial)
+
 
 @dataclass
 class SweepConfig:
@@ -44,6 +49,10 @@ class SweepConfig:
     th_target: list[float] = field(default_factory=lambda: [_DEFAULTS.robot.th_target])
     estimator: list[str] = field(default_factory=lambda: [_DEFAULTS.estimator.name])
     checkpoint: list[Path] = field(default_factory=lambda: [DEFAULT_IEN])
+    # the eye tracker's settings of the fresh reaches, for every user ([None]: each user's own)
+    gaze_accuracy_deg: list[float | None] = field(default_factory=lambda: [None])
+    gaze_lead_s: list[float | None] = field(default_factory=lambda: [None])
+    gaze_lookahead_rate: list[float | None] = field(default_factory=lambda: [None])
     modes: list[str] = field(default_factory=lambda: ["reactive", "proactive"])
     trials: int = 3  # trials per cell, the same in every cell
     plan_clock: str = _DEFAULTS.robot.plan_clock  # (control.plan_clock) the same in every cell
@@ -60,10 +69,20 @@ class SweepConfig:
 
     def cells(self) -> list[Cell]:
         out = []
+        gazes = list(itertools.product(*(getattr(self, a) for a in GAZE_AXES)))
         for lat, jit, th, est in itertools.product(self.latency_ms, self.jitter_ms, self.th_target, self.estimator):
             for ck in (self.checkpoint if est in IEN_ESTIMATORS else [None]):
-                out.append(Cell(float(lat), float(jit), float(th), est, None if ck is None else str(ck)))
+                for gaze in gazes:
+                    out.append(Cell(float(lat), float(jit), float(th), est, None if ck is None else str(ck),
+                                    *(None if g is None else float(g) for g in gaze)))
         return out
+
+    def gaze_variants(self) -> list[tuple]:
+        """The tracker settings the grid's cells make their trials with (one set of trials each)."""
+        return list(dict.fromkeys(cell.gaze() for cell in self.cells()))
+
+    def varies_gaze(self) -> bool:
+        return any(getattr(self, a) != [None] for a in GAZE_AXES)
 
     def jobs(self, n_trials: int) -> list[Job]:
         """Cell by cell (a worker's models serve a run of jobs), trial by trial, mode by mode, as pickup runs them."""
@@ -74,14 +93,18 @@ class SweepConfig:
         kw = {} if cell is None else {
             "latency_ms": cell.latency_ms, "jitter_ms": cell.jitter_ms, "th_target": cell.th_target,
             "estimator": cell.estimator, "checkpoint": Path(cell.checkpoint) if cell.checkpoint else DEFAULT_IEN,
-            "adapt": self.adapt and cell.estimator in ADAPTS}
+            "adapt": self.adapt and cell.estimator in ADAPTS, **dict(zip(GAZE_AXES, cell.gaze()))}
         return PickupConfig.of(**{m: True for m in self.modes}, compare=len(self.modes) > 1, trials=self.trials,
                                seed=self.seed, recordings=self.recordings, plan_clock=self.plan_clock, **kw)
 
+    def trials_config(self, gaze: tuple = (None, None, None)) -> PickupConfig:
+        """The settings the trials of cells with these tracker settings are made with."""
+        return PickupConfig.of(**{**self.pickup_config().settings(), **dict(zip(GAZE_AXES, gaze))})
+
     def grid(self) -> dict:
-        """What sweep.json holds: every flag that fixes the episodes."""
-        g = {name: getattr(self, name) for name in IDENTITY}
-        g.update({k: [float(v) for v in g[k]] for k in ("latency_ms", "jitter_ms", "th_target")})
+        """What sweep.json holds: every flag that fixes the episodes (the tracker's where given)."""
+        g = {name: getattr(self, name) for name in IDENTITY if name not in GAZE_AXES or getattr(self, name) != [None]}
+        g.update({k: [float(v) for v in g[k]] for k in ("latency_ms", "jitter_ms", "th_target", *GAZE_AXES) if k in g})
         g.update({k: [str(v) for v in g[k]] for k in ("estimator", "checkpoint", "modes")})
         g["recordings"] = None if self.recordings is None else str(self.recordings)
         if self.adapt:  # (only when given: the folders of sweeps without it keep their grid)
@@ -110,6 +133,16 @@ class SweepConfig:
         bad = [v for v in self.th_target if not 0.0 < v < 1.0]
         if bad:
             raise SweepError(f"--th-target {bad[0]}: must be in (0, 1)")
+        for name in GAZE_AXES:
+            values = getattr(self, name)
+            if None in values and len(values) > 1:
+                raise SweepError(f"{flag(name)}: give numbers only (leave the flag out for each user's own)")
+            why = next(filter(None, (tracker_refusal({name: v}) for v in values)), None)
+            if why:
+                raise SweepError(why)
+        if self.recordings is not None and self.varies_gaze():
+            given = " ".join(flag(a) for a in GAZE_AXES if getattr(self, a) != [None])
+            raise SweepError(f"{given}: the tracker settings make fresh reaches' gaze; the --recordings have their own")
         if self.trials < 1 or self.workers < 1:
             raise SweepError("--trials and --workers must be >= 1")
         for est in self.estimator:

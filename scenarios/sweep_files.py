@@ -16,7 +16,11 @@ from pathlib import Path
 from scenarios.config import PickupError
 
 FORMAT_VERSION = 1
-GRID_AXES = ("latency_ms", "jitter_ms", "th_target", "estimator", "checkpoint")  # the flags that vary by cell
+BASE_AXES = ("latency_ms", "jitter_ms", "th_target", "estimator", "checkpoint")
+# the eye tracker's study settings (sim.gaze.TRACKER_SETTINGS): a cell's are None where not given
+# (each user's own); a sweep.json holds them only where given, so older folders keep their grid
+GAZE_AXES = ("gaze_accuracy_deg", "gaze_lead_s", "gaze_lookahead_rate")
+GRID_AXES = (*BASE_AXES, *GAZE_AXES)  # the flags that vary by cell
 
 
 class SweepError(PickupError):
@@ -35,12 +39,24 @@ class Cell:
     jitter_ms: float
     th_target: float
     estimator: str
-    checkpoint: str | None  # the IEN's checkpoint (ien, ien-adaptive); None for the other estimators, which read none
+    checkpoint: str | None  # the IEN's checkpoint (ien, ien-adaptive, auto); None for the other estimators, which read none
+    gaze_accuracy_deg: float | None = None  # the eye tracker's, for every user; None: each user's own
+    gaze_lead_s: float | None = None
+    gaze_lookahead_rate: float | None = None
 
     def label(self) -> str:
         ck = f" ({Path(self.checkpoint).name})" if self.checkpoint else ""
+        gaze = "".join(f", {a} {getattr(self, a):g}" for a in GAZE_AXES if getattr(self, a) is not None)
         return (f"latency {self.latency_ms:g} ms, jitter {self.jitter_ms:g} ms, th_target {self.th_target:g}, "
-                f"{self.estimator}{ck}")
+                f"{self.estimator}{ck}{gaze}")
+
+    def to_json(self) -> dict:
+        """The cell as its records and summary.json hold it: the tracker settings only where given."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in GAZE_AXES or v is not None}
+
+    def gaze(self) -> tuple:
+        """The cell's tracker settings (what its trials' gaze is made with)."""
+        return tuple(getattr(self, a) for a in GAZE_AXES)
 
 
 def episode_key(cell: Cell, trial: int, mode: str) -> tuple:
@@ -82,7 +98,7 @@ def read_records(path: Path, repair: bool = False) -> list[dict]:
         except json.JSONDecodeError as exc:
             raise SweepError(f"{path} line {n}: not a JSON record ({exc.msg})") from None
         if not (isinstance(rec, dict) and {"cell", "trial", "mode", "episode"} <= rec.keys()
-                and isinstance(rec["cell"], dict) and set(rec["cell"]) == set(GRID_AXES)):
+                and isinstance(rec["cell"], dict) and set(BASE_AXES) <= set(rec["cell"]) <= set(GRID_AXES)):
             raise SweepError(f"{path} line {n}: not a sweep episode record (cell, trial, mode, episode)")
         records.append(rec)
     return records
@@ -104,7 +120,7 @@ class SweepFolder:
             self.out.mkdir(parents=True, exist_ok=True)
             (self.out / "sweep.json").write_text(json.dumps(grid, indent=2) + "\n")
             return
-        for name, value in grid.items():
+        for name, value in [*grid.items(), *[(k, None) for k in old if k not in grid]]:
             if old.get(name) != value:
                 where = "format_version" if name == "format_version" else flag(name)
                 raise SweepError(f"--out {self.out} holds a sweep with another grid: {where} is {shown(old.get(name))} "

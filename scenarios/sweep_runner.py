@@ -1,10 +1,11 @@
 """Where a sweep's episodes run: here, in local worker processes or in Ray actors, each through
 :func:`run_job`, the one per-episode function, so a record does not depend on where its episode
-ran; an adaptive cell's jobs are one unit (:func:`sessions`), run in order in one place."""
+ran; an adaptive cell's jobs are one unit (:func:`sessions`), run in order in one place. The trials are
+given by ``Job.trial_key()`` (the cell's tracker settings and the trial index: cells that vary the
+eye tracker have trials of their own, the same hand frames with another gaze)."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import multiprocessing as mp
 from collections import deque
@@ -41,7 +42,7 @@ def run_job(job: Job, trial: dict, sweep: SweepConfig, fns: EpisodeFunctions, mo
         models[key] = fns.load_models(cfg)
     ep = fns.run_episode(trial, job.trial, job.mode, cfg, models[key])
     ep["th_target"] = cfg.robot.th_target  # as scenarios.pickup.run records it
-    record = {"cell": dataclasses.asdict(job.cell), "trial": job.trial, "mode": job.mode, "episode": ep}
+    record = {"cell": job.cell.to_json(), "trial": job.trial, "mode": job.mode, "episode": ep}
     # what a record reads back as from episodes.jsonl (numpy scalars to numbers), wherever it ran
     return json.loads(json.dumps(record, default=json_default))
 
@@ -86,26 +87,26 @@ class EpisodeRunner:
         return list(self.records(unit, list(trials)))
 
 
-def run_here(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> Iterator[dict]:
+def run_here(jobs: list[Job], trials: dict[tuple, dict], sweep: SweepConfig, fns: EpisodeFunctions) -> Iterator[dict]:
     runner = EpisodeRunner(sweep, fns)
     for unit in sessions(jobs, sweep.learning()):
-        yield from runner.records(unit, [trials[job.trial] for job in unit])
+        yield from runner.records(unit, [trials[job.trial_key()] for job in unit])
 
 
-def _worker(trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions, units, results) -> None:
+def _worker(trials: dict[tuple, dict], sweep: SweepConfig, fns: EpisodeFunctions, units, results) -> None:
     """One local worker process: an EpisodeRunner for every unit it takes from ``units`` (until a
     None); each unit's records (or its error) put on ``results``."""
     one_thread_per_process()  # (this process's main)
     runner = EpisodeRunner(sweep, fns)
     for unit in iter(units.get, None):
         try:
-            results.put(("ok", runner.run_unit(unit, *[trials[job.trial] for job in unit])))
+            results.put(("ok", runner.run_unit(unit, *[trials[job.trial_key()] for job in unit])))
         except BaseException as exc:  # back to the parent, which stops the sweep with it
             results.put(("error", exc))
             return
 
 
-def run_in_processes(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions,
+def run_in_processes(jobs: list[Job], trials: dict[tuple, dict], sweep: SweepConfig, fns: EpisodeFunctions,
                      workers: int) -> Iterator[dict]:
     """The jobs in ``workers`` local processes; records as the episodes end (an adaptive session's
     all at its end). Forked where the platform allows (the trials are then inherited, not pickled),
@@ -129,7 +130,7 @@ def run_in_processes(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fn
             proc.join()
 
 
-def run_on_ray(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions,
+def run_on_ray(jobs: list[Job], trials: dict[tuple, dict], sweep: SweepConfig, fns: EpisodeFunctions,
                address: str) -> Iterator[dict]:
     """The units on Ray ("local": a Ray started here; "auto": the running cluster), run by one
     :class:`EpisodeRunner` actor per CPU of the cluster, each keeping its models between lone jobs
@@ -147,13 +148,13 @@ def run_on_ray(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: Epi
         runner = ray.remote(EpisodeRunner)
         actors = [runner.remote(sweep, fns) for _ in range(max(1, min(int(ray.cluster_resources().get("CPU", 1)),
                                                                        len(todo))))]
-        trial_refs = [ray.put(t) for t in trials]  # each trial shipped once, not once per episode
+        trial_refs = {k: ray.put(t) for k, t in trials.items()}  # each trial shipped once, not once per episode
         pending: dict = {}
 
         def submit(actor) -> None:
             # (a unit's trials as top-level arguments: Ray resolves those references, not ones inside a list)
             unit = todo.popleft()
-            pending[actor.run_unit.remote(unit, *[trial_refs[j.trial] for j in unit])] = actor
+            pending[actor.run_unit.remote(unit, *[trial_refs[j.trial_key()] for j in unit])] = actor
 
         for actor in actors:
             if todo:
@@ -174,7 +175,7 @@ def run_on_ray(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: Epi
         ray.shutdown()
 
 
-def execute(jobs: list[Job], trials: list[dict], sweep: SweepConfig, fns: EpisodeFunctions) -> Iterator[dict]:
+def execute(jobs: list[Job], trials: dict[tuple, dict], sweep: SweepConfig, fns: EpisodeFunctions) -> Iterator[dict]:
     if sweep.ray is not None:
         return run_on_ray(jobs, trials, sweep, fns, sweep.ray)
     if sweep.workers > 1:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.cli import Range
 from sim.config_groups import from_settings, settings, settings_of
 from sim.recording import GazeTrack
 
@@ -22,6 +23,17 @@ GAZE_PRE_S = 2.0  # gaze is kept from this long before the first hand frame (the
 ARM = -2  # what a glance at the robot's end effector looks at (cups are 0..N-1)
 # the headsets of issue 34 and their eye-tracking rates (Hz); see docs/user-model.md for each figure
 HEADSETS = {"quest_pro": 90.0, "vive_pro_eye": 120.0, "varjo": 200.0, "pico_4_pro": 90.0, "pupil_labs": 200.0}
+# the study's tracker settings (issue 34): one flag name each wherever a trial is made (sim.record,
+# scenarios.pickup, scenarios.sweep's grid), the GazeStyle setting it overrides over each user's own,
+# and its range; a flag not given (None) keeps the user's own
+TRACKER_SETTINGS = {"gaze_accuracy_deg": "accuracy_deg", "gaze_lead_s": "target_lead_s",
+                    "gaze_lookahead_rate": "lookahead_rate"}
+TRACKER_RANGES = {"gaze_accuracy_deg": Range(float, 0.0), "gaze_lead_s": Range(float, 0.0),
+                  "gaze_lookahead_rate": Range(float, 0.0, 1.0)}
+TRACKER_HELP = {"gaze_accuracy_deg": "the eye tracker's accuracy (deg, its constant offset) for every user",
+                "gaze_lead_s": "the target fixation's mean lead over reach onset (s) for every user "
+                               "(the trial-to-trial spread stays the user's)",
+                "gaze_lookahead_rate": "the share of reaches with a look-ahead fixation on another cup, for every user"}
 
 
 @dataclass(frozen=True)
@@ -76,6 +88,35 @@ class GazeStyle:
     def with_settings(self, **kw) -> GazeStyle:
         """This style with some settings changed, by flat name (``accuracy_deg=2.0``)."""
         return from_settings(GazeStyle, {**settings(self), **kw})
+
+
+TRACKER_METAVARS = {"gaze_accuracy_deg": "DEG", "gaze_lead_s": "S", "gaze_lookahead_rate": "RATE"}
+
+
+def add_tracker_flags(ap, nargs: str | None = None, default=None) -> None:
+    """The eye tracker's study flags (sim.gaze.TRACKER_SETTINGS), one name each wherever a trial is
+    made: ``sim.record``, ``scenarios.pickup`` (and live) and, as lists (``nargs="+"``), ``scenarios.sweep``'s grid."""
+    group = ap.add_argument_group("eye tracker", "the simulated eye tracker, for every user (default: each user's own)")
+    for name, rng in TRACKER_RANGES.items():
+        group.add_argument("--" + name.replace("_", "-"), type=rng.argtype(), nargs=nargs, default=default,
+                           metavar=TRACKER_METAVARS[name], help=f"{TRACKER_HELP[name]} ({rng})")
+
+
+def tracker_settings(values) -> dict:
+    """The tracker flags given (``{"gaze_accuracy_deg": 2.0, "gaze_lead_s": None, ...}``, by flag name)
+    as the GazeStyle settings they override (``{"accuracy_deg": 2.0}``); the unset ones left out."""
+    return {TRACKER_SETTINGS[k]: float(v) for k, v in values.items() if k in TRACKER_SETTINGS and v is not None}
+
+
+def tracker_refusal(values) -> str | None:
+    """The one-line refusal of the first tracker flag out of its range (None: all in range or unset)."""
+    for name, rng in TRACKER_RANGES.items():
+        v = values.get(name)
+        if v is not None:
+            why = rng.refusal("--" + name.replace("_", "-"), v)
+            if why:
+                return why
+    return None
 
 
 def sample_gaze_style(seed: int, name: str | None = None) -> GazeStyle:

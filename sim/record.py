@@ -3,7 +3,7 @@
 Generator mode::
 
     python -m sim.record --trials N --seed S --out DIR [--cups 2-3] [--user NAME|--user-seed K|--population]
-                         [--workers K]
+                         [--workers K] [--gaze-accuracy-deg A] [--gaze-lead-s L] [--gaze-lookahead-rate R]
 
 Trial i is a pure function of (S, i) and the flags: scene layout, target, user (drawn from the
 six training users unless --user/--user-seed fixes one, or --population gives every trial its
@@ -16,6 +16,12 @@ type (handle/wrap) follow a low-discrepancy sequence over i, and scenes are sear
 seeds) until the cup at that rank presents that grasp; 30 % of 3-cup trials are also searched
 for a "close" layout (another cup within 8 deg of bearing of the target). Every cup of an
 accepted scene is equally likely to be the target, so the scene alone does not reveal it.
+
+The eye tracker (``trial["gaze"]``, sim.gaze) is each user's own; ``--gaze-accuracy-deg``,
+``--gaze-lead-s`` and ``--gaze-lookahead-rate`` set the tracker's accuracy, the target fixation's
+mean lead and the look-ahead rate for every user instead (a study of what gaze is worth). They
+change the gaze samples only (the hand frames are bit for bit those without them), and
+``index.json`` records them (``gaze_settings``); a folder recorded with other settings is refused.
 
 Kinematics mode (replay a recorded wrist path instead of the generator)::
 
@@ -54,6 +60,7 @@ from sim.cli import (
     positive_float,
     positive_int,
 )
+from sim.gaze import add_tracker_flags
 from sim.kinematics_csv import kinematics_files, read_kinematics_csv
 from sim.recording import FORMAT_VERSION, RecordingError, load_trial, save_trial
 from sim.trial_maker import RecordConfig, TrialMaker
@@ -141,16 +148,38 @@ def _record_in_processes(cfg: RecordConfig, todo: list[tuple], quiet: bool) -> I
             proc.join()
 
 
+def check_gaze_settings(cfg: RecordConfig) -> None:
+    """A folder whose ``index.json`` records other tracker settings than these flags is refused
+    (ValueError naming the flags): its trials' gaze is another study's."""
+    path = cfg.out / "index.json"
+    if not path.is_file():
+        return
+    try:
+        old = json.loads(path.read_text()).get("gaze_settings", {})
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+        return  # (not this tool's index: the trials themselves are checked one by one)
+    if old != cfg.gaze_settings():
+        raise ValueError(f"--out {cfg.out} holds trials recorded with the tracker settings {old or 'of each user'}, "
+                         f"not {cfg.gaze_settings() or 'of each user'} (give another --out, or that folder's --gaze-* flags)")
+
+
+def _same_gaze(trial: dict, settings: dict) -> bool:
+    """The trial's gaze (if any) has these tracker settings."""
+    style = getattr(trial.get("gaze"), "style", None) or {}
+    return all(style.get(k) == v for k, v in settings.items()) if "gaze" in trial else True
+
+
 def _existing_entries(cfg: RecordConfig, n: int, source: str) -> tuple[dict[int, dict], list[int]]:
-    """Trials of ``cfg.out`` already complete (same seed, index and source): their index entries,
-    and the indices still to record."""
+    """Trials of ``cfg.out`` already complete (same seed, index, source and tracker settings): their
+    index entries, and the indices still to record."""
     entries, todo = {}, []
     for i in range(n):
         path = trial_path(cfg.out, i)
         if path.is_file():
             try:
                 t = load_trial(path)
-                if t["seed"] == cfg.seed and t["trial_index"] == i and t["source"] == source:
+                if t["seed"] == cfg.seed and t["trial_index"] == i and t["source"] == source \
+                        and _same_gaze(t, cfg.gaze_settings()):
                     entries[i] = index_entry(path, t)
                     continue
             except RecordingError:
@@ -169,6 +198,7 @@ def record_dataset(cfg: RecordConfig, progress: bool = True, quiet_workers: bool
     if kinematics is None and cfg.kinematics_folder():
         kinematics = read_kinematics_folder(cfg)
     n = cfg.trials if kinematics is None else len(kinematics)
+    check_gaze_settings(cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
     for stale in cfg.out.glob(".*.partial"):
         stale.unlink()
@@ -193,7 +223,7 @@ def record_dataset(cfg: RecordConfig, progress: bool = True, quiet_workers: bool
     index = {"format_version": FORMAT_VERSION, "seed": cfg.seed, "trials": n,
              "config": {f.name: (str(getattr(cfg, f.name)) if isinstance(getattr(cfg, f.name), Path)
                                  else getattr(cfg, f.name)) for f in fields(cfg)},
-             "entries": [entries[i] for i in sorted(entries)]}
+             "gaze_settings": cfg.gaze_settings(), "entries": [entries[i] for i in sorted(entries)]}
     tmp = cfg.out / ".index.json.partial"
     tmp.write_text(json.dumps(index, indent=1))
     os.replace(tmp, cfg.out / "index.json")
@@ -231,10 +261,12 @@ def parse_args(argv: list[str] | None = None) -> RecordConfig:
     ap.add_argument("--frames", type=positive_int, default=60, help="frames per trial (default 60)")
     ap.add_argument("--fps", type=positive_float, default=30.0, help="frame rate (default 30)")
     ap.add_argument("--hand-size", default="80x60", help="hand camera WxH, 4:3 (default 80x60, the IEN input)")
+    add_tracker_flags(ap)
     ns = ap.parse_args(argv)
     cfg = RecordConfig(**vars(ns))
     try:
         cfg.validate()
+        check_gaze_settings(cfg)
     except ValueError as exc:
         ap.error(str(exc))
     return cfg

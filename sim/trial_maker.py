@@ -11,7 +11,16 @@ from pathlib import Path
 import numpy as np
 
 from sim.cli import check_output_dir, check_output_file
-from sim.gaze import GazeStyle, fixation_points_px, named_gaze_style, reach_onset_s, sample_gaze_style, simulate_gaze
+from sim.gaze import (
+    GazeStyle,
+    fixation_points_px,
+    named_gaze_style,
+    reach_onset_s,
+    sample_gaze_style,
+    simulate_gaze,
+    tracker_refusal,
+    tracker_settings,
+)
 from sim.hand import UserRoom, render_reach
 from sim.hand_camera import HandCameraConfig
 from sim.kinematics_csv import kinematics_files
@@ -56,6 +65,14 @@ class RecordConfig:
     frames: int = 60
     fps: float = 30.0
     hand_size: str = "80x60"
+    # the eye tracker's study settings over every user's own (sim.gaze.TRACKER_SETTINGS); None: the user's
+    gaze_accuracy_deg: float | None = None
+    gaze_lead_s: float | None = None
+    gaze_lookahead_rate: float | None = None
+
+    def gaze_settings(self) -> dict:
+        """The tracker flags given, as the GazeStyle settings they override (``{}``: every user's own)."""
+        return tracker_settings(vars(self))
 
     def cup_range(self) -> tuple[int, int]:
         parts = self.cups.split("-")
@@ -95,6 +112,9 @@ class RecordConfig:
             raise ValueError("--frames must be >= 1 and --fps a finite number > 0")
         if self.workers < 1:
             raise ValueError("--workers must be >= 1")
+        why = tracker_refusal(vars(self))
+        if why:
+            raise ValueError(why)
         if self.kinematics_folder():
             self._validate_kinematics_folder()
         elif self.kinematics is None:
@@ -142,13 +162,16 @@ class RecordConfig:
 class TrialMaker:
     """Holds one worker's PyBullet clients (robot scenes per cup count, the user's room).
     ``gaze``: add the simulated eye tracker's samples (``trial["gaze"]``); ``gaze_settings``:
-    gaze settings by flat name over each user's own (a study's tracker accuracy, lead, ...)."""
+    gaze settings by flat name over each user's own (a study's tracker accuracy, lead, ...; default
+    ``cfg.gaze_settings()``, the --gaze-* flags). They change the gaze samples only: the gaze has its
+    own generator, so every other array of a trial is bit for bit the same."""
 
     def __init__(self, cfg: RecordConfig, gaze: bool = True, gaze_settings: dict | None = None):
         from sim.scene import SceneConfig, TableScene
 
         self.cfg = cfg
-        self.gaze, self.gaze_settings = gaze, dict(gaze_settings or {})
+        self.gaze = gaze
+        self.gaze_settings = dict(cfg.gaze_settings() if gaze_settings is None else gaze_settings)
         self._scene_cls, self._scene_cfg_cls = TableScene, SceneConfig
         self.scenes: dict[int, object] = {}
         self.room = UserRoom(cfg.hand_camera())

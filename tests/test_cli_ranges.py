@@ -39,6 +39,11 @@ PICKUP_SETTINGS = [  # scenarios.pickup's settings (scenarios.live has them too)
     ("--latency-ms", "0", "-1e-9", None, None, ">= 0"),
     ("--jitter-ms", "0", "-1e-9", None, None, ">= 0"),
     ("--max-episode-s", "1e-9", "0", None, None, "> 0"),
+    *(GAZE := [  # the eye tracker's (sim.gaze.TRACKER_RANGES): sim.record's and, as lists, the sweep's too
+    ("--gaze-accuracy-deg", "0", "-1e-9", None, None, ">= 0"),
+    ("--gaze-lead-s", "0", "-1e-9", None, None, ">= 0"),
+    ("--gaze-lookahead-rate", "0", "-1e-9", "1", "1.000001", "in [0, 1]"),
+    ]),
 ]
 RANGES = {
     "scenarios.pickup": PICKUP_SETTINGS,
@@ -56,6 +61,7 @@ RANGES = {
         ("--trials", "1", "0", None, None, ">= 1"),
         ("--seed", "0", "-1", None, None, ">= 0"),
         ("--workers", "1", "0", None, None, ">= 1"),
+        *GAZE,
     ],
     "scenarios.report": [],  # (paths and --json only)
     "sim.record": [
@@ -68,6 +74,7 @@ RANGES = {
         ("--target", "0", "-1", "{last_cup}", "{cups}", "(0..{last_cup})"),  # --kinematics FILE.csv
         ("--cups", "2", "1", "3", "4", "2, 3 or 2-3"),  # (numbers in a string flag)
         ("--hand-size", "16x12", "12x9", "640x480", "644x483", "16..640 x 12..480"),
+        *GAZE,
     ],
     "intent.evaluate": [
         ("--threads", "1", "0", "1024", "1025", "in 1..1024"),
