@@ -322,7 +322,7 @@ class AutoEstimator:
 
     def __init__(self, ien: IENEstimator, gaze_fusion: GazeFusionEstimator | None):
         self.ien, self.gaze_fusion = ien, gaze_fusion
-        self.modality = ien.modality
+        self.modality = getattr(ien, "modality", "depth")
         self.current = None
         self.used: str | None = None
         self._perception = None

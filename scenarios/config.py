@@ -98,7 +98,7 @@ class GazeTrackerConfig:
 class EstimatorConfig:
     """The intent estimator the proactive and hedge robots read, and its operator adaptation."""
 
-    name: str = field(default="ien", metadata={SETTING: "estimator"})  # a built-in of intent.estimators.BUILTIN or a user's module:Class
+    name: str = field(default=AUTO, metadata={SETTING: "estimator"})  # a built-in of intent.estimators.BUILTIN or a user's module:Class
     checkpoint: Path = DEFAULT_IEN  # IEN checkpoint (default: the shipped depth-ao; auto's and gaze-fusion's too)
     switch_frame: int = 40  # late-switch: the first frame (1-based) that names the target
     ien_frames: int = 60  # frames the IEN reads, from the first; the estimate then holds

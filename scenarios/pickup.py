@@ -4,7 +4,8 @@ An episode: TIAGo stands back from the cup table (the base 0.5 m from the table'
 tucked). At t = 0 the user starts reaching for a cup in the HMD view (a recording, or a
 fresh reach of the simulated user). The hand frames stream at 30 fps across a channel with
 one-way latency and jitter into an intent estimator (``--estimator``, ``intent.estimators``:
-by default the streaming IEN), which also sees the robot's current view through the learned
+by default ``auto``, gaze-fusion where the trial has the HMD's eye tracker's gaze, else the
+streaming IEN), which also sees the robot's current view through the learned
 affordance network. The end of the user's reach is the user's explicit
 confirmation of the target (cup and grasp); it crosses the same channel.
 

@@ -102,7 +102,7 @@ def test_every_cell_every_trial_once_and_summary(tmp_path, capsys):
     assert len(recs) == len(by_key(recs)) == 2 * 2 * 3 * 2  # cells x trials x modes (default reactive proactive)
     assert len({r["episode"]["trials_made"] for r in recs}) == 1  # the trials made once, for every cell
     assert list(loads_per_process(recs).values()) == [1]  # the models loaded once
-    assert {r["cell"]["estimator"] for r in recs} == {"ien"}
+    assert {r["cell"]["estimator"] for r in recs} == {"auto"}  # pickup's default (gaze-fusion with gaze, else ien)
     assert all(r["episode"]["completion_s"] == pytest.approx(10 + r["trial"] - (r["mode"] != "reactive") * (
         1 - r["cell"]["latency_ms"] / 1000) * r["cell"]["th_target"] * 2) for r in recs)
     assert all(r["episode"]["th_target"] == r["cell"]["th_target"] for r in recs)  # as the pickup run writes it
@@ -127,7 +127,7 @@ def test_every_cell_every_trial_once_and_summary(tmp_path, capsys):
     assert height["0.8 at 0"] / height["0.8 at 500"] == pytest.approx(1.6 / 0.8, rel=0.05), height
     assert height["0.8 at 0"] / height["0.6 at 0"] == pytest.approx(1.6 / 1.2, rel=0.05), height
     printed = capsys.readouterr().out
-    assert "latency 500 ms, jitter 20 ms, th_target 0.8, ien (depth-ao) (6 episodes)" in printed
+    assert "latency 500 ms, jitter 20 ms, th_target 0.8, auto (depth-ao) (6 episodes)" in printed
     assert printed.count("proactive ") >= 4
 
 
@@ -243,7 +243,7 @@ def test_a_cell_runs_with_the_pickup_runs_settings(tmp_path):
     (cell,) = cfg.cells()
     assert cfg.pickup_config(cell) == pickup.parse_args([
         "--compare", "--reactive", "--proactive", "--latency-ms", "300", "--jitter-ms", "5", "--th-target", "0.8",
-        "--checkpoint", str(ck), "--trials", "4", "--seed", "7", "--recordings", str(tmp_path / "r")])
+        "--checkpoint", str(ck), "--trials", "4", "--seed", "7", "--recordings", str(tmp_path / "r"), "--estimator", "ien"])
     one = SweepConfig(out=tmp_path, estimator=["random"], modes=["proactive"])
     assert one.pickup_config(one.cells()[0]) == pickup.parse_args(["--proactive", "--estimator", "random"])
 
@@ -260,7 +260,7 @@ def test_one_real_tiny_sweep(tmp_path):
     out = tmp_path / "sweep"
     assert main(["--out", str(out), "--modes", "reactive", "--trials", "1"]) == 0
     (rec,) = records(out)
-    assert rec["cell"] == {"latency_ms": 150.0, "jitter_ms": 20.0, "th_target": 0.6, "estimator": "ien",
+    assert rec["cell"] == {"latency_ms": 150.0, "jitter_ms": 20.0, "th_target": 0.6, "estimator": "auto",
                            "checkpoint": str(pickup.PickupConfig().estimator.checkpoint)}
     ep = rec["episode"]
     assert (ep["mode"], ep["trial"]) == ("reactive", 0) and ep["success"], ep["reason"]
