@@ -179,7 +179,8 @@ def played(recording, tmp_path_factory):
 
     out = tmp_path_factory.mktemp("played")
     # (the live console charges planning its wall time by default: the charged clock gives pickup's timeline)
-    settings = ["--latency-ms", "250", "--jitter-ms", "20", "--seed", "1", "--plan-clock", "charged"]
+    settings = ["--latency-ms", "250", "--jitter-ms", "20", "--seed", "1", "--plan-clock", "charged",
+                "--estimator", "ien"]  # (the IEN: this trial's re-target is meant)
     replay = pickup.run(pickup.parse_args(["--proactive", "--no-baseline", "--recordings", str(recording),
                                            "--trials", "1", *settings, "--json", str(out / "pickup.json")]))
     cfg, opts = live.parse_args(["--source", str(recording), "--no-server", "--save", str(out / "saved"), *settings,

@@ -18,7 +18,7 @@ MODE_KEYS = {"completion_s", "success_rate", "wrong_cup_grasps", "wrong_commits"
 def compared(tmp_path_factory):
     out = tmp_path_factory.mktemp("pickup") / "result.json"
     cfg = PickupConfig.of(compare=True, reactive=True, oracle=True, proactive=True, trials=3, seed=0, json=out,
-                       plot=out.with_suffix(".png"))
+                       plot=out.with_suffix(".png"), estimator="ien")  # (the IEN: its wrong commits are meant)
     run(cfg)
     return json.loads(out.read_text()), out
 

@@ -271,7 +271,8 @@ def test_one_real_tiny_sweep(tmp_path):
 
 
 # ----------------------------------------------------------------------------- real episodes in workers
-REAL_GRID = ["--latency-ms", "0", "300", "--th-target", "0.6", "--modes", "proactive", "--trials", "1", "--seed", "100"]
+REAL_GRID = ["--latency-ms", "0", "300", "--th-target", "0.6", "--modes", "proactive", "--trials", "1", "--seed", "100",
+             "--estimator", "ien"]  # (the IEN: seed 100's trial re-targets with it)
 
 
 def real_records(out: Path) -> dict:
