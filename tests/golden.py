@@ -26,8 +26,11 @@ REFERENCES = {"charged": REPO / "tests" / "data" / "golden_episode.json",
               "free": REPO / "tests" / "data" / "golden_episode_free.json"}
 REFERENCE = REFERENCES["charged"]
 # one fresh trial of the held-out simulated user, every mode: the proactive and hedge episodes of
-# this trial commit early to a wrong cup and re-target, so the reference covers a re-target too
-ARGV = ["--compare", "--seed", "100", "--trials", "1"]
+# this trial commit early to a wrong cup and re-target, so the reference covers a re-target too.
+# The IEN by name: with pickup's default (auto: gaze-fusion, the trial has gaze) both commit to the
+# right cup at once (proactive 4.79 s, no wrong commit, no re-target), and the reference would lose
+# its re-target; the default's choice per trial is tested in tests/intent/test_auto_estimator.py
+ARGV = ["--compare", "--seed", "100", "--trials", "1", "--estimator", "ien"]
 
 
 def argv_of(clock: str) -> list[str]:
