@@ -5,9 +5,9 @@
 pools the episodes of pickup results (the ``--json`` file of ``python -m scenarios.pickup``) and
 sweep folders (``python -m scenarios.sweep --out DIR``) into one summary (docs/episode-format.md).
 ``--plot DIR``: for each eye-tracker setting a given sweep varies (``--gaze-accuracy-deg``,
-``--gaze-lead-s``, ``--gaze-lookahead-rate``), ``DIR/gaze_<setting>.png (gaze_accuracy_deg.png, ...)``: the time saved against
-reactive (%, 95 % interval) and the wrong commits per episode against it, one line per mode and
-other setting the sweep varies (``plot_gaze_axes``).
+``--gaze-lead-s``, ``--gaze-lookahead-rate``), ``DIR/gaze_<setting>.png`` (``gaze_accuracy_deg.png``,
+...): the time saved against reactive (%, 95 % interval) and the wrong commits per episode
+against it, one line per mode and other setting the sweep varies (``plot_gaze_axes``).
 """
 
 from __future__ import annotations

@@ -7,8 +7,8 @@
 
 A cell is one combination of the grid's flags (latency x jitter x threshold x estimator, and x
 checkpoint for the IEN estimators, the ones that read one, and x the eye tracker's settings where
-given); every cell runs every mode on every trial, each episode once, with the same ``scenarios.episode.run_episode`` and the
-``PickupConfig`` that ``python -m scenarios.pickup`` builds from the same flags. The trials are
+given); every cell runs every mode on every trial, each episode once, with the same
+``scenarios.episode.run_episode`` and the ``PickupConfig`` that ``python -m scenarios.pickup`` builds from the same flags. The trials are
 made once (``scenarios.pickup.load_trials``), so every cell sees the same reaches; cells with other
 tracker settings (``--gaze-accuracy-deg``, ``--gaze-lead-s``, ``--gaze-lookahead-rate``: sim.record's
 flags, for every user) see the same hand frames with the gaze those settings make.
@@ -23,8 +23,8 @@ Files in DIR (docs/episode-format.md): ``sweep.json`` (the grid; a folder made w
 is refused), ``episodes.jsonl`` (one record per episode, appended as each ends: a re-run runs
 only the missing ones), ``summary.json`` (``scenarios.report.aggregate`` per cell) and
 ``saving_vs_latency_<mode>.png`` (and, for each tracker setting the grid varies,
-``gaze_<setting>.png``: saving and wrong commits against it, ``scenarios.report.plot_gaze_axes``). ``--workers K`` runs the episodes in K local processes,
-``--ray ADDRESS`` in Ray actors (``pip install -e ".[cluster]"``); all call
+``gaze_<setting>.png``: saving and wrong commits against it, ``scenarios.report.plot_gaze_axes``).
+``--workers K`` runs the episodes in K local processes, ``--ray ADDRESS`` in Ray actors (``pip install -e ".[cluster]"``); all call
 ``scenarios.sweep_runner.run_job``, the one per-episode function, so the records do not depend on
 where an episode ran. ``--lerobot DIR`` writes the episodes this run runs as a LeRobot v3.0 dataset
 (``scenarios.lerobot_log``: each worker leaves an episode's frames in ``DIR/.lerobot-frames`` of --out,

@@ -82,6 +82,7 @@ class SweepConfig:
         return list(dict.fromkeys(cell.gaze() for cell in self.cells()))
 
     def varies_gaze(self) -> bool:
+        """A tracker setting is given (a grid axis: the cells' trials are made with it)."""
         return any(getattr(self, a) != [None] for a in GAZE_AXES)
 
     def jobs(self, n_trials: int) -> list[Job]:
