@@ -66,6 +66,7 @@ from sim.cli import (
     one_thread_per_process,
     positive_float,
 )
+from sim.gaze import TRACKER_SETTINGS
 from sim.gaze_import import FORMATS
 
 PROG = "python -m scenarios.live"
@@ -296,6 +297,10 @@ def run(cfg: PickupConfig, opts: LiveOptions, ready=None, hub: LiveHub | None = 
     the page's state (default a fresh one; a benchmark may mark it watched to pay for the images);
     ``source``: one made already (default: ``--source``'s)."""
     cfg.validate()
+    given = [f"--{k.replace('_', '-')}" for k in TRACKER_SETTINGS if cfg.settings()[k] is not None]
+    if given:  # (pickup's eye-tracker settings make fresh reaches' gaze; live plays a source's)
+        raise PickupError(f"{' '.join(given)}: the tracker settings make fresh reaches' gaze; live plays the "
+                          "--source's own gaze, or --gaze FILE")
     check_outputs(cfg, opts)
     if not opts.no_server:
         require_web()

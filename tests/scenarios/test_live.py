@@ -149,6 +149,8 @@ def test_cli_bad_input_is_one_line_and_writes_nothing(tmp_path, recording):
         port = busy.getsockname()[1]
         assert_one_line(run_cli("--source", str(recording), "--port", str(port), "--json", str(out)),
                         f"--port {port}", "in use")
+    assert_one_line(run_cli("--source", str(recording), "--gaze-lead-s", "0.5", "--json", str(out)),
+                    "--gaze-lead-s", "--gaze FILE")  # (a source's gaze is its own)
     assert not out.exists() and not list(tmp_path.glob(".*partial"))
 
 
