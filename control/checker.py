@@ -10,7 +10,8 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from control.kinematics import ARM_JOINT_NAMES, HAND_FRAME
+from control.base_drive import drive_legs
+from control.kinematics import ARM_JOINT_NAMES, HAND_FRAME, N_DOF
 from control.obstacles import known_obstacles
 from control.perception import CupEstimate
 
@@ -441,8 +442,15 @@ class ClearanceChecker:
 
         Samples are visited coarse-to-fine (end points, then bisection order), so a blocked
         segment is usually rejected after a few queries. ``max_samples``: only the first that
-        many (a quick rejection: False means blocked, True only not rejected yet)."""
+        many (a quick rejection: False means blocked, True only not rejected yet).
+
+        The path checked is the one the robot executes: where the base would move sideways,
+        its turn, drive and turn (:func:`control.base_drive.drive_legs`), each leg so."""
         d0, d1 = np.asarray(d0, float), np.asarray(d1, float)
+        legs = drive_legs(d0, d1) if len(d0) == N_DOF else [(d0, d1)]
+        if len(legs) > 1:
+            return all(self.segment_free(a, b, min_clearance_m, resolution, with_target, self_slack_m, max_samples)
+                       for a, b in legs)
         n = max(2, int(np.ceil(np.max(np.abs(d1 - d0)) / resolution)) + 1)
         q = min_clearance_m + 0.01
         for k in bisection_order(n)[:max_samples]:

@@ -26,6 +26,7 @@ import time
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
 
+from control.base_drive import BASE_DOFS, BaseRoute, drive_corners
 from control.kinematics import DOF_NAMES, TiagoKinematics
 
 CONTROL_DT_S = 1.0 / 240.0
@@ -60,6 +61,11 @@ class MotionLimits:
     @property
     def n_dof(self) -> int:
         return len(self.max_velocity)
+
+    def subset(self, dofs: slice) -> MotionLimits:
+        """The limits of some of the dofs (e.g. torso and arm, ``MOTOR_DOFS``)."""
+        return MotionLimits(*(np.asarray(a, float)[dofs].copy() for a in (
+            self.min_position, self.max_position, self.max_velocity, self.max_acceleration, self.max_jerk)))
 
     def violations(self, position, velocity, acceleration, jerk=None, tol: float = 1e-6) -> list[str]:
         """Names of the limits a state breaks (empty when within every limit)."""
@@ -261,26 +267,37 @@ class MotionSample:
 class OnlineTrajectory:
     """Ruckig's ``update`` loop: one jerk-limited step per control tick, re-targetable any time.
 
-    * A target set while at rest is reached along the **straight joint-space segment**: Ruckig
-      plans the path parameter s in [0, 1] (one dof) with the tightest of the per-dof limits
-      scaled by the segment (v_s = min_i v_i / |d_i|, likewise a, j), so every dof stays within
-      its limits and the executed path is exactly the segment the collision checker validated.
+    * A target set while at rest is reached along **straight joint-space segments**: the corners
+      of :func:`control.base_drive.drive_corners` (one segment unless the base would have to move
+      sideways: then turn, drive, turn, the torso and arm on the last leg). On each, Ruckig plans
+      the path parameter s in [0, 1] (one dof) with the tightest of the per-dof limits scaled by
+      the segment (v_s = min_i v_i / |d_i|, likewise a, j), so every dof stays within its limits
+      and the executed path is exactly the segments the collision checker validated.
       (Ruckig's own phase synchronisation falls back to time synchronisation -- curved paths,
       up to 0.15 rad off the segment -- in ~10 % of random rest-to-rest moves.)
-    * A target set while moving is a re-target: all dofs are handed to Ruckig together from the
-      current position, velocity and acceleration (time-synchronised), so position, velocity
-      and acceleration stay continuous and the jerk bounded.
+    * A target set while moving is a re-target: torso and arm are handed to Ruckig together from
+      the current position, velocity and acceleration (time-synchronised), so position, velocity
+      and acceleration stay continuous and the jerk bounded; the base follows its own
+      :class:`control.base_drive.BaseRoute` (on along its line, or braking along it and then
+      turn, drive, turn), so it never moves sideways. (Limits of another size than the 11
+      controller dofs have no base: every dof goes to Ruckig.)
     """
 
     def __init__(self, limits: MotionLimits, start_position, dt_s: float = CONTROL_DT_S):
         self.limits = limits
         self.dt_s = dt_s
         n = limits.n_dof
-        self.otg = Ruckig(n, dt_s)
-        self.inp = InputParameter(n)
-        self.out = OutputParameter(n)
+        self.has_base = n == len(DOF_NAMES)
+        self._free = MOTOR_DOFS if self.has_base else slice(0, n)  # the dofs a re-target hands to Ruckig
+        self._free_limits = limits.subset(self._free)
+        m = self._free_limits.n_dof
+        self.otg = Ruckig(m, dt_s)
+        self.inp = InputParameter(m)
+        self.out = OutputParameter(m)
         start = np.asarray(start_position, dtype=float)
-        _fill_input(self.inp, limits, start, np.zeros(n), np.zeros(n), start)
+        _fill_input(self.inp, self._free_limits, start[self._free], np.zeros(m), np.zeros(m), start[self._free])
+        self.base = BaseRoute(limits.max_velocity[BASE_DOFS], limits.max_acceleration[BASE_DOFS],
+                              limits.max_jerk[BASE_DOFS], dt_s) if self.has_base else None
         self.otg_line = Ruckig(1, dt_s)
         self.inp_line = InputParameter(1)
         self.out_line = OutputParameter(1)
@@ -290,22 +307,39 @@ class OnlineTrajectory:
         self.mode = "line"
         self._seg_start = start.copy()
         self._seg_delta = np.zeros(n)
+        self._legs: list[np.ndarray] = []  # line mode: the corners after the current segment's end
+        self.n_segments = 1  # line mode: the straight segments the target is reached by (1: the direct one)
+        self._free_done = True
+        self._braking = False
         self.calculation_us: list[float] = []
 
     def set_target(self, target_position) -> None:
         """Change the goal; the next :meth:`step` re-plans from the current state."""
         self.target = _check_target(self.limits, target_position).copy()
-        n = self.limits.n_dof
+        self._braking = False
         if self.finished:
             self.mode = "line"
-            self._seg_start = self.position.copy()
-            self._seg_delta = self.target - self._seg_start
+            self._legs = drive_corners(self.position, self.target) if self.has_base else [self.target]
+            self.n_segments = len(self._legs)
+            self.finished = not self._next_line()
+            return
+        self.mode = "free"
+        self._retarget_free()
+        if self.base is not None:
+            b = BASE_DOFS
+            self.base.start(self.position[b], self.velocity[b], self.acceleration[b], self.target[b])
+        self.finished = False
+
+    def _next_line(self) -> bool:
+        """Start the next straight segment from rest (False when none is left that moves)."""
+        L = self.limits
+        while self._legs:
+            end = self._legs.pop(0)
+            self._seg_start, self._seg_delta = self.position.copy(), end - self.position
             d = np.abs(self._seg_delta)
             moving = d > 1e-12
-            L = self.limits
             if not np.any(moving):
-                self.finished = True
-                return
+                continue
             il = self.inp_line
             il.control_interface = ControlInterface.Position
             il.current_position, il.current_velocity, il.current_acceleration = [0.0], [0.0], [0.0]
@@ -313,51 +347,75 @@ class OnlineTrajectory:
             il.max_velocity = [float(np.min(L.max_velocity[moving] / d[moving]))]
             il.max_acceleration = [float(np.min(L.max_acceleration[moving] / d[moving]))]
             il.max_jerk = [float(np.min(L.max_jerk[moving] / d[moving]))]
-        else:
-            self.mode = "free"
-            self.inp.control_interface = ControlInterface.Position
-            self.inp.current_position = [float(v) for v in self.position]
-            self.inp.current_velocity = [float(v) for v in self.velocity]
-            self.inp.current_acceleration = [float(v) for v in self.acceleration]
-            self.inp.target_position = [float(v) for v in self.target]
-            self.inp.target_velocity = [0.0] * n
-            self.inp.target_acceleration = [0.0] * n
-            # as in plan(): a synchronised re-plan from a moving state may overshoot a position
-            # limit (community Ruckig ignores them); such dofs brake unsynchronised instead
-            self.inp.per_dof_synchronization = [Synchronization.Time] * n
-            check = Trajectory(n)
-            if self.otg.calculate(self.inp, check) in (Result.Working, Result.Finished):
-                bad = _position_limit_violations(self.limits, check)
-                if bad:
-                    self.inp.per_dof_synchronization = [Synchronization.No if i in bad else Synchronization.Time
-                                                        for i in range(n)]
-                    if self.otg.calculate(self.inp, check) in (Result.Working, Result.Finished) and \
-                            _position_limit_violations(self.limits, check):
-                        names = [DOF_NAMES[i] if n == len(DOF_NAMES) else str(i) for i in bad]
-                        raise PlanningError(f"re-target: the current motion cannot be stopped within the "
-                                            f"position limits of {names}")
-        self.finished = False
+            return True
+        return False
+
+    def _retarget_free(self) -> None:
+        """Torso and arm (every dof without a base) to Ruckig from the current state."""
+        f, fl = self._free, self._free_limits
+        m = fl.n_dof
+        self._free_done = False
+        self.inp.control_interface = ControlInterface.Position
+        self.inp.current_position = [float(v) for v in self.position[f]]
+        self.inp.current_velocity = [float(v) for v in self.velocity[f]]
+        self.inp.current_acceleration = [float(v) for v in self.acceleration[f]]
+        self.inp.target_position = [float(v) for v in self.target[f]]
+        self.inp.target_velocity = [0.0] * m
+        self.inp.target_acceleration = [0.0] * m
+        # as in plan(): a synchronised re-plan from a moving state may overshoot a position
+        # limit (community Ruckig ignores them); such dofs brake unsynchronised instead
+        self.inp.per_dof_synchronization = [Synchronization.Time] * m
+        check = Trajectory(m)
+        if self.otg.calculate(self.inp, check) in (Result.Working, Result.Finished):
+            bad = _position_limit_violations(fl, check)
+            if bad:
+                self.inp.per_dof_synchronization = [Synchronization.No if i in bad else Synchronization.Time
+                                                    for i in range(m)]
+                if self.otg.calculate(self.inp, check) in (Result.Working, Result.Finished) and \
+                        _position_limit_violations(fl, check):
+                    names = [DOF_NAMES[f][i] if self.has_base else str(i) for i in bad]
+                    raise PlanningError(f"re-target: the current motion cannot be stopped within the "
+                                        f"position limits of {names}")
 
     def brake(self) -> bool:
         """Stop as fast as the limits allow; the stop becomes the target. On a straight segment
         (a target set at rest) the robot brakes along it, so it stays on the segment the collision
-        checker validated; in a re-target every dof brakes from its current velocity and
-        acceleration (a short curve: preview it, see ``control.session``). False at rest."""
+        checker validated; in a re-target torso and arm brake from their current velocity and
+        acceleration and the base along its line (a short curve: preview it, see
+        ``control.session``). False at rest."""
         if self.finished:
             return False
-        inp = self.inp_line if self.mode == "line" else self.inp
-        inp.control_interface = ControlInterface.Velocity
-        n = 1 if self.mode == "line" else self.limits.n_dof
-        inp.target_velocity, inp.target_acceleration = [0.0] * n, [0.0] * n
+        self._braking = True
+        if self.mode == "line":
+            self._legs = []
+            self.inp_line.control_interface = ControlInterface.Velocity
+            self.inp_line.target_velocity, self.inp_line.target_acceleration = [0.0], [0.0]
+            return True
+        m = self._free_limits.n_dof
+        self.inp.control_interface = ControlInterface.Velocity
+        self.inp.target_velocity, self.inp.target_acceleration = [0.0] * m, [0.0] * m
+        if self.base is not None:
+            self.base.brake()
         return True
 
     def copy_state(self) -> OnlineTrajectory:
-        """A new loop at this one's position, velocity and acceleration, heading for the same target
-        (a re-target from the same motion state: e.g. to preview braking)."""
+        """A new loop in this one's motion state, heading for the same target: on straight segments
+        the same segment state (it brakes where this one would), in a re-target a re-target from
+        the same position, velocity and acceleration (e.g. to preview braking)."""
         other = OnlineTrajectory(self.limits, self.position, self.dt_s)
-        if not self.finished:
-            other.velocity, other.acceleration, other.finished = self.velocity.copy(), self.acceleration.copy(), False
-            other.set_target(self.target)
+        if self.finished:
+            return other
+        if self.mode == "line":
+            other.mode, other.finished, other.target = "line", False, self.target.copy()
+            other._seg_start, other._seg_delta = self._seg_start.copy(), self._seg_delta.copy()
+            other._legs, other.n_segments = [c.copy() for c in self._legs], self.n_segments
+            for name in ("current_position", "current_velocity", "current_acceleration", "target_position",
+                         "max_velocity", "max_acceleration", "max_jerk"):
+                setattr(other.inp_line, name, list(getattr(self.inp_line, name)))
+            other.velocity, other.acceleration = self.velocity.copy(), self.acceleration.copy()
+            return other
+        other.velocity, other.acceleration, other.finished = self.velocity.copy(), self.acceleration.copy(), False
+        other.set_target(self.target)
         return other
 
     def step(self) -> MotionSample:
@@ -366,34 +424,63 @@ class OnlineTrajectory:
             z = np.zeros(n)
             return MotionSample(self.position.copy(), z, z.copy(), z.copy(), True, 0.0, False)
         if self.mode == "line":
-            result = self.otg_line.update(self.inp_line, self.out_line)
-            o = self.out_line
+            pos, vel, acc, jerk, calc_us, new_calc = self._step_line()
         else:
-            result = self.otg.update(self.inp, self.out)
-            o = self.out
-        if result not in (Result.Working, Result.Finished):
-            raise PlanningError(f"Ruckig update failed: {result}")
-        if o.new_calculation:
-            self.calculation_us.append(float(o.calculation_duration))
-        if self.mode == "line":
-            d = self._seg_delta
-            s, sd, sdd, sddd = o.new_position[0], o.new_velocity[0], o.new_acceleration[0], o.new_jerk[0]
-            pos, vel, acc, jerk = self._seg_start + s * d, sd * d, sdd * d, sddd * d
-        else:
-            pos, vel, acc = np.array(o.new_position), np.array(o.new_velocity), np.array(o.new_acceleration)
-            jerk = np.array(o.new_jerk)
-        calc_us, new_calc = float(o.calculation_duration), bool(o.new_calculation)
-        o.pass_to_input(self.inp_line if self.mode == "line" else self.inp)
-        self.finished = result == Result.Finished
-        inp = self.inp_line if self.mode == "line" else self.inp
-        if self.finished and inp.control_interface == ControlInterface.Velocity:  # where the brake stopped
-            self.target = (self._seg_start + o.new_position[0] * self._seg_delta if self.mode == "line"
-                           else np.array(o.new_position))
-            inp.control_interface = ControlInterface.Position
+            pos, vel, acc, jerk, calc_us, new_calc = self._step_free()
+        if new_calc:
+            self.calculation_us.append(calc_us)
         if self.finished:
+            if self._braking:  # where the brake stopped
+                self.target, self._braking = pos.copy(), False
             pos, vel, acc = self.target.copy(), np.zeros(n), np.zeros(n)
         self.position, self.velocity, self.acceleration = pos, vel, acc
         return MotionSample(pos, vel, acc, jerk, self.finished, calc_us, new_calc)
+
+    def _step_line(self) -> tuple:
+        result = self.otg_line.update(self.inp_line, self.out_line)
+        if result not in (Result.Working, Result.Finished):
+            raise PlanningError(f"Ruckig update failed: {result}")
+        o, d = self.out_line, self._seg_delta
+        s, sd, sdd, sddd = o.new_position[0], o.new_velocity[0], o.new_acceleration[0], o.new_jerk[0]
+        pos, vel, acc, jerk = self._seg_start + s * d, sd * d, sdd * d, sddd * d
+        calc = (float(o.calculation_duration), bool(o.new_calculation))
+        o.pass_to_input(self.inp_line)
+        if result == Result.Finished:
+            n = self.limits.n_dof
+            if not self._braking:
+                pos = self._seg_start + d  # (exactly the corner: the next segment starts there)
+            vel, acc = np.zeros(n), np.zeros(n)
+            self.position = pos
+            self.finished = self._braking or not self._next_line()
+            self.inp_line.control_interface = ControlInterface.Position
+        return pos, vel, acc, jerk, *calc
+
+    def _step_free(self) -> tuple:
+        n, f = self.limits.n_dof, self._free
+        pos, vel, acc, jerk = self.position.copy(), np.zeros(n), np.zeros(n), np.zeros(n)
+        calc_us, new_calc = 0.0, False
+        if not self._free_done:
+            result = self.otg.update(self.inp, self.out)
+            if result not in (Result.Working, Result.Finished):
+                raise PlanningError(f"Ruckig update failed: {result}")
+            o = self.out
+            pos[f], vel[f], acc[f], jerk[f] = o.new_position, o.new_velocity, o.new_acceleration, o.new_jerk
+            calc_us, new_calc = float(o.calculation_duration), bool(o.new_calculation)
+            o.pass_to_input(self.inp)
+            self._free_done = result == Result.Finished
+            if self._free_done:
+                vel[f], acc[f] = 0.0, 0.0
+                if not self._braking:
+                    pos[f] = self.target[f]
+                self.inp.control_interface = ControlInterface.Position
+        if self.base is not None:
+            b = BASE_DOFS
+            pos[b], vel[b], acc[b], jerk[b], base_us, base_new = self.base.step()
+            calc_us, new_calc = calc_us + base_us, new_calc or base_new
+            if self.base.finished and not self._braking:
+                pos[b] = self.target[b]
+        self.finished = self._free_done and (self.base is None or self.base.finished)
+        return pos, vel, acc, jerk, calc_us, new_calc
 
     def run_to_end(self, max_steps: int = 100_000) -> list[MotionSample]:
         samples = []

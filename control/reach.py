@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from control.base_drive import drive_legs
 from control.checker import ClearanceChecker, bisection_order
 from control.config import ExecutorConfig
 from control.grasps import GraspPlan
@@ -147,7 +148,7 @@ class ReachPlanner:
         reaches ``max_queries`` before every sample was checked. Configurations in
         ``known_clear`` (and repeated ones: the corner two segments share) are not queried."""
         orders = []
-        for d0, d1 in segments:
+        for d0, d1 in (leg for a, b in segments for leg in drive_legs(a, b)):  # (the legs executed)
             n = max(2, int(np.ceil(np.max(np.abs(d1 - d0)) / resolution)) + 1)
             orders.append([(d0, d1, k / (n - 1)) for k in bisection_order(n)])
         samples = [s for rank in range(max((len(o) for o in orders), default=0))
@@ -344,7 +345,8 @@ class ReachPlanner:
         candidate paths (blending through the vias only shortens it). inf if unplannable."""
         total = 0.0
         try:
-            for k, (a, b) in enumerate(zip(path[:-1], path[1:])):
+            legs = [leg for a, b in zip(path[:-1], path[1:]) for leg in drive_legs(a, b)]  # (as executed)
+            for k, (a, b) in enumerate(legs):
                 v, acc = (start_velocity, start_acceleration) if k == 0 else (None, None)
                 total += ruckig_plan(self.limits, a, b, v, acc).duration_s
         except PlanningError:

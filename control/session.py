@@ -161,9 +161,13 @@ class PickSession:
         along it (None: the stop lies on that segment, ahead of the trail's last point); in a
         re-target every dof brakes if that short curve, previewed, stays clear (that stop), else
         the motion runs on to its target, as it was previewed when planned (that target)."""
-        if self.traj.mode == "line":
+        if self.traj.mode == "line" and self.traj.n_segments == 1:
             return None, True
-        preview = self.traj.copy_state()
+        preview = self.traj.copy_state()  # (the base's turn, drive, turn: the stop may lie on another leg than the trail's)
+        if self.traj.mode == "line":
+            preview.brake()
+            preview.run_to_end()
+            return preview.position.copy(), True
         preview.brake()
         checker = self.ex.checker_for(self.estimates)
         checker.set_target(None)  # (the brake's curve keeps clear of every cup, the one it headed for too)

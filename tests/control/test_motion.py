@@ -4,6 +4,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from ruckig import InputParameter
 
+from control.base_drive import drive_legs, lateral_speed_mps
 from control.kinematics import N_DOF
 from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, _fill_input, plan
 from control.paths import rrt_connect
@@ -153,13 +154,15 @@ def test_chained_segments_follow_straight_joint_lines(kin, u0, u1, u2):
     otg = OnlineTrajectory(L, pts[0])
     for a, b in zip(pts[:-1], pts[1:]):
         otg.set_target(b)
-        d = b - a
-        if d @ d < 1e-12:
-            continue
-        for s in otg.run_to_end():
-            x = s.position - a
-            t = x @ d / (d @ d)
-            assert np.abs(x - t * d).max() < 1e-4  # round-off ~1e-6; the bug this guards against gave 5e-2
+        # the legs the checker checks: the straight segment, or the base's turn, drive, turn
+        legs = [(p, q) for p, q in drive_legs(a, b) if (q - p) @ (q - p) >= 1e-12]
+        samples = otg.run_to_end()
+        for s in samples:
+            off = min(np.abs((s.position - p) - np.clip((s.position - p) @ (q - p) / ((q - p) @ (q - p)), 0, 1)
+                             * (q - p)).max() for p, q in legs) if legs else 0.0
+            assert off < 1e-4  # round-off ~1e-6; the bug this guards against gave 5e-2
+            assert lateral_speed_mps(s.position, s.velocity) < 1e-9  # a differential drive
+        np.testing.assert_allclose(samples[-1].position, b, atol=1e-12)
 
 
 def test_straighten_dof_moves_one_dof_monotonically_and_keeps_the_others():
