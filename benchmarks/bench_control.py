@@ -130,7 +130,8 @@ def bench_picks(cfg: BenchConfig) -> dict:
                                              "min_other_cup_clearance_m", "grasp_helper_engaged", "message",
                                              "phase_reached", "plan_time_us", "ik_time_ms", "t_lift_5cm_s",
                                              "via_configurations", "regrasps", "regrasp_plan_ms")}
-                row.update(seed=seed, cup=cup, wall_s=time.perf_counter() - t0)
+                row.update(seed=seed, cup=cup, wall_s=time.perf_counter() - t0,
+                           base_lateral_speed_max_mps=(r.get("safety") or {}).get("base_lateral_speed_max_mps"))
                 rows.append(row)
                 print(json.dumps(row), file=sys.stderr, flush=True)
     out = {"rows": rows}
@@ -146,6 +147,8 @@ def bench_picks(cfg: BenchConfig) -> dict:
     out["min_table_clearance_m"] = min((r["min_table_clearance_m"] for r in executed), default=None)
     out["min_other_cup_clearance_m"] = min((r["min_other_cup_clearance_m"] for r in executed), default=None)
     out["table_collisions"] = sum(r["min_table_clearance_m"] <= 0.0 for r in executed)
+    lateral = [r["base_lateral_speed_max_mps"] for r in executed if r.get("base_lateral_speed_max_mps") is not None]
+    out["base_lateral_speed_max_mps"] = max(lateral, default=None)  # (the PMB2 is a differential drive: 0)
     out["max_tracking_error_rad"] = max((r["max_tracking_error_rad"] for r in executed), default=None)
     done = [r["t_complete_s"] for r in rows if r["success"]]
     out["t_complete_s_median"] = float(np.median(done)) if done else None

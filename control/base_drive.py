@@ -23,6 +23,8 @@ from __future__ import annotations
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
+from control.kinematics import BASE_ANGULAR_LIMITS, BASE_LINEAR_LIMITS
+
 BASE_DOFS = slice(0, 3)  # x (m), y (m), yaw (rad)
 ALIGNED_RAD = 1e-10  # a translation this close to the heading is driven as it is (lateral speed <= 1e-10 x forward)
 ROUNDING_M = 1e-12  # a translation shorter than this is rounding residue (a join corner's), moved with the turn
@@ -74,6 +76,30 @@ def lateral_speed_mps(xyyaw, velocity) -> float:
     """The base's speed sideways in its own frame (0 for a differential drive)."""
     yaw, vx, vy = float(xyyaw[2]), float(velocity[0]), float(velocity[1])
     return abs(-np.sin(yaw) * vx + np.cos(yaw) * vy)
+
+
+def _rest_to_rest_s(distance: float, v_max: float, a_max: float) -> float:
+    """Rest-to-rest time along one line with velocity and acceleration limits (jerk ignored)."""
+    d = abs(float(distance))
+    if d * a_max < v_max * v_max:
+        return 2.0 * np.sqrt(d / a_max)
+    return d / v_max + v_max / a_max
+
+
+def drive_time_s(start_xyyaw, goal_xyyaw) -> float:
+    """How long the base takes from one pose to another at rest, by its turn, drive and turn
+    within the base dofs' limits (jerk ignored): what orders the base placements."""
+    s2 = np.sqrt(2.0)
+    vmax = np.array([BASE_LINEAR_LIMITS[0] / s2, BASE_LINEAR_LIMITS[0] / s2, BASE_ANGULAR_LIMITS[0]])
+    amax = np.array([BASE_LINEAR_LIMITS[1] / s2, BASE_LINEAR_LIMITS[1] / s2, BASE_ANGULAR_LIMITS[1]])
+    total = 0.0
+    for a, b in drive_legs(np.asarray(start_xyyaw, float)[:3], np.asarray(goal_xyyaw, float)[:3]):
+        w = b - a
+        dist = float(np.linalg.norm(w))
+        if dist > 0:
+            v, acc, _ = _line_limits(w / dist, vmax, amax, amax)
+            total += _rest_to_rest_s(dist, v, acc)
+    return total
 
 
 def _line_limits(direction: np.ndarray, vmax, amax, jmax) -> tuple[float, float, float]:

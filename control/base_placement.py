@@ -11,7 +11,8 @@ import dataclasses
 import numpy as np
 import pinocchio as pin
 
-from control.kinematics import BASE_ANGULAR_LIMITS, BASE_LINEAR_LIMITS, IKResult, TiagoKinematics
+from control.base_drive import drive_time_s
+from control.kinematics import IKResult, TiagoKinematics
 
 # Arm postures used as IK seeds / null-space posture targets for forward reaching
 # (found by random-restart IK over the cup region, chosen for joint-limit margin).
@@ -66,14 +67,6 @@ def _arm_margin(kin: TiagoKinematics, dofs: np.ndarray) -> tuple[float, float]:
     return float(m[4:].min()), float(m[3])
 
 
-def travel_time_s(distance: float, v_max: float, a_max: float) -> float:
-    """Rest-to-rest time of one dof with velocity and acceleration limits (jerk ignored)."""
-    d = abs(float(distance))
-    if d * a_max < v_max * v_max:
-        return 2.0 * np.sqrt(d / a_max)
-    return d / v_max + v_max / a_max
-
-
 def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
                     cfg: BasePlacementConfig = BasePlacementConfig()) -> list[np.ndarray]:
     """Base poses to try for a grasp at ``target_xy``, cheapest travel first.
@@ -81,7 +74,7 @@ def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
     The start pose itself comes first when it stands behind the table edge (no base motion:
     the arm alone reaches), then the grid behind the table edge (``standoffs_m`` back,
     ``lateral_offsets_m`` sideways from the target, facing it plus ``yaw_offsets_rad``), ordered
-    by the PMB2's rest-to-rest travel time (the dofs move synchronised: the slowest counts).
+    by the PMB2's rest-to-rest travel time (turn, drive, turn: :func:`control.base_drive.drive_time_s`).
     """
     start = np.asarray(start_xyyaw, float)
     x_max = cfg.table_front_x_m - cfg.base_radius_m - cfg.table_margin_m
@@ -96,10 +89,8 @@ def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
             for dyaw in cfg.yaw_offsets_rad:
                 yaw = float(np.arctan2(d[1], d[0])) + dyaw
                 dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
-                t = max(travel_time_s(xy[0] - start[0], BASE_LINEAR_LIMITS[0] / np.sqrt(2), BASE_LINEAR_LIMITS[1] / np.sqrt(2)),
-                        travel_time_s(xy[1] - start[1], BASE_LINEAR_LIMITS[0] / np.sqrt(2), BASE_LINEAR_LIMITS[1] / np.sqrt(2)),
-                        travel_time_s(dy, BASE_ANGULAR_LIMITS[0], BASE_ANGULAR_LIMITS[1]))
-                out.append((t + 0.05 * abs(dyaw), np.array([xy[0], xy[1], start[2] + dy])))
+                pose = np.array([xy[0], xy[1], start[2] + dy])
+                out.append((drive_time_s(start, pose) + 0.05 * abs(dyaw), pose))
     out.sort(key=lambda c: c[0])
     return [b for _, b in out]
 

@@ -207,6 +207,15 @@ class ReachPlanner:
         self.stats["direct_checks"] += 1
         if checker.segment_free(start, d_pre, m):
             return []
+        if not np.array_equal(start[:3], d_pre[:3]):
+            # a differential drive: the base to its placement first (turn, drive, turn), the arm as
+            # it is, then the arm's path at the placement (a path that moved the base on every
+            # via would turn, drive and turn on every one)
+            parked = np.concatenate([d_pre[:3], start[3:]])
+            if checker.segment_free(start, parked, m):
+                rest = self.via_path(checker, g, parked, d_pre, m)
+                if rest is not None:
+                    return [parked, *rest]
         def raised(d: np.ndarray, pose: pin.SE3, dz: float) -> np.ndarray | None:
             r = self.kin.ik(pin.SE3(pose.rotation, pose.translation + np.array([0.0, 0.0, dz])), d,
                             move_torso=False, max_iterations=60)

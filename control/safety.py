@@ -14,6 +14,9 @@ Per tick (:meth:`SafetyMonitor.tick`, after the physics step):
   and between the arm / hand and the base, torso and head (self-collision; TIAGo is loaded
   without PyBullet's self-collision, so those pairs are asked directly where their bounding boxes
   meet): a tick with any is one collision;
+* **the base** -- its measured pose (PyBullet's) against the last tick's: the speed sideways in
+  its own frame (a differential drive such as TIAGo's PMB2 has none; above ``max_base_lateral_mps``
+  a tick is a violation), the forward speed and the yaw rate (their maxima are reported);
 * **clearances** -- the smallest distance of the robot to the table and to the other cups
   (PyBullet ``getClosestPoints``, asked only for the robot links whose bounding boxes come within
   ``query_m`` of the obstacle; farther than that reads as ``query_m``).
@@ -30,7 +33,7 @@ import numpy as np
 import pybullet as p
 
 from control.kinematics import ARM_JOINT_NAMES, TiagoKinematics
-from control.motion import MotionLimits
+from control.motion import CONTROL_DT_S, MotionLimits
 
 SELF_ARM_LINKS = ("arm_4_link", "arm_5_link", "arm_6_link", "arm_7_link", "wrist_ft_link", "hand_palm_link")
 SELF_BODY_LINKS = ("base_link", "torso_fixed_column_link", "torso_fixed_link", "torso_lift_link", "head_1_link",
@@ -46,6 +49,7 @@ class SafetyConfig:
     max_torso_tracking_error_m: float = 0.02
     query_m: float = 0.05  # clearances farther than this read as this
     contact_m: float = 0.0  # a contact at this distance or closer is a collision
+    max_base_lateral_mps: float = 1e-9  # the base's measured sideways speed: 0 but for rounding (~1e-14 seen)
 
 
 class SafetyMonitor:
@@ -75,6 +79,8 @@ class SafetyMonitor:
         self.n_ticks = self.limit_violations = self.collisions = 0
         self.max_tracking_error = self.max_torso_tracking_error_m = self.max_velocity_ratio = 0.0
         self.min_table_clearance_m = self.min_other_cup_clearance_m = self.cfg.query_m
+        self.base_lateral_speed_max_mps = self.base_forward_speed_max_mps = self.base_yaw_rate_max_radps = 0.0
+        self._base_before = self._base_pose()
         self.violation_kinds: set[str] = set()
         self.touched: set[str] = set()
         self.events: list[str] = []
@@ -102,6 +108,8 @@ class SafetyMonitor:
 
     def _limit_kinds(self, sample) -> list[str]:
         kinds = self.limits.violations(sample.position, sample.velocity, sample.acceleration, sample.jerk)
+        if self._base_speeds() > self.cfg.max_base_lateral_mps:
+            kinds.append("base:lateral_speed")
         states = p.getJointStates(self.robot.body_id, self._joints, physicsClientId=self.client)
         q = np.array([s[0] for s in states])
         qd = np.array([s[1] for s in states])
@@ -118,6 +126,24 @@ class SafetyMonitor:
         if err[0] > self.cfg.max_torso_tracking_error_m:
             kinds.append("torso_lift_joint:tracking_error")
         return kinds
+
+    def _base_pose(self) -> np.ndarray:
+        """(x, y, yaw) of the robot's base as the simulator has it."""
+        xyz, quat = p.getBasePositionAndOrientation(self.robot.body_id, physicsClientId=self.client)
+        return np.array([xyz[0], xyz[1], p.getEulerFromQuaternion(quat)[2]])
+
+    def _base_speeds(self) -> float:
+        """This tick's measured base motion (the maxima kept); returns its speed sideways."""
+        now, before = self._base_pose(), self._base_before
+        self._base_before = now
+        dx, dy = now[:2] - before[:2]
+        c, s = np.cos(before[2]), np.sin(before[2])  # (the heading the tick began with)
+        lateral, forward = abs(-s * dx + c * dy) / CONTROL_DT_S, abs(c * dx + s * dy) / CONTROL_DT_S
+        yaw_rate = abs(np.arctan2(np.sin(now[2] - before[2]), np.cos(now[2] - before[2]))) / CONTROL_DT_S
+        self.base_lateral_speed_max_mps = max(self.base_lateral_speed_max_mps, float(lateral))
+        self.base_forward_speed_max_mps = max(self.base_forward_speed_max_mps, float(forward))
+        self.base_yaw_rate_max_radps = max(self.base_yaw_rate_max_radps, float(yaw_rate))
+        return float(lateral)
 
     def _contacts(self) -> set[str]:
         """What the robot touches that it must not (names), from this step's contacts."""
@@ -179,5 +205,8 @@ class SafetyMonitor:
                 "max_velocity_ratio": float(self.max_velocity_ratio),
                 "min_table_clearance_m": float(self.min_table_clearance_m),
                 "min_other_cup_clearance_m": float(self.min_other_cup_clearance_m),
+                "base_lateral_speed_max_mps": float(self.base_lateral_speed_max_mps),
+                "base_forward_speed_max_mps": float(self.base_forward_speed_max_mps),
+                "base_yaw_rate_max_radps": float(self.base_yaw_rate_max_radps),
                 "violation_kinds": sorted(self.violation_kinds), "touched": sorted(self.touched),
                 "events": list(self.events), "ticks": int(self.n_ticks)}

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from control.base_drive import drive_legs
 from control.executor import PickExecutor
 from control.perception import estimate_cups
 from control.session import PickSession
@@ -163,6 +164,10 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
     est = estimate_cups(scene.reset(1002))
     ex = PickExecutor(scene, config=ExecutorConfig(straighten=StraightenConfig(max_queries=0)))
     start = ex.current_dofs()
+    # the base parked where the plan drives it (the differential drive moves the base first and
+    # the arm's reach after: the chain straightened here is the arm's)
+    start[:3] = PickExecutor(scene, config=ExecutorConfig(straighten=StraightenConfig(max_queries=0))).plan_pick(
+        est[1], "wrap", start, 1, est).base_xyyaw
     found = ex.plan_pick(est[1], "wrap", start, 1, est)
     assert found.success and found.dofs_via
     ex.cfg.straighten.max_queries = budget = 300
@@ -175,7 +180,7 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
     path = [start, *vias, found.dofs_pregrasp]
     for v in vias:
         assert np.all(v[3:] >= ex.kin.lower[3:]) and np.all(v[3:] <= ex.kin.upper[3:])
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in (leg for p, q in zip(path[:-1], path[1:]) for leg in drive_legs(p, q)):  # (as executed)
         n = int(np.ceil(np.max(np.abs(b - a)) / 0.02)) + 1
         assert checker.segment_clearance(a, b, n) >= m - 0.002
     t_found, _ = ex.reach.via_blends(checker, start, None, None, found.reach_targets())
@@ -228,6 +233,9 @@ def test_the_way_back_keeps_the_palm_out_of_the_torso_column(scene):
     stop = np.array([-0.0355, -0.0776, 0.2155, 0.3226, 2.1201, -0.1050, 1.0000, 2.1889, 0.0995, -0.4278, 1.3650])
     near = np.array([-0.0135, -0.0611, 0.0602, 0.2663, 2.0396, -0.3754, -0.4722, 2.0826, -0.2945, -0.1304, 0.7634])
     far = np.array([-0.0130, -0.0590, 0.0566, 0.2647, 2.0233, -0.4292, -0.4791, 2.0798, -0.3025, -0.1006, 0.7473])
+    # (the study's trail came from a holonomic base; a differential drive's trail here moves the arm
+    # with the base parked, so the three share the middle point's base: the palm's way is the same)
+    stop[:3] = far[:3] = near[:3]
     scene.reset(1001)
     session = PickSession(PickExecutor(scene, library=ViaLibrary()), [])
     way = session._shortcut([stop, near, far], cup=None)
