@@ -73,7 +73,9 @@ def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
 
     The start pose itself comes first when it stands behind the table edge (no base motion:
     the arm alone reaches), then the grid behind the table edge (``standoffs_m`` back,
-    ``lateral_offsets_m`` sideways from the target, facing it plus ``yaw_offsets_rad``), ordered
+    ``lateral_offsets_m`` sideways from the target, and the places a differential drive reaches
+    without turning first: the start turned in place, its heading's line at those standoffs;
+    facing the target plus ``yaw_offsets_rad``), ordered
     by the PMB2's rest-to-rest travel time (turn, drive, turn: :func:`control.base_drive.drive_time_s`).
     """
     start = np.asarray(start_xyyaw, float)
@@ -82,17 +84,29 @@ def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
     out: list[tuple[float, np.ndarray]] = []
     if start[0] <= x_max + 1e-9:
         out.append((-1.0, start.copy()))
-    for lat in cfg.lateral_offsets_m:
-        for back in cfg.standoffs_m:
-            xy = np.array([x_max - back, target[1] + lat])
-            d = target - xy
-            for dyaw in cfg.yaw_offsets_rad:
-                yaw = float(np.arctan2(d[1], d[0])) + dyaw
-                dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
-                pose = np.array([xy[0], xy[1], start[2] + dy])
-                out.append((drive_time_s(start, pose) + 0.05 * abs(dyaw), pose))
+    spots = [np.array([x_max - back, target[1] + lat]) for lat in cfg.lateral_offsets_m for back in cfg.standoffs_m]
+    for xy in _drive_straight_spots(start, x_max, cfg):
+        if not any(np.allclose(xy, s, atol=1e-6) for s in spots):
+            spots.append(xy)
+    for xy in spots:
+        d = target - xy
+        for dyaw in cfg.yaw_offsets_rad:
+            yaw = float(np.arctan2(d[1], d[0])) + dyaw
+            dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
+            pose = np.array([xy[0], xy[1], start[2] + dy])
+            out.append((drive_time_s(start, pose) + 0.05 * abs(dyaw), pose))
     out.sort(key=lambda c: c[0])
     return [b for _, b in out]
+
+
+def _drive_straight_spots(start: np.ndarray, x_max: float, cfg: BasePlacementConfig) -> list[np.ndarray]:
+    """Where the PMB2 stands without a sideways detour (no turn before it drives): the start
+    itself (turning in place) and the points of its heading's line at the grid's standoffs."""
+    c, s = np.cos(start[2]), np.sin(start[2])
+    out = [start[:2].copy()] if start[0] <= x_max + 1e-9 else []
+    if abs(c) > 0.5:  # (a heading along the table edge meets the standoffs far off)
+        out += [start[:2] + (x_max - back - start[0]) / c * np.array([c, s]) for back in cfg.standoffs_m]
+    return out
 
 
 def place_base(kin: TiagoKinematics, poses: list[pin.SE3],

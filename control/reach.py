@@ -97,8 +97,8 @@ class ReachPlanner:
     def _straighten_reach(self, checker: ClearanceChecker, start, velocity, acceleration,
                           vias: list[np.ndarray], d_pre: np.ndarray) -> list[np.ndarray]:
         """Local optimisation of a reach path's vias (start and pre-grasp kept): each dof that
-        travels more than it has to (by ``StraightenConfig.min_excess``; most excess first), then the
-        base as a group, is moved ``fractions`` of the way toward its monotone
+        travels more than it has to (by ``StraightenConfig.min_excess``; most excess first; torso
+        and arm, the base stays parked), is moved ``fractions`` of the way toward its monotone
         start -> goal profile (:func:`control.paths.straighten_dofs`); a change is kept when the
         unchecked preview (:meth:`_preview_ticks`) gets shorter and every changed segment clears
         ``ClearanceConfig.reach_m`` (:meth:`_segments_free`); up to ``passes`` rounds
@@ -118,8 +118,8 @@ class ReachPlanner:
             a = np.asarray(path)
             excess = np.abs(np.diff(a, axis=0)).sum(axis=0) - np.abs(a[-1] - a[0])  # travel beyond |goal - start|
             groups = [[int(d)] for d in 3 + np.argsort(-excess[3:], kind="stable") if excess[d] > cfg.straighten.min_excess]
-            if np.any(np.abs(a[-1, :3] - a[0, :3]) > 1e-6):
-                groups.append([0, 1, 2])  # the base: its travel spread over the reach
+            # (the base is left where the path parks it: a differential drive whose travel were
+            # spread over the vias would turn, drive and turn at every one of them)
             moves = [(dofs, f) for dofs in groups for f in cfg.straighten.fractions]
             improved = False
             for dofs, f in moves:
