@@ -259,12 +259,25 @@ class ReachPlanner:
         best, best_s = self._library_path(start, d_pre, free)
         if best is not None and best_s <= self.path_duration_s([start, d_pre]) + self.cfg.reach.library_rrt_extra_s:
             self.stats["library_paths"] += 1
-            return best
+            return self._parked(start, best, d_pre, free)
         rrt = self._rrt_via(checker, start, d_pre, m)
         if best is not None and (rrt is None or self.path_duration_s([start, *rrt, d_pre]) >= best_s):
             self.stats["library_paths"] += 1
-            return best
-        return rrt
+            return self._parked(start, best, d_pre, free)
+        return None if rrt is None else self._parked(start, rrt, d_pre, free)
+
+    @staticmethod
+    def _parked(start: np.ndarray, vias: list[np.ndarray], d_pre: np.ndarray, free) -> list[np.ndarray]:
+        """``vias`` with the base where the pre-grasp has it (the base moves on the first segment
+        only), else where the start has it (on the last only), when every segment stays clear: a
+        differential drive turns, drives and turns for every via whose base moved sideways."""
+        if all(np.array_equal(v[:3], d_pre[:3]) for v in vias):
+            return vias
+        for base in (d_pre[:3], start[:3]):
+            cand = [np.concatenate([base, v[3:]]) for v in vias]
+            if all(free(a, b) for a, b in zip([start, *cand], [*cand, d_pre])):
+                return cand
+        return vias
 
     def _library_path(self, start: np.ndarray, d_pre: np.ndarray, free) -> tuple[list[np.ndarray] | None, float]:
         """The vias and duration of the fastest path a remembered chain gives here
@@ -303,6 +316,8 @@ class ReachPlanner:
         same_base = np.allclose(start[:3], d_pre[:3], atol=1e-6)
         lo[:3] = np.minimum(start[:3], d_pre[:3]) - (0.0 if same_base else 0.05)
         hi[:3] = np.maximum(start[:3], d_pre[:3]) + (0.0 if same_base else 0.05)
+        if np.array_equal(start[:2], d_pre[:2]):  # the base only turns: no via moves it sideways (a PMB2)
+            lo[:2] = hi[:2] = start[:2]
         if abs(start[3] - d_pre[3]) < 1e-6:  # torso kept: the slow torso stays out of the search too
             lo[3] = hi[3] = start[3]
 
