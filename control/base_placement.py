@@ -84,13 +84,14 @@ def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
     out: list[tuple[float, np.ndarray]] = []
     if start[0] <= x_max + 1e-9:
         out.append((-1.0, start.copy()))
-    spots = [np.array([x_max - back, target[1] + lat]) for lat in cfg.lateral_offsets_m for back in cfg.standoffs_m]
+    spots = [(np.array([x_max - back, target[1] + lat]), cfg.yaw_offsets_rad)
+             for lat in cfg.lateral_offsets_m for back in cfg.standoffs_m]
     for xy in _drive_straight_spots(start, x_max, cfg):
-        if not any(np.allclose(xy, s, atol=1e-6) for s in spots):
-            spots.append(xy)
-    for xy in spots:
+        if not any(np.allclose(xy, s, atol=1e-6) for s, _ in spots):
+            spots.append((xy, (0.0,)))  # (facing the target only: each candidate costs a search)
+    for xy, yaw_offsets in spots:
         d = target - xy
-        for dyaw in cfg.yaw_offsets_rad:
+        for dyaw in yaw_offsets:
             yaw = float(np.arctan2(d[1], d[0])) + dyaw
             dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
             pose = np.array([xy[0], xy[1], start[2] + dy])
