@@ -11,7 +11,8 @@ import dataclasses
 import numpy as np
 import pinocchio as pin
 
-from control.kinematics import BASE_ANGULAR_LIMITS, BASE_LINEAR_LIMITS, IKResult, TiagoKinematics
+from control.base_drive import drive_time_s
+from control.kinematics import IKResult, TiagoKinematics
 
 # Arm postures used as IK seeds / null-space posture targets for forward reaching
 # (found by random-restart IK over the cup region, chosen for joint-limit margin).
@@ -72,22 +73,16 @@ def _arm_margin(kin: TiagoKinematics, dofs: np.ndarray) -> tuple[float, float]:
     return float(m[4:].min()), float(m[3])
 
 
-def travel_time_s(distance: float, v_max: float, a_max: float) -> float:
-    """Rest-to-rest time of one dof with velocity and acceleration limits (jerk ignored)."""
-    d = abs(float(distance))
-    if d * a_max < v_max * v_max:
-        return 2.0 * np.sqrt(d / a_max)
-    return d / v_max + v_max / a_max
-
-
 def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
                     cfg: BasePlacementConfig = BasePlacementConfig()) -> list[np.ndarray]:
     """Base poses to try for a grasp at ``target_xy``, cheapest travel first.
 
     The start pose itself comes first when it stands behind the table edge (no base motion:
     the arm alone reaches), then the grid behind the table edge (``standoffs_m`` back,
-    ``lateral_offsets_m`` sideways from the target, facing it plus ``yaw_offsets_rad``), ordered
-    by the PMB2's rest-to-rest travel time (the dofs move synchronised: the slowest counts).
+    ``lateral_offsets_m`` sideways from the target, and the places a differential drive reaches
+    without turning first: the start turned in place, its heading's line at those standoffs;
+    facing the target plus ``yaw_offsets_rad``), ordered
+    by the PMB2's rest-to-rest travel time (turn, drive, turn: :func:`control.base_drive.drive_time_s`).
     """
     start = np.asarray(start_xyyaw, float)
     x_max = cfg.table_front_x_m - cfg.base_radius_m - cfg.table_margin_m
@@ -95,17 +90,18 @@ def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
     out: list[tuple[float, np.ndarray]] = []
     if start[0] <= x_max + 1e-9:
         out.append((-1.0, start.copy()))
-    for lat in cfg.lateral_offsets_m:
-        for back in cfg.standoffs_m:
-            xy = np.array([x_max - back, target[1] + lat])
-            d = target - xy
-            for dyaw in cfg.yaw_offsets_rad:
-                yaw = float(np.arctan2(d[1], d[0])) + dyaw
-                dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
-                t = max(travel_time_s(xy[0] - start[0], BASE_LINEAR_LIMITS[0] / np.sqrt(2), BASE_LINEAR_LIMITS[1] / np.sqrt(2)),
-                        travel_time_s(xy[1] - start[1], BASE_LINEAR_LIMITS[0] / np.sqrt(2), BASE_LINEAR_LIMITS[1] / np.sqrt(2)),
-                        travel_time_s(dy, BASE_ANGULAR_LIMITS[0], BASE_ANGULAR_LIMITS[1]))
-                out.append((t + 0.05 * abs(dyaw), np.array([xy[0], xy[1], start[2] + dy])))
+    spots = [(np.array([x_max - back, target[1] + lat]), cfg.yaw_offsets_rad)
+             for lat in cfg.lateral_offsets_m for back in cfg.standoffs_m]
+    for xy in _drive_straight_spots(start, x_max, cfg):
+        if not any(np.allclose(xy, s, atol=1e-6) for s, _ in spots):
+            spots.append((xy, (0.0,)))  # (facing the target only: each candidate costs a search)
+    for xy, yaw_offsets in spots:
+        d = target - xy
+        for dyaw in yaw_offsets:
+            yaw = float(np.arctan2(d[1], d[0])) + dyaw
+            dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
+            pose = np.array([xy[0], xy[1], start[2] + dy])
+            out.append((drive_time_s(start, pose) + 0.05 * abs(dyaw), pose))
     out.sort(key=lambda c: c[0])
     return [b for _, b in out]
 
@@ -120,6 +116,16 @@ def _grasp_solve(kin: TiagoKinematics, pose: pin.SE3, seed: np.ndarray, move_tor
         return r
     more = kin.ik(pose, r.dofs, move_torso=move_torso, max_iterations=cfg.ik_iterations - probe, posture_dofs=seed)
     return dataclasses.replace(more, iterations=r.iterations + more.iterations)
+
+
+def _drive_straight_spots(start: np.ndarray, x_max: float, cfg: BasePlacementConfig) -> list[np.ndarray]:
+    """Where the PMB2 stands without a sideways detour (no turn before it drives): the start
+    itself (turning in place) and the points of its heading's line at the grid's standoffs."""
+    c, s = np.cos(start[2]), np.sin(start[2])
+    out = [start[:2].copy()] if start[0] <= x_max + 1e-9 else []
+    if abs(c) > 0.5:  # (a heading along the table edge meets the standoffs far off)
+        out += [start[:2] + (x_max - back - start[0]) / c * np.array([c, s]) for back in cfg.standoffs_m]
+    return out
 
 
 def place_base(kin: TiagoKinematics, poses: list[pin.SE3],

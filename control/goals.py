@@ -17,11 +17,12 @@ import time
 
 import numpy as np
 
-from control.motion import CONTROL_DT_S, OnlineTrajectory, min_duration_s
+from control.motion import CONTROL_DT_S, OnlineTrajectory
 from control.perception import CupEstimate
 from control.pick_plan import PickPlan
 from control.plan_ahead import PlanAhead
 from control.plan_clock import AheadSchedule
+from control.ruckig_plans import min_duration_s
 
 
 def _state_key(checker, pos, v0, a0) -> tuple:

@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from control.base_drive import drive_legs
 from control.checker import ClearanceChecker, bisection_order
+from control.kinematics import N_DOF
 from control.motion import MotionLimits
 from control.paths import greedy_shortcut, straighten_dof
 
@@ -67,13 +69,24 @@ class SegmentAnswers:
         """One segment, checked in full (or answered from before)."""
         return self.all_free([(a, b)])
 
+    def _legs(self, segments):
+        """The straight segments executed: a segment whose base would move sideways is its turn,
+        drive and turn (:func:`control.base_drive.drive_legs`, as ``ClearanceChecker.segment_free``
+        checks it), unless its answer is known as a whole (e.g. the direct segment, blocked)."""
+        for a, b in segments:
+            a, b = np.asarray(a, float), np.asarray(b, float)
+            if len(a) != N_DOF or self.key(a, b) in self.known:
+                yield a, b
+            else:
+                yield from drive_legs(a, b)
+
     def all_free(self, segments) -> bool:
         """True if every segment clears; the unknown ones' samples taken together coarse to fine
         (both ends of each, then each one's midpoint, ...), so a blocked one is usually found
         after a few queries; the segment found blocked is remembered so, and all of them clear
         when every sample was."""
         todo, seen = [], set()
-        for a, b in segments:
+        for a, b in self._legs(segments):
             k = self.key(a, b)
             if k in seen:
                 continue

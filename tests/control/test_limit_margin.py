@@ -9,7 +9,8 @@ import pytest
 from control.config import ExecutorConfig
 from control.executor import PickExecutor
 from control.kinematics import ARM_JOINT_NAMES, DOF_NAMES
-from control.motion import MOTOR_DOFS, MotionLimits, MotionSample, plan
+from control.motion import MOTOR_DOFS, MotionLimits, MotionSample
+from control.ruckig_plans import plan
 from control.safety import SafetyMonitor
 from sim.scene import SceneConfig, TableScene
 
