@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from control.base_drive import drive_time_s
-from control.kinematics import IKResult, TiagoKinematics
+from control.kinematics import BASE_ANGULAR_LIMITS, BASE_LINEAR_LIMITS, IKResult, TiagoKinematics
 
 # Arm postures used as IK seeds / null-space posture targets for forward reaching
 # (found by random-restart IK over the cup region, chosen for joint-limit margin).
@@ -52,6 +52,10 @@ class BasePlacementConfig:
     # solves converging after the 12th were below 0.13 there (issue-33-profile.md)
     ik_probe_iterations: int = 12
     ik_near_miss_residual: float = 0.15
+    # for the grasp the search chose, this many places the PMB2 drives to faster are tried
+    # (drive_candidates), each at least this much faster than the placement chosen
+    drive_alternatives: int = 4
+    drive_min_gain_s: float = 0.25
 
 
 @dataclasses.dataclass
@@ -73,16 +77,39 @@ def _arm_margin(kin: TiagoKinematics, dofs: np.ndarray) -> tuple[float, float]:
     return float(m[4:].min()), float(m[3])
 
 
+def travel_time_s(distance: float, v_max: float, a_max: float) -> float:
+    """Rest-to-rest time of one dof with velocity and acceleration limits (jerk ignored)."""
+    d = abs(float(distance))
+    if d * a_max < v_max * v_max:
+        return 2.0 * np.sqrt(d / a_max)
+    return d / v_max + v_max / a_max
+
+
+def _grid(target: np.ndarray, x_max: float, cfg: BasePlacementConfig) -> list[tuple[np.ndarray, float]]:
+    """The grid behind the table edge: (x, y), yaw offset; ``standoffs_m`` back,
+    ``lateral_offsets_m`` sideways from the target, facing it plus ``yaw_offsets_rad``."""
+    return [(np.array([x_max - back, target[1] + lat]), dyaw)
+            for lat in cfg.lateral_offsets_m for back in cfg.standoffs_m for dyaw in cfg.yaw_offsets_rad]
+
+
+def _facing(target: np.ndarray, xy: np.ndarray, dyaw: float, start: np.ndarray) -> np.ndarray:
+    """The base pose at ``xy`` facing ``target`` plus ``dyaw``, its yaw on the start yaw's branch."""
+    d = target - xy
+    yaw = float(np.arctan2(d[1], d[0])) + dyaw
+    dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
+    return np.array([xy[0], xy[1], start[2] + dy])
+
+
 def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
                     cfg: BasePlacementConfig = BasePlacementConfig()) -> list[np.ndarray]:
     """Base poses to try for a grasp at ``target_xy``, cheapest travel first.
 
     The start pose itself comes first when it stands behind the table edge (no base motion:
-    the arm alone reaches), then the grid behind the table edge (``standoffs_m`` back,
-    ``lateral_offsets_m`` sideways from the target, and the places a differential drive reaches
-    without turning first: the start turned in place, its heading's line at those standoffs;
-    facing the target plus ``yaw_offsets_rad``), ordered
-    by the PMB2's rest-to-rest travel time (turn, drive, turn: :func:`control.base_drive.drive_time_s`).
+    the arm alone reaches), then the grid behind the table edge (:func:`_grid`), ordered by the
+    base's rest-to-rest travel time were it holonomic (the dofs synchronised: the slowest counts).
+    The order is what decides which grasp the search meets first, so it is kept as it was for
+    the holonomic base; the PMB2 drives to the placement chosen (turn, drive, turn), and
+    :func:`drive_candidates` offers the places nearer by that drive for the grasp chosen.
     """
     start = np.asarray(start_xyyaw, float)
     x_max = cfg.table_front_x_m - cfg.base_radius_m - cfg.table_margin_m
@@ -90,20 +117,37 @@ def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
     out: list[tuple[float, np.ndarray]] = []
     if start[0] <= x_max + 1e-9:
         out.append((-1.0, start.copy()))
-    spots = [(np.array([x_max - back, target[1] + lat]), cfg.yaw_offsets_rad)
-             for lat in cfg.lateral_offsets_m for back in cfg.standoffs_m]
-    for xy in _drive_straight_spots(start, x_max, cfg):
-        if not any(np.allclose(xy, s, atol=1e-6) for s, _ in spots):
-            spots.append((xy, (0.0,)))  # (facing the target only: each candidate costs a search)
-    for xy, yaw_offsets in spots:
-        d = target - xy
-        for dyaw in yaw_offsets:
-            yaw = float(np.arctan2(d[1], d[0])) + dyaw
-            dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
-            pose = np.array([xy[0], xy[1], start[2] + dy])
-            out.append((drive_time_s(start, pose) + 0.05 * abs(dyaw), pose))
+    v, a = BASE_LINEAR_LIMITS[0] / np.sqrt(2), BASE_LINEAR_LIMITS[1] / np.sqrt(2)
+    for xy, dyaw in _grid(target, x_max, cfg):
+        pose = _facing(target, xy, dyaw, start)
+        t = max(travel_time_s(xy[0] - start[0], v, a), travel_time_s(xy[1] - start[1], v, a),
+                travel_time_s(pose[2] - start[2], BASE_ANGULAR_LIMITS[0], BASE_ANGULAR_LIMITS[1]))
+        out.append((t + 0.05 * abs(dyaw), pose))
     out.sort(key=lambda c: c[0])
     return [b for _, b in out]
+
+
+def drive_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray, than_xyyaw: np.ndarray,
+                     cfg: BasePlacementConfig = BasePlacementConfig()) -> list[np.ndarray]:
+    """Base poses the PMB2 drives to faster than to ``than_xyyaw`` (turn, drive, turn:
+    :func:`control.base_drive.drive_time_s`), fastest first, at most ``cfg.drive_alternatives``:
+    the start turned in place to face the target, the points of the start heading's line at the
+    grid's standoffs facing it (no turn before the drive), and the grid facing the target.
+    A function of the target, the start and ``than_xyyaw`` only."""
+    start = np.asarray(start_xyyaw, float)
+    x_max = cfg.table_front_x_m - cfg.base_radius_m - cfg.table_margin_m
+    target = np.asarray(target_xy, float)[:2]
+    limit = drive_time_s(start, than_xyyaw) - cfg.drive_min_gain_s
+    spots = _drive_straight_spots(start, x_max, cfg) + [xy for xy, dyaw in _grid(target, x_max, cfg) if dyaw == 0.0]
+    out: list[tuple[float, np.ndarray]] = []
+    for xy in spots:
+        pose = _facing(target, xy, 0.0, start)
+        t = drive_time_s(start, pose)
+        if t < limit and not any(np.allclose(pose, b, atol=1e-9) for _, b in out) \
+                and not np.allclose(pose, than_xyyaw, atol=1e-9):
+            out.append((t, pose))
+    out.sort(key=lambda c: c[0])
+    return [b for _, b in out[:cfg.drive_alternatives]]
 
 
 def _grasp_solve(kin: TiagoKinematics, pose: pin.SE3, seed: np.ndarray, move_torso: bool,

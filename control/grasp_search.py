@@ -22,6 +22,7 @@ from control.base_placement import (
     READY_POSTURES,
     BasePlacementConfig,
     base_candidates,
+    drive_candidates,
     place_base,
 )
 from control.checker import HAND_POSE_TOLERANCE_M, ClearanceChecker
@@ -102,6 +103,8 @@ class GraspSearch:
             return PickPlan(False, str(exc), cup_index, affordance)
         search = _Search(self, checker, est, affordance, cup_index, start, work_limit_s, t_plan0)
         plan = search.run(self._stages(est, affordance, cands, start, wide))
+        if plan.success and not np.array_equal(plan.base_xyyaw, start[:3]):
+            plan = search.nearer_drive(plan)
         plan.search = "wide" if wide else "above" if descend else "standard"
         if plan.success:
             self.seed_cache = [plan.dofs_grasp[3:].copy()]
@@ -285,8 +288,9 @@ class _Search:
         message = f"{message}{' (' + text + ')' if limit else ': ' + text} [attempts: {tried or 'none'}{detail}]"
         return PickPlan(False, message, self.cup, self.affordance, cause="planning_limit" if limit else cause)
 
-    def try_grasp(self, g: GraspPlan, base: np.ndarray, keep_torso: bool, single_base: bool) -> PickPlan | None:
-        """The plan of ``g`` from ``base`` if it is the search's answer; None to go on."""
+    def placed(self, g: GraspPlan, base: np.ndarray, keep_torso: bool, single_base: bool) -> tuple | None:
+        """(``place_base``'s answer, the grasp, pre-grasp and lift configurations) of ``g`` from
+        ``base``; None (the cause counted) where the arm does not reach it so."""
         o, start = self.o, self.start
         seeds = [*o.seed_cache, *(INVERTED_HAND_READY_POSTURES if g.hook == "inverted" else READY_POSTURES)]
         rp = place_base(o.kin, [g.grasp_pose, g.pregrasp_pose, g.lift_pose], o.base_cfg,
@@ -304,6 +308,39 @@ class _Search:
         d_grasp, d_pre, d_lift = (d.copy() for d in rp.dofs)
         for d in (d_grasp, d_pre, d_lift):  # keep the yaw targets on the branch of the current yaw
             d[2] = start[2] + np.arctan2(np.sin(d[2] - start[2]), np.cos(d[2] - start[2]))
+        return rp, (d_grasp, d_pre, d_lift)
+
+    def nearer_drive(self, plan: PickPlan) -> PickPlan:
+        """``plan``'s grasp from a place the PMB2 drives to faster than to its placement
+        (:func:`control.base_placement.drive_candidates`, fastest first), torso as the plan has it:
+        the first whose reach (by the via library, no RRT) is ``BasePlacementConfig.drive_min_gain_s``
+        faster; else ``plan``. The grasp stays the one the search's order chose (which grasp it
+        meets first decides whether a hook holds); only where the base stands for it changes."""
+        o, start, g = self.o, self.start, plan.grasp
+        keep_torso = bool(plan.dofs_grasp[3] == start[3])
+        reach_s = o.reach.path_duration_s([start, *plan.dofs_via, plan.dofs_pregrasp])
+        for base in drive_candidates(self.est.position_m[:2], start[:3], plan.base_xyyaw, o.base_cfg):
+            if self.out_of_limits():
+                break
+            if self.pruned(g, base):
+                continue
+            found = self.placed(g, base, keep_torso, single_base=False)
+            if found is None:
+                continue
+            rp, (d_grasp, d_pre, d_lift) = found
+            via = o.reach.via_path(self.checker, g, start, d_pre, o.cfg.clearance.reach_m, rrt=False)
+            if via is None or o.reach.path_duration_s([start, *via, d_pre]) > reach_s - o.base_cfg.drive_min_gain_s:
+                continue
+            return PickPlan(True, "planned", self.cup, self.affordance, g, rp.base_xyyaw, d_pre, d_grasp, d_lift,
+                            [r.iterations for r in rp.ik], dofs_via=via)
+        return plan
+
+    def try_grasp(self, g: GraspPlan, base: np.ndarray, keep_torso: bool, single_base: bool) -> PickPlan | None:
+        """The plan of ``g`` from ``base`` if it is the search's answer; None to go on."""
+        found = self.placed(g, base, keep_torso, single_base)
+        if found is None:
+            return None
+        rp, (d_grasp, d_pre, d_lift) = found
         plan = self.with_path(g, rp, (d_grasp, d_pre, d_lift), rrt=False)
         if plan is None and self.slow is None:
             # RRT-Connect only once no candidate has a remembered chain (with_new_path): its

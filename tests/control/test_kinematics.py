@@ -155,7 +155,7 @@ def test_place_base_tests_the_first_solution_before_solving_the_others(kin):
     g = pin.SE3(R, np.array([0.62, -0.05, 0.9]))
     poses = [g, pin.SE3(R, g.translation - [0.06, 0, 0]), pin.SE3(R, g.translation + [0, 0, 0.05])]
     cfg = BasePlacementConfig()
-    bases = base_candidates(g.translation[:2], np.zeros(3), cfg)[:24]  # (the drive-straight places first, then the grid)
+    bases = base_candidates(g.translation[:2], np.zeros(3), cfg)[:12]
     # a stand-in for "this configuration clears the obstacles": a joint above a threshold (arm_6
     # > -1 and arm_7 > 1 reject the first candidates and pass a later one; arm_7 > 3 rejects all)
     for joint, threshold, succeeds in ((9, -1.0, True), (10, 1.0, True), (10, 3.0, False)):
