@@ -103,8 +103,6 @@ class GraspSearch:
             return PickPlan(False, str(exc), cup_index, affordance)
         search = _Search(self, checker, est, affordance, cup_index, start, work_limit_s, t_plan0)
         plan = search.run(self._stages(est, affordance, cands, start, wide))
-        if plan.success and not np.array_equal(plan.base_xyyaw, start[:3]):
-            plan = search.nearer_drive(plan)
         plan.search = "wide" if wide else "above" if descend else "standard"
         if plan.success:
             self.seed_cache = [plan.dofs_grasp[3:].copy()]
@@ -360,7 +358,9 @@ class _Search:
             return None
         plan = PickPlan(True, "planned", self.cup, self.affordance, g, rp.base_xyyaw, d_pre, d_grasp, d_lift,
                         [r.iterations for r in rp.ik], dofs_via=via)
-        reach_s = o.reach.path_duration_s([start, *via, d_pre])
+        if not np.array_equal(plan.base_xyyaw, start[:3]):
+            plan = self.nearer_drive(plan)
+        reach_s = o.reach.path_duration_s([start, *plan.dofs_via, plan.dofs_pregrasp])
         if self.slow is not None and self.slow[0] < reach_s:
             reach_s, plan = self.slow
         if self.affordance == "wrap" and self.n_slow < o.cfg.search.slow_reach_more_candidates \
