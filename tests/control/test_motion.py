@@ -326,3 +326,33 @@ def test_violations_names_each_broken_limit_and_follows_changed_limits(kin):
         seen += bool(got)
     assert 0 < seen < 4000
     assert L.violations(_inside(L, np.full(N_DOF, 0.5)), np.zeros(N_DOF), np.zeros(N_DOF), np.zeros(N_DOF)) == []
+
+
+def test_the_base_never_moves_sideways_through_retargets_and_brakes(kin):
+    """A differential drive (TIAGo's PMB2): at every tick of random motions -- targets set at rest,
+    re-targets while moving, brakes, their ends -- the base's lateral speed in its own frame is 0
+    (<= 1e-9 m/s, rounding aside), both as commanded and as the positions move tick to tick, and
+    its forward speed and yaw rate stay within the PMB2's 1.0 m/s and 1.05 rad/s."""
+    L = _limits(kin)
+    rng = np.random.default_rng(33)
+    worst, moved = 0.0, 0.0
+    for _ in range(12):
+        traj = OnlineTrajectory(L, _inside(L, rng.uniform(0.3, 0.7, N_DOF)))
+        for _ in range(5):
+            if rng.random() < 0.25 and not traj.finished:
+                traj.brake()
+            else:
+                traj.set_target(_inside(L, rng.uniform(0.2, 0.8, N_DOF)))
+            before = traj.position.copy()
+            for _ in range(int(rng.integers(30, 400))):
+                s = traj.step()
+                dx, dy = s.position[:2] - before[:2]
+                c, sn = np.cos(before[2]), np.sin(before[2])
+                worst = max(worst, lateral_speed_mps(s.position, s.velocity), abs(-sn * dx + c * dy) / CONTROL_DT_S)
+                moved = max(moved, abs(c * dx + sn * dy) / CONTROL_DT_S)
+                assert np.hypot(*s.velocity[:2]) <= 1.0 + 1e-9 and abs(s.velocity[2]) <= 1.05 + 1e-9
+                before = s.position.copy()
+                if s.finished:
+                    break
+    assert worst <= 1e-9, worst
+    assert moved > 0.1  # (the base did drive)
