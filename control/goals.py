@@ -393,8 +393,8 @@ class GoalPlanner:
         faster reach of the two, both previewed as executed from this motion state (the arm,
         out of its tucked pose already, often has a much shorter path of its own)."""
         t_join = self.reach_ticks_from_here(joined)
-        if early is not None and joined.affordance == affordance:
-            fresh, experience = early
+        if early is not None and joined.affordance == affordance and _same_grasp(early[0], joined):
+            fresh, experience = early  # (the joined grasp's own search from here would find it so)
             self.ex.restore_experience(experience)
         else:
             # the joined plan's own grasp from here (new bases and arm postures for that one grasp
@@ -411,3 +411,11 @@ class GoalPlanner:
             self.replanned_retargets += 1
             return fresh
         return joined
+
+
+def _same_grasp(plan: PickPlan, other: PickPlan) -> bool:
+    """``plan`` succeeded with ``other``'s very grasp pose: a search over every grasp candidate from
+    here that met it first gives what the search for that one grasp gives (the same bases and IK
+    seeds before it); a plan of another grasp is not what a session without the worker makes."""
+    return bool(plan.success and plan.grasp is not None and other.grasp is not None
+                and np.allclose(plan.grasp.grasp_pose.homogeneous, other.grasp.grasp_pose.homogeneous, atol=1e-9))

@@ -91,7 +91,7 @@ class MotionLimits:
         return cached[1]
 
 
-def _fill_input(inp: InputParameter, limits: MotionLimits, pos, vel, acc, target) -> None:
+def fill_input(inp: InputParameter, limits: MotionLimits, pos, vel, acc, target) -> None:
     n = limits.n_dof
     inp.current_position = [float(v) for v in pos]
     inp.current_velocity = [float(v) for v in vel]
@@ -114,7 +114,7 @@ class PlanningError(RuntimeError):
     """Ruckig refused the input (e.g. a target outside the position limits)."""
 
 
-def _check_target(limits: MotionLimits, target) -> np.ndarray:
+def check_target(limits: MotionLimits, target) -> np.ndarray:
     target = np.asarray(target, dtype=float)
     if target.shape != (limits.n_dof,):
         raise ValueError(f"target must have shape ({limits.n_dof},), got {target.shape}")
@@ -152,7 +152,7 @@ def position_ranges(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     return np.minimum(x.min(axis=(0, 2)), P0.min(axis=1)), np.maximum(x.max(axis=(0, 2)), P0.max(axis=1))
 
 
-def _position_limit_violations(limits: MotionLimits, traj: Trajectory, tol: float = 1e-9,
+def position_limit_violations(limits: MotionLimits, traj: Trajectory, tol: float = 1e-9,
                                sample: bool = True) -> list[int]:
     """Dofs that leave their position limits anywhere on the trajectory (Ruckig's position
     extrema, and with ``sample`` samples every 2 ms: the extrema of unsynchronised re-plans
@@ -214,7 +214,7 @@ class OnlineTrajectory:
         self.inp = InputParameter(m)
         self.out = OutputParameter(m)
         start = np.asarray(start_position, dtype=float)
-        _fill_input(self.inp, self._free_limits, start[self._free], np.zeros(m), np.zeros(m), start[self._free])
+        fill_input(self.inp, self._free_limits, start[self._free], np.zeros(m), np.zeros(m), start[self._free])
         self.base = BaseRoute(limits.max_velocity[BASE_DOFS], limits.max_acceleration[BASE_DOFS],
                               limits.max_jerk[BASE_DOFS], dt_s) if self.has_base else None
         self.otg_line = Ruckig(1, dt_s)
@@ -237,7 +237,7 @@ class OnlineTrajectory:
     def set_target(self, target_position) -> None:
         """Change the goal; the next :meth:`step` re-plans from the current state."""
         self._record(("set_target", np.array(target_position, float)))
-        self.target = _check_target(self.limits, target_position).copy()
+        self.target = check_target(self.limits, target_position).copy()
         self._braking = False
         if self.finished:
             self.mode = "line"
@@ -289,12 +289,12 @@ class OnlineTrajectory:
         self.inp.per_dof_synchronization = [Synchronization.Time] * m
         check = Trajectory(m)
         if self.otg.calculate(self.inp, check) in (Result.Working, Result.Finished):
-            bad = _position_limit_violations(fl, check)
+            bad = position_limit_violations(fl, check)
             if bad:
                 self.inp.per_dof_synchronization = [Synchronization.No if i in bad else Synchronization.Time
                                                     for i in range(m)]
                 if self.otg.calculate(self.inp, check) in (Result.Working, Result.Finished) and \
-                        _position_limit_violations(fl, check):
+                        position_limit_violations(fl, check):
                     names = [DOF_NAMES[f][i] if self.has_base else str(i) for i in bad]
                     raise PlanningError(f"re-target: the current motion cannot be stopped within the "
                                         f"position limits of {names}")

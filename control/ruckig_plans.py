@@ -15,7 +15,7 @@ import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from control.kinematics import DOF_NAMES
-from control.motion import MotionLimits, PlanningError, _check_target, _fill_input, _position_limit_violations
+from control.motion import MotionLimits, PlanningError, check_target, fill_input, position_limit_violations
 
 
 @dataclasses.dataclass
@@ -43,12 +43,12 @@ def plan(limits: MotionLimits, start_position, target_position, start_velocity=N
     all raises :class:`PlanningError`.
     """
     n = limits.n_dof
-    target = _check_target(limits, target_position)
+    target = check_target(limits, target_position)
     vel = np.zeros(n) if start_velocity is None else start_velocity
     acc = np.zeros(n) if start_acceleration is None else start_acceleration
     otg = Ruckig(n)
     inp = InputParameter(n)
-    _fill_input(inp, limits, start_position, vel, acc, target)
+    fill_input(inp, limits, start_position, vel, acc, target)
     traj = Trajectory(n)
     t0 = time.perf_counter()
     result = otg.calculate(inp, traj)
@@ -57,12 +57,12 @@ def plan(limits: MotionLimits, start_position, target_position, start_velocity=N
         # (from rest, the time-synchronised profiles were never seen to leave the extrema:
         # sampling them cost ~4 ms per plan, most of the ranking of candidate paths)
         moving = bool(np.any(np.abs(vel) > 0) or np.any(np.abs(acc) > 0))
-        bad = _position_limit_violations(limits, traj, sample=moving)
+        bad = position_limit_violations(limits, traj, sample=moving)
         if bad:
             inp.per_dof_synchronization = [Synchronization.No if i in bad else Synchronization.Time for i in range(n)]
             result = otg.calculate(inp, traj)
-            if result in (Result.Working, Result.Finished) and _position_limit_violations(limits, traj):
-                names = [DOF_NAMES[i] if n == len(DOF_NAMES) else str(i) for i in _position_limit_violations(limits, traj)]
+            if result in (Result.Working, Result.Finished) and position_limit_violations(limits, traj):
+                names = [DOF_NAMES[i] if n == len(DOF_NAMES) else str(i) for i in position_limit_violations(limits, traj)]
                 raise PlanningError(f"the start state cannot be stopped within the position limits of {names}")
     if result not in (Result.Working, Result.Finished):
         raise PlanningError(f"Ruckig failed: {result}")
@@ -78,7 +78,7 @@ def min_duration_s(limits: MotionLimits, start_position, target_position, start_
     vel = np.zeros(n) if start_velocity is None else start_velocity
     acc = np.zeros(n) if start_acceleration is None else start_acceleration
     inp = InputParameter(n)
-    _fill_input(inp, limits, start_position, vel, acc, target_position)
+    fill_input(inp, limits, start_position, vel, acc, target_position)
     traj = Trajectory(n)
     if Ruckig(n).calculate(inp, traj) not in (Result.Working, Result.Finished):
         return 0.0  # (no bound)

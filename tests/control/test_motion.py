@@ -6,7 +6,7 @@ from ruckig import InputParameter
 
 from control.base_drive import drive_legs, lateral_speed_mps
 from control.kinematics import N_DOF
-from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, _fill_input
+from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, fill_input
 from control.paths import rrt_connect
 from control.ruckig_plans import plan
 
@@ -49,7 +49,7 @@ def _check_samples(L, pos, vel, acc, t, tol=1e-6):
 def test_inputs_are_really_assigned(kin):
     L = MotionLimits.from_kinematics(kin)
     inp = InputParameter(N_DOF)
-    _fill_input(inp, L, np.zeros(N_DOF), np.zeros(N_DOF), np.zeros(N_DOF), np.ones(N_DOF) * 0.1)
+    fill_input(inp, L, np.zeros(N_DOF), np.zeros(N_DOF), np.zeros(N_DOF), np.ones(N_DOF) * 0.1)
     np.testing.assert_allclose(inp.max_velocity, L.max_velocity)
     np.testing.assert_allclose(inp.max_jerk, L.max_jerk)
     np.testing.assert_allclose(inp.target_position, 0.1)
@@ -182,7 +182,7 @@ def test_straighten_dof_moves_one_dof_monotonically_and_keeps_the_others():
 
 def test_rest_to_rest_plans_never_leave_the_position_limits(kin):
     """plan() trusts Ruckig's position extrema from rest (it samples only from a moving start)."""
-    from control.motion import _position_limit_violations
+    from control.motion import position_limit_violations
 
     lim = MotionLimits.from_kinematics(kin)
     lo, hi = lim.min_position.copy(), lim.max_position.copy()
@@ -192,7 +192,7 @@ def test_rest_to_rest_plans_never_leave_the_position_limits(kin):
         a, b = rng.uniform(lo, hi), rng.uniform(lo, hi)
         a = np.where(rng.random(len(a)) < 0.5, lo + 1e-3, a)  # many dofs next to a limit
         b = np.where(rng.random(len(b)) < 0.5, hi - 1e-3, b)
-        assert _position_limit_violations(lim, plan(lim, a, b).trajectory, sample=True) == []
+        assert position_limit_violations(lim, plan(lim, a, b).trajectory, sample=True) == []
 
 
 def test_straighten_dofs_moves_a_group_part_way_and_stays_within_the_path_values():
@@ -252,10 +252,10 @@ def test_closed_form_ranges_hold_every_sample_and_leave_the_limit_test_unchanged
         ones = np.ones(n)
         limits = MotionLimits(samples.min(axis=0) + rng.choice(offsets, n), samples.max(axis=0) + rng.choice(offsets, n),
                               ones, ones, ones)
-        fast = motion._position_limit_violations(limits, traj)
+        fast = motion.position_limit_violations(limits, traj)
         with monkeypatch.context() as m:
             m.setattr(motion, "RANGE_MARGIN", np.inf)  # (always sample)
-            assert fast == motion._position_limit_violations(limits, traj)
+            assert fast == motion.position_limit_violations(limits, traj)
         checked += 1
     assert checked > 200
 

@@ -164,10 +164,8 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
     est = estimate_cups(scene.reset(1002))
     ex = PickExecutor(scene, config=ExecutorConfig(straighten=StraightenConfig(max_queries=0)))
     start = ex.current_dofs()
-    # the base parked at a placement of the grid (the differential drive moves the base first and
-    # the arm's reach after: the chain straightened here is the arm's, from that placement)
-    start[:3] = (0.17, -0.00907859, -0.21402599)
     found = ex.plan_pick(est[1], "wrap", start, 1, est)
+    print("DBG", start[:4], found.base_xyyaw, len(found.dofs_via), len(ex.library.chains))
     assert found.success and found.dofs_via
     ex.cfg.straighten.max_queries = budget = 300
     checker = ex.reach_checker(est, 1)
