@@ -52,10 +52,9 @@ class BasePlacementConfig:
     # solves converging after the 12th were below 0.13 there (issue-33-profile.md)
     ik_probe_iterations: int = 12
     ik_near_miss_residual: float = 0.15
-    # for a grasp the search placed, up to this many places the PMB2 drives to faster are tried
-    # (drive_candidates, the ones the arm cannot reach from at all not counted), each at least
-    # this much faster than the placement found
-    drive_alternatives: int = 6
+    # for the grasp the search chose, this many places the PMB2 drives to faster are tried
+    # (drive_candidates), each at least this much faster than the placement chosen
+    drive_alternatives: int = 4
     drive_min_gain_s: float = 0.25
 
 
@@ -130,40 +129,25 @@ def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
 
 def drive_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray, than_xyyaw: np.ndarray,
                      cfg: BasePlacementConfig = BasePlacementConfig()) -> list[np.ndarray]:
-    """Base poses the PMB2 drives to at least ``cfg.drive_min_gain_s`` faster than to
-    ``than_xyyaw`` (turn, drive, turn: :func:`control.base_drive.drive_time_s`), fastest first:
-    the start turned in place to face the target; the ray from the start toward the target at
-    the grid's standoffs (turn, then drive, facing it); the start heading's line at the standoffs
-    facing the target (drive, then turn); the grid's places facing the target plus its yaw
-    offsets, and at each the yaw it is driven to (forwards or backwards) where that faces the
-    target within the largest offset (turn, then drive: no turn at the end). A function of the
-    target, the start and ``than_xyyaw`` only."""
+    """Base poses the PMB2 drives to faster than to ``than_xyyaw`` (turn, drive, turn:
+    :func:`control.base_drive.drive_time_s`), fastest first, at most ``cfg.drive_alternatives``:
+    the start turned in place to face the target, the points of the start heading's line at the
+    grid's standoffs facing it (no turn before the drive), and the grid facing the target.
+    A function of the target, the start and ``than_xyyaw`` only."""
     start = np.asarray(start_xyyaw, float)
     x_max = cfg.table_front_x_m - cfg.base_radius_m - cfg.table_margin_m
     target = np.asarray(target_xy, float)[:2]
     limit = drive_time_s(start, than_xyyaw) - cfg.drive_min_gain_s
-    poses = [_facing(target, xy, 0.0, start) for xy in _drive_straight_spots(start, x_max, cfg)]
-    to = target - start[:2]
-    if to[0] > 1e-9:  # the ray toward the target, at the standoffs (x behind the table edge)
-        poses += [_facing(target, start[:2] + (x_max - back - start[0]) / to[0] * to, 0.0, start)
-                  for back in cfg.standoffs_m if x_max - back > start[0] + 1e-9]
-    wide = max(abs(d) for d in cfg.yaw_offsets_rad)
-    for xy, dyaw in _grid(target, x_max, cfg):
-        face = _facing(target, xy, dyaw, start)
-        poses.append(face)
-        if dyaw == 0.0 and np.hypot(*(xy - start[:2])) > 1e-9:
-            w = xy - start[:2]
-            for h in (np.arctan2(w[1], w[0]), np.arctan2(-w[1], -w[0])):  # forwards, backwards
-                dy = float(np.arctan2(np.sin(h - face[2]), np.cos(h - face[2])))
-                if abs(dy) <= wide + 1e-9:
-                    poses.append(np.array([xy[0], xy[1], face[2] + dy]))
+    spots = _drive_straight_spots(start, x_max, cfg) + [xy for xy, dyaw in _grid(target, x_max, cfg) if dyaw == 0.0]
     out: list[tuple[float, np.ndarray]] = []
-    for pose in poses:
+    for xy in spots:
+        pose = _facing(target, xy, 0.0, start)
         t = drive_time_s(start, pose)
-        if t < limit and not any(np.allclose(pose, b, atol=1e-9) for _, b in out):
+        if t < limit and not any(np.allclose(pose, b, atol=1e-9) for _, b in out) \
+                and not np.allclose(pose, than_xyyaw, atol=1e-9):
             out.append((t, pose))
     out.sort(key=lambda c: c[0])
-    return [b for _, b in out]
+    return [b for _, b in out[:cfg.drive_alternatives]]
 
 
 def _grasp_solve(kin: TiagoKinematics, pose: pin.SE3, seed: np.ndarray, move_torso: bool,

@@ -316,15 +316,12 @@ class _Search:
         meets first decides whether a hook holds); only where the base stands for it changes."""
         o, start, g = self.o, self.start, plan.grasp
         keep_torso = bool(plan.dofs_grasp[3] == start[3])
-        reach_s, tried = o.reach.path_duration_s([start, *plan.dofs_via, plan.dofs_pregrasp]), 0
+        reach_s = o.reach.path_duration_s([start, *plan.dofs_via, plan.dofs_pregrasp])
         for base in drive_candidates(self.est.position_m[:2], start[:3], plan.base_xyyaw, o.base_cfg):
             if self.out_of_limits():
                 break
-            if self.pruned(g, base) or o.kin.wrist_beyond_reach(g.grasp_pose, base, float(start[3]) if keep_torso else None):
+            if self.pruned(g, base):
                 continue
-            tried += 1
-            if tried > o.base_cfg.drive_alternatives:
-                break
             found = self.placed(g, base, keep_torso, single_base=False)
             if found is None:
                 continue
