@@ -238,6 +238,8 @@ class ReachPlanner:
             parked = np.concatenate([d_pre[:3], start[3:]])
             if checker.segment_free(start, parked, m):
                 rest = self.via_path(checker, g, parked, d_pre, m)
+                if rest and checker.segment_free(start, rest[0], m):
+                    return rest  # (the arm to its first via on the base's last leg, where that is clear)
                 if rest is not None:
                     return [parked, *rest]
         def raised(d: np.ndarray, pose: pin.SE3, dz: float) -> np.ndarray | None:
