@@ -165,7 +165,6 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
     ex = PickExecutor(scene, config=ExecutorConfig(straighten=StraightenConfig(max_queries=0)))
     start = ex.current_dofs()
     found = ex.plan_pick(est[1], "wrap", start, 1, est)
-    print("DBG", start[:4], found.base_xyyaw, len(found.dofs_via), len(ex.library.chains))
     assert found.success and found.dofs_via
     ex.cfg.straighten.max_queries = budget = 300
     checker = ex.reach_checker(est, 1)
