@@ -11,6 +11,7 @@ import dataclasses
 import numpy as np
 import pinocchio as pin
 
+from control.base_drive import drive_time_s
 from control.kinematics import BASE_ANGULAR_LIMITS, BASE_LINEAR_LIMITS, IKResult, TiagoKinematics
 
 # Arm postures used as IK seeds / null-space posture targets for forward reaching
@@ -51,6 +52,10 @@ class BasePlacementConfig:
     # solves converging after the 12th were below 0.13 there (issue-33-profile.md)
     ik_probe_iterations: int = 12
     ik_near_miss_residual: float = 0.15
+    # for the grasp the search chose, this many places the PMB2 drives to faster are tried
+    # (drive_candidates), each at least this much faster than the placement chosen
+    drive_alternatives: int = 4
+    drive_min_gain_s: float = 0.25
 
 
 @dataclasses.dataclass
@@ -80,14 +85,31 @@ def travel_time_s(distance: float, v_max: float, a_max: float) -> float:
     return d / v_max + v_max / a_max
 
 
+def _grid(target: np.ndarray, x_max: float, cfg: BasePlacementConfig) -> list[tuple[np.ndarray, float]]:
+    """The grid behind the table edge: (x, y), yaw offset; ``standoffs_m`` back,
+    ``lateral_offsets_m`` sideways from the target, facing it plus ``yaw_offsets_rad``."""
+    return [(np.array([x_max - back, target[1] + lat]), dyaw)
+            for lat in cfg.lateral_offsets_m for back in cfg.standoffs_m for dyaw in cfg.yaw_offsets_rad]
+
+
+def _facing(target: np.ndarray, xy: np.ndarray, dyaw: float, start: np.ndarray) -> np.ndarray:
+    """The base pose at ``xy`` facing ``target`` plus ``dyaw``, its yaw on the start yaw's branch."""
+    d = target - xy
+    yaw = float(np.arctan2(d[1], d[0])) + dyaw
+    dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
+    return np.array([xy[0], xy[1], start[2] + dy])
+
+
 def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
                     cfg: BasePlacementConfig = BasePlacementConfig()) -> list[np.ndarray]:
     """Base poses to try for a grasp at ``target_xy``, cheapest travel first.
 
     The start pose itself comes first when it stands behind the table edge (no base motion:
-    the arm alone reaches), then the grid behind the table edge (``standoffs_m`` back,
-    ``lateral_offsets_m`` sideways from the target, facing it plus ``yaw_offsets_rad``), ordered
-    by the PMB2's rest-to-rest travel time (the dofs move synchronised: the slowest counts).
+    the arm alone reaches), then the grid behind the table edge (:func:`_grid`), ordered by the
+    base's rest-to-rest travel time were it holonomic (the dofs synchronised: the slowest counts).
+    The order is what decides which grasp the search meets first, so it is kept as it was for
+    the holonomic base; the PMB2 drives to the placement chosen (turn, drive, turn), and
+    :func:`drive_candidates` offers the places nearer by that drive for the grasp chosen.
     """
     start = np.asarray(start_xyyaw, float)
     x_max = cfg.table_front_x_m - cfg.base_radius_m - cfg.table_margin_m
@@ -95,19 +117,37 @@ def base_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray,
     out: list[tuple[float, np.ndarray]] = []
     if start[0] <= x_max + 1e-9:
         out.append((-1.0, start.copy()))
-    for lat in cfg.lateral_offsets_m:
-        for back in cfg.standoffs_m:
-            xy = np.array([x_max - back, target[1] + lat])
-            d = target - xy
-            for dyaw in cfg.yaw_offsets_rad:
-                yaw = float(np.arctan2(d[1], d[0])) + dyaw
-                dy = float(np.arctan2(np.sin(yaw - start[2]), np.cos(yaw - start[2])))
-                t = max(travel_time_s(xy[0] - start[0], BASE_LINEAR_LIMITS[0] / np.sqrt(2), BASE_LINEAR_LIMITS[1] / np.sqrt(2)),
-                        travel_time_s(xy[1] - start[1], BASE_LINEAR_LIMITS[0] / np.sqrt(2), BASE_LINEAR_LIMITS[1] / np.sqrt(2)),
-                        travel_time_s(dy, BASE_ANGULAR_LIMITS[0], BASE_ANGULAR_LIMITS[1]))
-                out.append((t + 0.05 * abs(dyaw), np.array([xy[0], xy[1], start[2] + dy])))
+    v, a = BASE_LINEAR_LIMITS[0] / np.sqrt(2), BASE_LINEAR_LIMITS[1] / np.sqrt(2)
+    for xy, dyaw in _grid(target, x_max, cfg):
+        pose = _facing(target, xy, dyaw, start)
+        t = max(travel_time_s(xy[0] - start[0], v, a), travel_time_s(xy[1] - start[1], v, a),
+                travel_time_s(pose[2] - start[2], BASE_ANGULAR_LIMITS[0], BASE_ANGULAR_LIMITS[1]))
+        out.append((t + 0.05 * abs(dyaw), pose))
     out.sort(key=lambda c: c[0])
     return [b for _, b in out]
+
+
+def drive_candidates(target_xy: np.ndarray, start_xyyaw: np.ndarray, than_xyyaw: np.ndarray,
+                     cfg: BasePlacementConfig = BasePlacementConfig()) -> list[np.ndarray]:
+    """Base poses the PMB2 drives to faster than to ``than_xyyaw`` (turn, drive, turn:
+    :func:`control.base_drive.drive_time_s`), fastest first, at most ``cfg.drive_alternatives``:
+    the start turned in place to face the target, the points of the start heading's line at the
+    grid's standoffs facing it (no turn before the drive), and the grid facing the target.
+    A function of the target, the start and ``than_xyyaw`` only."""
+    start = np.asarray(start_xyyaw, float)
+    x_max = cfg.table_front_x_m - cfg.base_radius_m - cfg.table_margin_m
+    target = np.asarray(target_xy, float)[:2]
+    limit = drive_time_s(start, than_xyyaw) - cfg.drive_min_gain_s
+    spots = _drive_straight_spots(start, x_max, cfg) + [xy for xy, dyaw in _grid(target, x_max, cfg) if dyaw == 0.0]
+    out: list[tuple[float, np.ndarray]] = []
+    for xy in spots:
+        pose = _facing(target, xy, 0.0, start)
+        t = drive_time_s(start, pose)
+        if t < limit and not any(np.allclose(pose, b, atol=1e-9) for _, b in out) \
+                and not np.allclose(pose, than_xyyaw, atol=1e-9):
+            out.append((t, pose))
+    out.sort(key=lambda c: c[0])
+    return [b for _, b in out[:cfg.drive_alternatives]]
 
 
 def _grasp_solve(kin: TiagoKinematics, pose: pin.SE3, seed: np.ndarray, move_torso: bool,
@@ -120,6 +160,16 @@ def _grasp_solve(kin: TiagoKinematics, pose: pin.SE3, seed: np.ndarray, move_tor
         return r
     more = kin.ik(pose, r.dofs, move_torso=move_torso, max_iterations=cfg.ik_iterations - probe, posture_dofs=seed)
     return dataclasses.replace(more, iterations=r.iterations + more.iterations)
+
+
+def _drive_straight_spots(start: np.ndarray, x_max: float, cfg: BasePlacementConfig) -> list[np.ndarray]:
+    """Where the PMB2 stands without a sideways detour (no turn before it drives): the start
+    itself (turning in place) and the points of its heading's line at the grid's standoffs."""
+    c, s = np.cos(start[2]), np.sin(start[2])
+    out = [start[:2].copy()] if start[0] <= x_max + 1e-9 else []
+    if abs(c) > 0.5:  # (a heading along the table edge meets the standoffs far off)
+        out += [start[:2] + (x_max - back - start[0]) / c * np.array([c, s]) for back in cfg.standoffs_m]
+    return out
 
 
 def place_base(kin: TiagoKinematics, poses: list[pin.SE3],

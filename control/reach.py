@@ -11,14 +11,15 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from control.base_drive import drive_legs
 from control.checker import ClearanceChecker, bisection_order
 from control.config import ExecutorConfig
 from control.grasps import GraspPlan
 from control.kinematics import DOF_NAMES, TiagoKinematics
 from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, blend_due
-from control.motion import plan as ruckig_plan
 from control.paths import rrt_connect, straighten_dof, straighten_dofs
 from control.pick_plan import PickPlan
+from control.ruckig_plans import plan as ruckig_plan
 from control.via_library import ViaLibrary
 from control.via_search import SegmentAnswers, best_first_path, chain_candidates, stop_duration_bound_s
 
@@ -110,8 +111,8 @@ class ReachPlanner:
     def _straighten_reach(self, checker: ClearanceChecker, start, velocity, acceleration,
                           vias: list[np.ndarray], d_pre: np.ndarray) -> list[np.ndarray]:
         """Local optimisation of a reach path's vias (start and pre-grasp kept): each dof that
-        travels more than it has to (by ``StraightenConfig.min_excess``; most excess first), then the
-        base as a group, is moved ``fractions`` of the way toward its monotone
+        travels more than it has to (by ``StraightenConfig.min_excess``; most excess first; torso
+        and arm, the base stays parked), is moved ``fractions`` of the way toward its monotone
         start -> goal profile (:func:`control.paths.straighten_dofs`); a change is kept when the
         unchecked preview (:meth:`_preview_ticks`) gets shorter and every changed segment clears
         ``ClearanceConfig.reach_m`` (:meth:`_segments_free`); up to ``passes`` rounds
@@ -131,8 +132,8 @@ class ReachPlanner:
             a = np.asarray(path)
             excess = np.abs(np.diff(a, axis=0)).sum(axis=0) - np.abs(a[-1] - a[0])  # travel beyond |goal - start|
             groups = [[int(d)] for d in 3 + np.argsort(-excess[3:], kind="stable") if excess[d] > cfg.straighten.min_excess]
-            if np.any(np.abs(a[-1, :3] - a[0, :3]) > 1e-6):
-                groups.append([0, 1, 2])  # the base: its travel spread over the reach
+            # (the base is left where the path parks it: a differential drive whose travel were
+            # spread over the vias would turn, drive and turn at every one of them)
             moves = [(dofs, f) for dofs in groups for f in cfg.straighten.fractions]
             improved = False
             for dofs, f in moves:
@@ -163,7 +164,7 @@ class ReachPlanner:
         reaches ``max_queries`` before every sample was checked. Configurations in
         ``known_clear`` (and repeated ones: the corner two segments share) are not queried."""
         orders = []
-        for d0, d1 in segments:
+        for d0, d1 in (leg for a, b in segments for leg in drive_legs(a, b)):  # (the legs executed)
             n = max(2, int(np.ceil(np.max(np.abs(d1 - d0)) / resolution)) + 1)
             orders.append([(d0, d1, k / (n - 1)) for k in bisection_order(n)])
         samples = [s for rank in range(max((len(o) for o in orders), default=0))
@@ -230,6 +231,17 @@ class ReachPlanner:
         self.stats["direct_checks"] += 1
         if checker.segment_free(start, d_pre, m):
             return []
+        if not np.array_equal(start[:3], d_pre[:3]):
+            # a differential drive: the base to its placement first (turn, drive, turn), the arm as
+            # it is, then the arm's path at the placement (a path that moved the base on every
+            # via would turn, drive and turn on every one)
+            parked = np.concatenate([d_pre[:3], start[3:]])
+            if checker.segment_free(start, parked, m):
+                rest = self.via_path(checker, g, parked, d_pre, m)
+                if rest and checker.segment_free(start, rest[0], m):
+                    return rest  # (the arm to its first via on the base's last leg, where that is clear)
+                if rest is not None:
+                    return [parked, *rest]
         def raised(d: np.ndarray, pose: pin.SE3, dz: float) -> np.ndarray | None:
             r = self.kin.ik(pin.SE3(pose.rotation, pose.translation + np.array([0.0, 0.0, dz])), d,
                             move_torso=False, max_iterations=60)
@@ -264,8 +276,22 @@ class ReachPlanner:
         best = self._library_path(start, d_pre, answers)
         if best is not None:
             self.stats["library_paths"] += 1
-            return best
-        return self._rrt_via(checker, start, d_pre, m) if rrt else None
+            return self._parked(start, best, d_pre, answers.free)
+        via = self._rrt_via(checker, start, d_pre, m) if rrt else None
+        return None if via is None else self._parked(start, via, d_pre, answers.free)
+
+    @staticmethod
+    def _parked(start: np.ndarray, vias: list[np.ndarray], d_pre: np.ndarray, free) -> list[np.ndarray]:
+        """``vias`` with the base where the pre-grasp has it (the base moves on the first segment
+        only), else where the start has it (on the last only), when every segment stays clear: a
+        differential drive turns, drives and turns for every via whose base moved sideways."""
+        if all(np.array_equal(v[:3], d_pre[:3]) for v in vias):
+            return vias
+        for base in (d_pre[:3], start[:3]):
+            cand = [np.concatenate([base, v[3:]]) for v in vias]
+            if all(free(a, b) for a, b in zip([start, *cand], [*cand, d_pre])):
+                return cand
+        return vias
 
     def _library_path(self, start: np.ndarray, d_pre: np.ndarray, answers: SegmentAnswers) -> list[np.ndarray] | None:
         """The vias of the path the via library gives here (:func:`control.via_search.best_first_path`
@@ -287,6 +313,8 @@ class ReachPlanner:
         same_base = np.allclose(start[:3], d_pre[:3], atol=1e-6)
         lo[:3] = np.minimum(start[:3], d_pre[:3]) - (0.0 if same_base else 0.05)
         hi[:3] = np.maximum(start[:3], d_pre[:3]) + (0.0 if same_base else 0.05)
+        if np.array_equal(start[:2], d_pre[:2]):  # the base only turns: no via moves it sideways (a PMB2)
+            lo[:2] = hi[:2] = start[:2]
         if abs(start[3] - d_pre[3]) < 1e-6:  # torso kept: the slow torso stays out of the search too
             lo[3] = hi[3] = start[3]
 
@@ -339,7 +367,8 @@ class ReachPlanner:
         candidate paths (blending through the vias only shortens it). inf if unplannable."""
         total = 0.0
         try:
-            for k, (a, b) in enumerate(zip(path[:-1], path[1:])):
+            legs = [leg for a, b in zip(path[:-1], path[1:]) for leg in drive_legs(a, b)]  # (as executed)
+            for k, (a, b) in enumerate(legs):
                 v, acc = (start_velocity, start_acceleration) if k == 0 else (None, None)
                 total += ruckig_plan(self.limits, a, b, v, acc).duration_s
         except PlanningError:

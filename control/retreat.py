@@ -17,11 +17,16 @@ def braking(traj: OnlineTrajectory, checker) -> tuple[np.ndarray | None, bool]:
     """(where the robot will stop, whether to brake for that). On a straight segment it brakes
     along it (None: the stop lies on that segment, ahead of the trail's last point); in a
     re-target every dof brakes if that short curve, previewed, stays clear (that stop), else
-    the motion runs on to its target, as it was previewed when planned (that target)."""
-    if traj.mode == "line":
+    the motion runs on to its target, as it was previewed when planned (that target). A target
+    reached by several straight segments (the base's turn, drive and turn) stops where a copy of
+    that segment state brakes: the stop may lie on another leg than the trail's last point."""
+    if traj.mode == "line" and traj.n_segments == 1:
         return None, True
     preview = traj.copy_state()
     preview.brake()
+    if traj.mode == "line":
+        preview.run_to_end()
+        return preview.position.copy(), True
     checker.set_target(None)  # (the brake's curve keeps clear of every cup, the one it headed for too)
     for k, s in enumerate(preview.run_to_end(int(10 / CONTROL_DT_S))):
         if k % 3 == 0 and checker.clearance(s.position, query_m=0.05, self_slack_m=0.0) < RETREAT_CLEARANCE_M:

@@ -4,9 +4,11 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from ruckig import InputParameter
 
+from control.base_drive import drive_legs, lateral_speed_mps
 from control.kinematics import N_DOF
-from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, _fill_input, plan
+from control.motion import CONTROL_DT_S, MotionLimits, OnlineTrajectory, PlanningError, fill_input
 from control.paths import rrt_connect
+from control.ruckig_plans import plan
 
 FAST = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 unit = st.lists(st.floats(0.0, 1.0), min_size=N_DOF, max_size=N_DOF)
@@ -47,7 +49,7 @@ def _check_samples(L, pos, vel, acc, t, tol=1e-6):
 def test_inputs_are_really_assigned(kin):
     L = MotionLimits.from_kinematics(kin)
     inp = InputParameter(N_DOF)
-    _fill_input(inp, L, np.zeros(N_DOF), np.zeros(N_DOF), np.zeros(N_DOF), np.ones(N_DOF) * 0.1)
+    fill_input(inp, L, np.zeros(N_DOF), np.zeros(N_DOF), np.zeros(N_DOF), np.ones(N_DOF) * 0.1)
     np.testing.assert_allclose(inp.max_velocity, L.max_velocity)
     np.testing.assert_allclose(inp.max_jerk, L.max_jerk)
     np.testing.assert_allclose(inp.target_position, 0.1)
@@ -153,13 +155,15 @@ def test_chained_segments_follow_straight_joint_lines(kin, u0, u1, u2):
     otg = OnlineTrajectory(L, pts[0])
     for a, b in zip(pts[:-1], pts[1:]):
         otg.set_target(b)
-        d = b - a
-        if d @ d < 1e-12:
-            continue
-        for s in otg.run_to_end():
-            x = s.position - a
-            t = x @ d / (d @ d)
-            assert np.abs(x - t * d).max() < 1e-4  # round-off ~1e-6; the bug this guards against gave 5e-2
+        # the legs the checker checks: the straight segment, or the base's turn, drive, turn
+        legs = [(p, q) for p, q in drive_legs(a, b) if (q - p) @ (q - p) >= 1e-12]
+        samples = otg.run_to_end()
+        for s in samples:
+            off = min(np.abs((s.position - p) - np.clip((s.position - p) @ (q - p) / ((q - p) @ (q - p)), 0, 1)
+                             * (q - p)).max() for p, q in legs) if legs else 0.0
+            assert off < 1e-4  # round-off ~1e-6; the bug this guards against gave 5e-2
+            assert lateral_speed_mps(s.position, s.velocity) < 1e-9  # a differential drive
+        np.testing.assert_allclose(samples[-1].position, b, atol=1e-12)
 
 
 def test_straighten_dof_moves_one_dof_monotonically_and_keeps_the_others():
@@ -178,7 +182,7 @@ def test_straighten_dof_moves_one_dof_monotonically_and_keeps_the_others():
 
 def test_rest_to_rest_plans_never_leave_the_position_limits(kin):
     """plan() trusts Ruckig's position extrema from rest (it samples only from a moving start)."""
-    from control.motion import _position_limit_violations
+    from control.motion import position_limit_violations
 
     lim = MotionLimits.from_kinematics(kin)
     lo, hi = lim.min_position.copy(), lim.max_position.copy()
@@ -188,7 +192,7 @@ def test_rest_to_rest_plans_never_leave_the_position_limits(kin):
         a, b = rng.uniform(lo, hi), rng.uniform(lo, hi)
         a = np.where(rng.random(len(a)) < 0.5, lo + 1e-3, a)  # many dofs next to a limit
         b = np.where(rng.random(len(b)) < 0.5, hi - 1e-3, b)
-        assert _position_limit_violations(lim, plan(lim, a, b).trajectory, sample=True) == []
+        assert position_limit_violations(lim, plan(lim, a, b).trajectory, sample=True) == []
 
 
 def test_straighten_dofs_moves_a_group_part_way_and_stays_within_the_path_values():
@@ -248,10 +252,10 @@ def test_closed_form_ranges_hold_every_sample_and_leave_the_limit_test_unchanged
         ones = np.ones(n)
         limits = MotionLimits(samples.min(axis=0) + rng.choice(offsets, n), samples.max(axis=0) + rng.choice(offsets, n),
                               ones, ones, ones)
-        fast = motion._position_limit_violations(limits, traj)
+        fast = motion.position_limit_violations(limits, traj)
         with monkeypatch.context() as m:
             m.setattr(motion, "RANGE_MARGIN", np.inf)  # (always sample)
-            assert fast == motion._position_limit_violations(limits, traj)
+            assert fast == motion.position_limit_violations(limits, traj)
         checked += 1
     assert checked > 200
 
@@ -259,7 +263,8 @@ def test_closed_form_ranges_hold_every_sample_and_leave_the_limit_test_unchanged
 def test_min_duration_bounds_every_executed_chain_from_a_moving_state(kin):
     """min_duration_s (the slowest dof's own time-optimal duration) is a lower bound on any
     executed reach: from a moving state, through random vias switched early (blends), to the goal."""
-    from control.motion import blend_due, min_duration_s
+    from control.motion import blend_due
+    from control.ruckig_plans import min_duration_s
 
     L = _limits(kin)
     rng = np.random.default_rng(5)
@@ -321,3 +326,33 @@ def test_violations_names_each_broken_limit_and_follows_changed_limits(kin):
         seen += bool(got)
     assert 0 < seen < 4000
     assert L.violations(_inside(L, np.full(N_DOF, 0.5)), np.zeros(N_DOF), np.zeros(N_DOF), np.zeros(N_DOF)) == []
+
+
+def test_the_base_never_moves_sideways_through_retargets_and_brakes(kin):
+    """A differential drive (TIAGo's PMB2): at every tick of random motions -- targets set at rest,
+    re-targets while moving, brakes, their ends -- the base's lateral speed in its own frame is 0
+    (<= 1e-9 m/s, rounding aside), both as commanded and as the positions move tick to tick, and
+    its forward speed and yaw rate stay within the PMB2's 1.0 m/s and 1.05 rad/s."""
+    L = _limits(kin)
+    rng = np.random.default_rng(33)
+    worst, moved = 0.0, 0.0
+    for _ in range(12):
+        traj = OnlineTrajectory(L, _inside(L, rng.uniform(0.3, 0.7, N_DOF)))
+        for _ in range(5):
+            if rng.random() < 0.25 and not traj.finished:
+                traj.brake()
+            else:
+                traj.set_target(_inside(L, rng.uniform(0.2, 0.8, N_DOF)))
+            before = traj.position.copy()
+            for _ in range(int(rng.integers(30, 400))):
+                s = traj.step()
+                dx, dy = s.position[:2] - before[:2]
+                c, sn = np.cos(before[2]), np.sin(before[2])
+                worst = max(worst, lateral_speed_mps(s.position, s.velocity), abs(-sn * dx + c * dy) / CONTROL_DT_S)
+                moved = max(moved, abs(c * dx + sn * dy) / CONTROL_DT_S)
+                assert np.hypot(*s.velocity[:2]) <= 1.0 + 1e-9 and abs(s.velocity[2]) <= 1.05 + 1e-9
+                before = s.position.copy()
+                if s.finished:
+                    break
+    assert worst <= 1e-9, worst
+    assert moved > 0.1  # (the base did drive)

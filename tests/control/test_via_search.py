@@ -9,9 +9,10 @@ import pytest
 
 from control.config import ExecutorConfig
 from control.executor import PickExecutor
-from control.motion import MotionLimits, min_duration_s
+from control.motion import MotionLimits
 from control.perception import estimate_cups
 from control.reach import TORSO_DOF, ReachPlanner
+from control.ruckig_plans import min_duration_s
 from control.session import PickSession
 from control.via_library import ViaLibrary
 from control.via_search import best_first_path, chain_candidates, rest_to_rest_s, stop_duration_bound_s
