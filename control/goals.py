@@ -58,6 +58,7 @@ class GoalPlanner:
         self.plan_wall_s = 0.0
         self.joined_plans = 0  # goals served by joining a rest plan's path
         self.replanned_retargets = 0  # re-targets whose plan from the moving state beat the join
+        self.early_plans_dropped = 0  # plans from the moving state made during a join, of another grasp (dropped)
         self.plans_ahead = 0  # rest plans of the goals handed to the worker, whoever computed them
         self.plans_ahead_by_worker_wall = 0  # of those, the worker's (timing decides: a wall-clock count)
         self.plan_ahead_wall_s = 0.0
@@ -397,6 +398,7 @@ class GoalPlanner:
             fresh, experience = early  # (the joined grasp's own search from here would find it so)
             self.ex.restore_experience(experience)
         else:
+            self.early_plans_dropped += early is not None
             # the joined plan's own grasp from here (new bases and arm postures for that one grasp
             # pose): a search over every grasp candidate asked 2,000-8,000 queries a re-target and
             # was thrown away whenever the join won (issue-33-profile.md)

@@ -132,7 +132,10 @@ def test_rest_plans_from_the_worker_are_the_ones_the_session_makes_itself():
             assert plans_serial[k].success
             _same_plan(plans_serial[k], plans_parallel[k])
         _same_plan(serial.plan, parallel.plan)  # and so the plan the robot follows
-        assert serial.goals.n_plans == parallel.goals.n_plans
+        # the same plans made, and with the worker one more: the plan from the moving state made
+        # while cup 0's rest plan was joined, dropped because it found another grasp than the join's
+        assert parallel.goals.early_plans_dropped == 1 and serial.goals.early_plans_dropped == 0
+        assert serial.goals.n_plans == parallel.goals.n_plans - parallel.goals.early_plans_dropped
 
 
 def _big(key):

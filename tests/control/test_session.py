@@ -154,20 +154,26 @@ def test_the_planning_limit_counts_work_so_the_same_scene_plans_the_same(scene):
     assert not plan.success and "planning limit" in plan.message
 
 
-def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
-    """The shipped chain for seed 1002's cup 1 swings joints it need not swing; straightening
+def test_straightened_reach_stays_clear_within_limits_bounded_and_faster():
+    """The shipped chain for seed 1008's cup 2 (three cups) swings joints it need not swing (on the
+    PMB2 base, parked at its placement: the chain is the arm's); straightening
     them must keep every segment clear (checked here more finely than the planner samples),
     every via within the joint limits, the work within its query bound, and the previewed
     execution clear and shorter -- and plan_pick must use it."""
+    with TableScene(SceneConfig(n_cups=3)) as scene:
+        _check_straightened_reach(scene)
+
+
+def _check_straightened_reach(scene) -> None:
     from control.config import ExecutorConfig, StraightenConfig
 
-    est = estimate_cups(scene.reset(1002))
+    est = estimate_cups(scene.reset(1008))
     ex = PickExecutor(scene, config=ExecutorConfig(straighten=StraightenConfig(max_queries=0)))
     start = ex.current_dofs()
-    found = ex.plan_pick(est[1], "wrap", start, 1, est)
+    found = ex.plan_pick(est[2], "wrap", start, 2, est)
     assert found.success and found.dofs_via
     ex.cfg.straighten.max_queries = budget = 300
-    checker = ex.reach_checker(est, 1)
+    checker = ex.reach_checker(est, 2)
     q0 = checker.n_queries
     vias = ex.reach._straighten_reach(checker, start, None, None, found.dofs_via, found.dofs_pregrasp)
     assert vias is not found.dofs_via and len(vias) == len(found.dofs_via)  # this scene is changed
@@ -186,7 +192,7 @@ def test_straightened_reach_stays_clear_within_limits_bounded_and_faster(scene):
     assert 0 < t_new < 0.92 * t_found
     ex.cfg.straighten.max_queries = budget
     ex.library.restore(ViaLibrary.shipped().chains)
-    plan = ex.plan_pick(est[1], "wrap", start, 1, est)
+    plan = ex.plan_pick(est[2], "wrap", start, 2, est)
     assert len(plan.dofs_via) == len(vias) and all(np.allclose(a, b) for a, b in zip(plan.dofs_via, vias))
     assert plan.blend_rad == blends
 
