@@ -20,11 +20,15 @@ the robot at rest) are planned in the loop as on the wall clock.
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from control.plan_clock import PendingPlan, PlanRecord, PlanRequests, steps_until
+
+PLANNER_NICE = 10  # the planning thread's priority below the loop's (where the OS allows it)
 
 
 @dataclass
@@ -50,7 +54,8 @@ class BesideRequests(PlanRequests):
 
     running: _Try | None = None
     queued: tuple | None = None  # (kind, key, fn): the request to make once the running try ends
-    _pool: ThreadPoolExecutor = field(default_factory=lambda: ThreadPoolExecutor(1, thread_name_prefix="plan-beside"))
+    _pool: ThreadPoolExecutor = field(default_factory=lambda: ThreadPoolExecutor(
+        1, thread_name_prefix="plan-beside", initializer=_lower_priority))
 
     def busy(self) -> bool:
         return self.running is not None or self.pending is not None
@@ -147,6 +152,14 @@ class BesideRequests(PlanRequests):
 
     def close(self) -> None:
         self._pool.shutdown(wait=True)
+
+
+def _lower_priority() -> None:
+    """The planning thread yields the cores to the loop and the estimator (Linux: a thread's own nice)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PLANNER_NICE)
+    except (AttributeError, OSError):  # (no per-thread priority here: the plan just competes)
+        pass
 
 
 def _plan_on(fn, view, n_trail: int):
