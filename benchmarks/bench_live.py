@@ -1,6 +1,6 @@
 """Does the live loop keep pace with a 30 fps source? (issue 27)
 
-    python benchmarks/bench_live.py [--trials 5] [--seed 100] [--recordings DIR] [--views] [--rerun] [--json OUT]
+    python benchmarks/bench_live.py [--trials 5] [--seed 100] [--recordings DIR] [--views] [--rerun] [--estimator NAME] [--json OUT]
 
 Plays fresh reaches of the held-out simulated user (or ``--recordings DIR``) as the live source of
 ``scenarios.live`` (no page; ``--views`` renders the page's images as if one watched, at the default
@@ -47,12 +47,15 @@ def main() -> None:
     ap.add_argument("--recordings", type=Path, default=None)
     ap.add_argument("--views", action="store_true", help="render the page's images as if a page watched")
     ap.add_argument("--rerun", action="store_true", help="also write a Rerun recording (its cost)")
+    ap.add_argument("--estimator", default="ien", help="the robot's estimator (default the shipped IEN, as the "
+                    "bench has always measured; live's own default is auto)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     one_thread_per_process()  # (as scenarios.live's main: one PyTorch / BLAS thread)
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.recordings or make_recordings(args.trials, args.seed, Path(tmp))
-        argv = ["--source", str(folder), "--trials", str(args.trials), "--no-server", "--seed", str(args.seed)]
+        argv = ["--source", str(folder), "--trials", str(args.trials), "--no-server", "--seed", str(args.seed),
+                "--estimator", args.estimator]
         if args.rerun:
             argv += ["--rerun", str(Path(tmp) / "bench.rrd")]
         cfg, opts = live.parse_args(argv)
