@@ -35,21 +35,12 @@ def browser(user_data_dir: Path):
 
 
 @pytest.mark.slow
-def test_page_shows_the_reach_and_the_completion(tmp_path):
-    pytest.importorskip("fastapi", reason="pip install -e '.[live]'")
-    pytest.importorskip("uvicorn", reason="pip install -e '.[live]'")
-    from scenarios import live
-    from sim.recording import save_trial
-    from sim.trial_maker import RecordConfig, TrialMaker
 
-    recording = tmp_path / "trial_00002.npz"  # trial 2 of python -m sim.record --seed 0: commits and re-targets
-    maker = TrialMaker(RecordConfig(out=tmp_path, seed=0, trials=3))
-    try:
-        save_trial(recording, maker.make(0, 2))
-    finally:
-        maker.close()
-    cfg, opts = live.parse_args(["--source", str(recording), "--port", "0", "--wait-page", "--linger-s", "20",
-                                 "--view-fps", "3"])
+def _serve(cfg, opts):
+    """``live.run`` on a thread; returns once its page serves: (``{"url": ...}``, the thread, its
+    result: ``"run"`` when it ended, ``"error"`` if it raised)."""
+    from scenarios import live  # (the live extra: the caller has checked it is installed)
+
     url: dict = {}
     ready = threading.Event()
     result: dict = {}
@@ -65,6 +56,25 @@ def test_page_shows_the_reach_and_the_completion(tmp_path):
     thread.start()
     assert ready.wait(300), "the live server did not come up"
     assert "error" not in result, result.get("error")
+    return url, thread, result
+
+
+def test_page_shows_the_reach_and_the_completion(tmp_path):
+    pytest.importorskip("fastapi", reason="pip install -e '.[live]'")
+    pytest.importorskip("uvicorn", reason="pip install -e '.[live]'")
+    from scenarios import live
+    from sim.recording import save_trial
+    from sim.trial_maker import RecordConfig, TrialMaker
+
+    recording = tmp_path / "trial_00002.npz"  # trial 2 of python -m sim.record --seed 0: commits and re-targets
+    maker = TrialMaker(RecordConfig(out=tmp_path, seed=0, trials=3))
+    try:
+        save_trial(recording, maker.make(0, 2))
+    finally:
+        maker.close()
+    cfg, opts = live.parse_args(["--source", str(recording), "--port", "0", "--wait-page", "--linger-s", "20",
+                                 "--view-fps", "3", "--estimator", "ien"])  # (the IEN's estimate moves frame by frame)
+    url, thread, result = _serve(cfg, opts)
     driver = browser(tmp_path / "chromium-profile")
     try:
         driver.get(url["url"])
@@ -187,21 +197,7 @@ def test_page_draws_the_gaze_point_on_the_hmd_view(tmp_path):
     csv = _gaze_csv(tmp_path / "gaze.csv", [(-1.0, first), (4.5, second)], t1=7.0)
     cfg, opts = live.parse_args(["--source", str(recording), "--port", "0", "--wait-page", "--linger-s", "3",
                                  "--view-fps", "2", "--mode", "reactive", "--gaze", str(csv)])
-    url: dict = {}
-    ready = threading.Event()
-    result: dict = {}
-
-    def serve():
-        try:
-            result["run"] = live.run(cfg, opts, ready=lambda u: (url.setdefault("url", u), ready.set()))
-        except BaseException as exc:  # (reported below, in the test's thread)
-            result["error"] = exc
-            ready.set()
-
-    thread = threading.Thread(target=serve, daemon=True)
-    thread.start()
-    assert ready.wait(300), "the live server did not come up"
-    assert "error" not in result, result.get("error")
+    url, thread, result = _serve(cfg, opts)
     driver = browser(tmp_path / "chromium-profile")
     measure = ("const img = document.getElementById('hmd').getBoundingClientRect();"
                "return ['left', 'right'].map(e => { const m = document.getElementById('gaze-' + e);"
