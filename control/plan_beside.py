@@ -14,8 +14,8 @@ the loop ran while it was made: in a paced loop (``scenarios.live_episode.run_pa
 
 A request while a plan is made: a hedge waits; the same goal is that plan; a confirmation of that
 goal follows it; anything else supersedes it (the plan in progress is dropped when it ends and the
-newest request is made then). Nothing replaces a confirmation. Regrasps (the hand closed on a cup,
-the robot at rest) are planned in the loop as on the wall clock.
+newest request is made then). Only a confirmation follows a confirmation, and nothing a regrasp's
+plan (the hand closed on a cup, the robot at rest: beside the loop as well, the hand held meanwhile).
 """
 
 from __future__ import annotations
@@ -62,9 +62,7 @@ class BesideRequests(PlanRequests):
 
     def run(self, kind: str, key: tuple, fn):
         """Starts the request's plan (True: asked; the plan is applied later), or answers it from
-        the plan in progress; regrasps are planned here and now."""
-        if kind == "regrasp":
-            return super().run(kind, key, fn)
+        the plan in progress."""
         if self.running is not None:
             return self._while_running(kind, key, fn)
         if self.pending is not None:
@@ -78,8 +76,8 @@ class BesideRequests(PlanRequests):
     def _while_running(self, kind: str, key: tuple, fn):
         r = self.running
         final = r.kind == "confirm" or r.then_confirm is not None or (self.queued or ("",))[0] == "confirm"
-        if kind == "hedge" or (final and kind != "confirm"):
-            return False  # (a hedge waits; a confirmed goal is final)
+        if kind == "hedge" or r.kind == "regrasp" or (final and kind != "confirm"):
+            return False  # (a hedge waits; a confirmed goal is final; a regrasp is the confirmed cup's)
         if kind == "confirm" and r.kind == "goal" and r.key == key[:2] and self.queued is None:
             r.then_confirm = key
             return True

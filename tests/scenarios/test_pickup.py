@@ -49,17 +49,22 @@ def test_robot_picks_the_confirmed_cup(compared):
 
 @pytest.mark.slow  # full pickup episodes
 def test_proactive_and_oracle_never_slower_than_reactive(compared):
-    """In simulated time (deterministic), on these episodes with the shipped checkpoint.
-    At least one proactive episode made a wrong early commit, so the check covers the cost
-    of re-targeting too."""
+    """In simulated time (deterministic), on these episodes with the shipped checkpoint: the
+    oracle never slower than reactive, nor proactive where it committed right. A wrong early
+    commit may cost more than waiting: the PMB2 has driven toward the wrong cup's placement and
+    must brake, turn and drive again (trial 0 here: 10.12 s against reactive's 9.24 s); that
+    episode must still pick the confirmed cup."""
     result, _ = compared
     by_trial = {}
     for e in result["episodes"]:
         by_trial.setdefault(e["trial"], {})[e["mode"]] = e
     assert any(t["proactive"]["wrong_commits"] > 0 for t in by_trial.values())
+    assert any(t["proactive"]["wrong_commits"] == 0 for t in by_trial.values())
     for trial, t in by_trial.items():
         assert t["oracle"]["completion_s"] <= t["reactive"]["completion_s"] + 1e-9, trial
-        assert t["proactive"]["completion_s"] <= t["reactive"]["completion_s"] + 1e-9, trial
+        if t["proactive"]["wrong_commits"] == 0:
+            assert t["proactive"]["completion_s"] <= t["reactive"]["completion_s"] + 1e-9, trial
+        assert t["proactive"]["success"] and not t["proactive"]["wrong_cup_grasp"], trial
     # the reactive robot starts only after the confirmation has crossed the channel
     for reactive in (e for e in result["episodes"] if e["mode"] == "reactive"):
         assert reactive["confirmation_arrived_s"] >= reactive["confirmation_sent_s"] + 0.13

@@ -18,9 +18,10 @@ CONTROL_KEYS_APART = {"plans_ahead"}
 
 @pytest.fixture(scope="module")
 def wrong_until_confirm():
-    """Seed 7's first two fresh reaches (the wrong commit there needs the robot to back out: on the
-    paused clock, where the robot reaches the wrong cup before the confirmation)."""
-    cfg = PickupConfig.of(reactive=True, proactive=True, compare=True, trials=2, seed=7,
+    """Seed 8's first two fresh reaches (trial 1's wrong commit needs the robot to back out: on the
+    paused clock, where the PMB2 reaches the wrong cup before the confirmation; seed 7's, before
+    the PMB2, did, and no longer do)."""
+    cfg = PickupConfig.of(reactive=True, proactive=True, compare=True, trials=2, seed=8,
                           estimator="wrong-until-confirm", plan_clock="free")
     return run(cfg)
 
