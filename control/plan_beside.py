@@ -69,8 +69,7 @@ class BesideRequests(PlanRequests):
             out = self._while_pending(kind, key)
             if out is not None:
                 return out
-        s = self.session
-        self._start(kind, key, fn, PlanRecord(kind, 0.0, 0.0, 0.0, 0), 0.0 if s.traj.finished else self.clock.horizon_s)
+        self._begin(kind, key, fn)
         return True
 
     def _while_running(self, kind: str, key: tuple, fn):
@@ -86,6 +85,11 @@ class BesideRequests(PlanRequests):
             return True
         self.queued = (kind, key, fn)
         return True
+
+    def _begin(self, kind: str, key: tuple, fn) -> None:
+        """A request's first try: for now at rest, else ``horizon_s`` ahead."""
+        horizon_s = 0.0 if self.session.traj.finished else self.clock.horizon_s
+        self._start(kind, key, fn, PlanRecord(kind, 0.0, 0.0, 0.0, 0), horizon_s)
 
     def _start(self, kind: str, key: tuple, fn, record: PlanRecord, horizon_s: float, then_confirm=None) -> None:
         s, real = self.session, self.session.traj
@@ -117,9 +121,8 @@ class BesideRequests(PlanRequests):
         if self.queued is not None:
             rec.superseded = True
             self._keep(rec)
-            kind, key, fn = self.queued
-            self.queued = None
-            self._start(kind, key, fn, PlanRecord(kind, 0.0, 0.0, 0.0, 0), 0.0 if s.traj.finished else self.clock.horizon_s)
+            queued, self.queued = self.queued, None
+            self._begin(*queued)
         elif s.steps <= r.start_step + r.k or r.at_rest:
             self._keep(rec)
             self.pending = PendingPlan(r.kind, r.key, max(r.start_step + r.k, s.steps), command, r.ghost.ops,
@@ -144,7 +147,7 @@ class BesideRequests(PlanRequests):
         return out
 
     def wait(self) -> None:
-        """Until the running try has ended (tests; the session's close)."""
+        """Until the running try has ended (the tests step the loop against it)."""
         if self.running is not None:
             self.running.future.exception()
 
